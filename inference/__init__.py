@@ -1,0 +1,3 @@
+"""How it is fitted: MaxEnt, margin, EM, SVI, NUTS, actor-critic; diagnostics; prediction."""
+
+__all__: list[str] = []

@@ -1,0 +1,31 @@
+"""What is believed: MDPs, features, demonstrations, the soft-Bellman likelihood."""
+
+from .errors import InputError
+from .io import load_demos, load_mdp, save_demos, save_mdp
+from .mdp import Demonstrations, Features, TabularMDP
+from .planning import OptimalSolution, greedy_policy, value_iteration
+from .sampling import sample_demonstrations
+from .soft_bellman import SoftSolution, log_likelihood, log_policy, soft_bellman
+from .visitation import expected_return, feature_expectations, state_action_visitation
+
+__all__ = [
+    "InputError",
+    "TabularMDP",
+    "Features",
+    "Demonstrations",
+    "load_mdp",
+    "save_mdp",
+    "load_demos",
+    "save_demos",
+    "SoftSolution",
+    "soft_bellman",
+    "log_policy",
+    "log_likelihood",
+    "state_action_visitation",
+    "expected_return",
+    "feature_expectations",
+    "OptimalSolution",
+    "value_iteration",
+    "greedy_policy",
+    "sample_demonstrations",
+]

@@ -1,0 +1,69 @@
+"""Fixed points by iteration, differentiated implicitly (memory independent of iterations)."""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["solve_fixed_point", "implicit_fixed_point"]
+
+
+def solve_fixed_point(operator, x0: jax.Array, *, tol: float, max_iterations: int) -> jax.Array:
+    """Iterate `x <- operator(x)` until `max|dx| <= tol * max(1, max|x|)` or the cap.
+
+    Not differentiable in reverse mode; see `implicit_fixed_point`.
+    """
+
+    def cond(carry):
+        i, _, err = carry
+        return (i < max_iterations) & (err > 0)
+
+    def body(carry):
+        i, x, _ = carry
+        x_new = operator(x)
+        scale = jnp.maximum(1.0, jnp.max(jnp.abs(x_new)))
+        err = jnp.max(jnp.abs(x_new - x)) - tol * scale
+        return i + 1, x_new, err
+
+    _, x, _ = jax.lax.while_loop(cond, body, (0, x0, jnp.array(jnp.inf, x0.dtype)))
+    return x
+
+
+def implicit_fixed_point(operator, x0: jax.Array, *, tol: float, max_iterations: int):
+    """The fixed point `x* = operator(x*)` of a contraction, with implicit gradients.
+
+    Reverse mode solves the adjoint fixed point `u = g + J^T u` (J = d operator / dx at x*),
+    which converges for the same contraction factor, then pulls `u` back to whatever the
+    operator closes over (rewards, transition probabilities).
+
+    Args:
+        operator: `x (n,) -> (n,)`, a contraction; may close over differentiable arrays.
+        x0: `(n,)` starting point.
+        tol, max_iterations: as in `solve_fixed_point` (used by both solves).
+    """
+    converted, consts = jax.closure_convert(operator, x0)
+    return _fixed_point(converted, tol, max_iterations, consts, x0)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2))
+def _fixed_point(f, tol, max_iterations, consts, x0):
+    return solve_fixed_point(lambda x: f(x, *consts), x0, tol=tol, max_iterations=max_iterations)
+
+
+def _fixed_point_fwd(f, tol, max_iterations, consts, x0):
+    x_star = _fixed_point(f, tol, max_iterations, consts, x0)
+    return x_star, (consts, x_star)
+
+
+def _fixed_point_bwd(f, tol, max_iterations, residuals, x_star_bar):
+    consts, x_star = residuals
+    _, vjp_x = jax.vjp(lambda x: f(x, *consts), x_star)
+    u = solve_fixed_point(lambda u: x_star_bar + vjp_x(u)[0], x_star_bar, tol=tol,
+                          max_iterations=max_iterations)
+    _, vjp_consts = jax.vjp(lambda *c: f(x_star, *c), *consts)
+    return list(vjp_consts(u)), jnp.zeros_like(x_star)
+
+
+_fixed_point.defvjp(_fixed_point_fwd, _fixed_point_bwd)

@@ -1,0 +1,61 @@
+"""Sampling demonstrations from a (time-indexed or stationary) policy, batched with `vmap`."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .mdp import Demonstrations, TabularMDP
+
+__all__ = ["sample_demonstrations"]
+
+
+def _rollout(key: jax.Array, mdp: TabularMDP, log_policy: jax.Array, length: int):
+    """One trajectory of `length` steps; returns states, actions `(T,)` and the counted length."""
+    time_indexed = log_policy.ndim == 3
+    key_init, key_steps = jax.random.split(key)
+    s0 = jax.random.categorical(key_init, jnp.log(mdp.initial))
+
+    def step(carry, xs):
+        s, done = carry
+        t, k = xs
+        k_act, k_next = jax.random.split(k)
+        logits = log_policy[jnp.minimum(t, log_policy.shape[0] - 1), s] if time_indexed \
+            else log_policy[s]
+        a = jax.random.categorical(k_act, logits)
+        succ = jax.random.categorical(k_next, jnp.log(mdp.next_probs[s, a]))
+        s_next = mdp.next_states[s, a, succ]
+        counted = ~done
+        return (s_next, done | mdp.terminal[s]), (s, a, counted)
+
+    keys = jax.random.split(key_steps, length)
+    _, (states, actions, counted) = jax.lax.scan(
+        step, (s0, jnp.array(False)), (jnp.arange(length), keys))
+    return states, actions, counted.sum()
+
+
+def sample_demonstrations(
+    key: jax.Array, mdp: TabularMDP, log_policy: jax.Array, num_demos: int,
+    length: int | None = None,
+) -> Demonstrations:
+    """Sample `num_demos` trajectories from `mdp.initial` following `log_policy`.
+
+    Args:
+        key: PRNG key; the result is a deterministic function of it.
+        mdp: the MDP.
+        log_policy: `(T, S, A)` time-indexed or `(S, A)` stationary log action probabilities.
+        num_demos: N.
+        length: steps per trajectory (default: the MDP's horizon). A trajectory stops counting
+            after it acts in a terminal state.
+
+    Returns:
+        `Demonstrations` with `(N, length)` arrays.
+    """
+    if length is None:
+        if mdp.horizon is None:
+            raise ValueError("give `length` for a discounted MDP")
+        length = mdp.horizon
+    keys = jax.random.split(key, num_demos)
+    states, actions, lengths = jax.vmap(_rollout, in_axes=(0, None, None, None))(
+        keys, mdp, log_policy, length)
+    return Demonstrations(states, actions, lengths)

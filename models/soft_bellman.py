@@ -1,0 +1,210 @@
+"""The differentiable soft-Bellman likelihood of a Boltzmann-rational demonstrator.
+
+The demonstrator acts by `pi(a|s) = exp((Q(s,a) - V(s)) / temperature)` with the soft
+Bellman backup
+
+    Q(s, a) = r(s, a) + c(s) * sum_k P_k(s, a) V(s'_k)
+    V(s)    = temperature * logsumexp_a(Q(s, a) / temperature)
+
+where `c(s)` is 1 (finite horizon) or the discount, and 0 after a terminal state. Everything is
+computed in log space and costs O(S * A * K) per backup on the sparse successor lists.
+
+- Finite horizon T: a backward `lax.scan` gives the time-indexed policy `pi_t`.
+- Discounted: `V` is the fixed point of the backup, found by iteration inside
+  `lax.custom_root`, so its gradient comes from the implicit-function theorem (another
+  fixed-point solve) and memory does not grow with the number of iterations.
+
+`log_likelihood` sums `log pi_t(a_t | s_t)` over the counted steps of each demonstration (the
+causal-entropy likelihood; the dynamics terms do not depend on the reward and are left out).
+It is differentiable in the reward and `vmap`s over rewards, so an `(N, K)` matrix for K
+reward hypotheses is `jax.vmap(log_likelihood, in_axes=(None, 0, None), out_axes=1)`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import logsumexp
+
+from .fixed_point import implicit_fixed_point, solve_fixed_point
+from .mdp import Demonstrations, TabularMDP
+
+__all__ = [
+    "SoftSolution",
+    "as_state_action_reward",
+    "expected_next_value",
+    "soft_backup",
+    "soft_bellman",
+    "log_policy",
+    "log_likelihood",
+    "default_max_iterations",
+    "solve_fixed_point",
+]
+
+
+class SoftSolution(NamedTuple):
+    """Soft values and policy.
+
+    Attributes:
+        q: `(T, S, A)` (finite horizon) or `(S, A)` (discounted) soft Q-values.
+        v: `(T, S)` or `(S,)` soft state values.
+        log_policy: same shape as `q`, `log pi(a|s)`; rows normalised over actions.
+    """
+
+    q: jax.Array
+    v: jax.Array
+    log_policy: jax.Array
+
+
+def as_state_action_reward(mdp: TabularMDP, reward: jax.Array) -> jax.Array:
+    """Broadcast a state reward `(S,)` to `(S, A)`; pass `(S, A)` through."""
+    reward = jnp.asarray(reward)
+    if reward.ndim == 1:
+        return jnp.broadcast_to(reward[:, None], (mdp.num_states, mdp.num_actions))
+    return reward
+
+
+def _continuation(mdp: TabularMDP) -> jax.Array:
+    """`(S,)` weight of the future: discount (or 1), and 0 after a terminal state."""
+    factor = 1.0 if mdp.discount is None else mdp.discount
+    return jnp.where(mdp.terminal, 0.0, factor)
+
+
+def expected_next_value(mdp: TabularMDP, values: jax.Array) -> jax.Array:
+    """`(S, A)` expectation of `values (S,)` over the successors of each state-action pair."""
+    return jnp.sum(mdp.next_probs * values[mdp.next_states], axis=-1)
+
+
+def soft_backup(
+    mdp: TabularMDP, reward: jax.Array, values: jax.Array, temperature: float = 1.0
+) -> tuple[jax.Array, jax.Array]:
+    """One soft Bellman backup.
+
+    Args:
+        mdp: the MDP (`discount` is used if set).
+        reward: `(S, A)`.
+        values: `(S,)` values of the successors.
+        temperature: rationality temperature (> 0); smaller is more rational.
+
+    Returns:
+        `(q (S, A), v (S,))`.
+    """
+    q = reward + _continuation(mdp)[:, None] * expected_next_value(mdp, values)
+    v = temperature * logsumexp(q / temperature, axis=-1)
+    return q, v
+
+
+def default_max_iterations(discount: float, tol: float) -> int:
+    """Iterations for value iteration to contract an initial error by `tol` (twice, to spare)."""
+    return int(2 * math.ceil(math.log(tol) / math.log(discount))) + 100
+
+
+def _discounted_values(
+    mdp: TabularMDP, reward: jax.Array, temperature: float, tol: float, max_iterations: int
+) -> jax.Array:
+    def backup(v):
+        return soft_backup(mdp, reward, v, temperature)[1]
+
+    v0 = jnp.zeros(mdp.num_states, reward.dtype)
+    return implicit_fixed_point(backup, v0, tol=tol, max_iterations=max_iterations)
+
+
+def _finite_values(mdp: TabularMDP, reward: jax.Array, temperature: float):
+    def step(v_next, _):
+        q, v = soft_backup(mdp, reward, v_next, temperature)
+        return v, (q, v)
+
+    v_end = jnp.zeros(mdp.num_states, reward.dtype)
+    _, (q, v) = jax.lax.scan(step, v_end, None, length=mdp.horizon, reverse=True)
+    return q, v
+
+
+def soft_bellman(
+    mdp: TabularMDP,
+    reward: jax.Array,
+    *,
+    temperature: float = 1.0,
+    tol: float = 1e-6,
+    max_iterations: int | None = None,
+) -> SoftSolution:
+    """Soft value iteration.
+
+    Args:
+        mdp: finite-horizon or discounted MDP.
+        reward: `(S,)` state reward or `(S, A)` state-action reward.
+        temperature: rationality temperature (> 0).
+        tol: relative tolerance of the discounted fixed point (ignored for finite horizons).
+        max_iterations: cap on discounted iterations; by default enough to contract by `tol`.
+
+    Returns:
+        `SoftSolution`; time-indexed `(T, S, A)` for a finite horizon (index t = step t of an
+        episode), stationary `(S, A)` when discounted.
+    """
+    reward = as_state_action_reward(mdp, reward)
+    if mdp.horizon is not None:
+        q, v = _finite_values(mdp, reward, temperature)
+        return SoftSolution(q, v, (q - v[..., None]) / temperature)
+    if max_iterations is None:
+        max_iterations = default_max_iterations(mdp.discount, tol)
+    v_next = _discounted_values(mdp, reward, temperature, tol, max_iterations)
+    q, v = soft_backup(mdp, reward, v_next, temperature)
+    return SoftSolution(q, v, (q - v[:, None]) / temperature)
+
+
+def log_policy(mdp: TabularMDP, reward: jax.Array, **kwargs) -> jax.Array:
+    """`log pi(a|s)`: `(T, S, A)` or `(S, A)`; keyword arguments as in `soft_bellman`."""
+    return soft_bellman(mdp, reward, **kwargs).log_policy
+
+
+def log_likelihood(
+    mdp: TabularMDP,
+    reward: jax.Array,
+    demos: Demonstrations,
+    *,
+    temperature: float = 1.0,
+    tol: float = 1e-6,
+    max_iterations: int | None = None,
+) -> jax.Array:
+    """Log-likelihood of each demonstration under the soft-optimal policy for `reward`.
+
+    Finite horizons never materialise the `(T, S, A)` policy: the backward scan gathers
+    `log pi_t(a_nt | s_nt)` for all demonstrations at each step, so memory is O(S * A + N * T)
+    plus what reverse-mode differentiation stores.
+
+    Args:
+        mdp: the MDP; demonstrations must fit it (see `Demonstrations.check_mdp`).
+        reward: `(S,)` or `(S, A)`.
+        demos: N demonstrations padded to T_d; no counted step may lie beyond the horizon.
+        temperature, tol, max_iterations: as in `soft_bellman`.
+
+    Returns:
+        `(N,)` sum over counted steps of `log pi_t(a_t | s_t)`.
+    """
+    reward = as_state_action_reward(mdp, reward)
+    states, actions, mask = demos.states, demos.actions, demos.mask
+    if mdp.horizon is None:
+        sol = soft_bellman(mdp, reward, temperature=temperature, tol=tol,
+                           max_iterations=max_iterations)
+        logp = sol.log_policy[states, actions]
+        return jnp.sum(jnp.where(mask, logp, 0.0), axis=1)
+
+    horizon = mdp.horizon
+    steps = min(horizon, demos.max_length)
+    # Align demo steps with scan steps 0..horizon-1; steps beyond the demos never count.
+    pad = horizon - steps
+    states_t = jnp.pad(states[:, :steps].T, ((0, pad), (0, 0)))
+    actions_t = jnp.pad(actions[:, :steps].T, ((0, pad), (0, 0)))
+    mask_t = jnp.pad(mask[:, :steps].T, ((0, pad), (0, 0)))
+
+    def step(v_next, xs):
+        s_t, a_t, m_t = xs
+        q, v = soft_backup(mdp, reward, v_next, temperature)
+        logp = (q[s_t, a_t] - v[s_t]) / temperature
+        return v, jnp.where(m_t, logp, 0.0)
+
+    v_end = jnp.zeros(mdp.num_states, reward.dtype)
+    _, logps = jax.lax.scan(step, v_end, (states_t, actions_t, mask_t), reverse=True)
+    return jnp.sum(logps, axis=0)

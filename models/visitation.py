@@ -1,0 +1,77 @@
+"""The forward pass: expected state-action visitation and expected returns of a policy."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .mdp import TabularMDP
+from .soft_bellman import as_state_action_reward, default_max_iterations, solve_fixed_point
+
+__all__ = ["state_action_visitation", "expected_return", "feature_expectations"]
+
+
+def _push_forward(mdp: TabularMDP, occupancy: jax.Array) -> jax.Array:
+    """`(S,)` state distribution after one step from state-action mass `occupancy (S, A)`.
+
+    Mass acting in a terminal state leaves the process.
+    """
+    flow = jnp.where(mdp.terminal[:, None], 0.0, occupancy)
+    return jnp.zeros(mdp.num_states, occupancy.dtype).at[mdp.next_states].add(
+        flow[..., None] * mdp.next_probs
+    )
+
+
+def state_action_visitation(
+    mdp: TabularMDP,
+    policy: jax.Array,
+    initial: jax.Array | None = None,
+    *,
+    tol: float = 1e-6,
+) -> jax.Array:
+    """Expected (discounted) number of visits to each state-action pair.
+
+    Args:
+        mdp: the MDP.
+        policy: action probabilities, `(T, S, A)` time-indexed or `(S, A)` stationary
+            (a stationary policy is repeated over a finite horizon).
+        initial: `(S,)` start distribution (defaults to `mdp.initial`); its total mass scales
+            the result, so pass N times the empirical start distribution to compare with
+            N demonstrations' counts.
+        tol: relative tolerance of the discounted fixed point.
+
+    Returns:
+        `(S, A)`: `sum_t d_t(s) pi_t(a|s)` over the horizon, or `sum_t discount^t d_t(s) pi(a|s)`.
+    """
+    d0 = mdp.initial if initial is None else jnp.asarray(initial)
+    if mdp.horizon is not None:
+        if policy.ndim == 2:
+            policy = jnp.broadcast_to(policy, (mdp.horizon, *policy.shape))
+
+        def step(d, pi_t):
+            occupancy = d[:, None] * pi_t
+            return _push_forward(mdp, occupancy), occupancy
+
+        _, occupancies = jax.lax.scan(step, d0, policy)
+        return occupancies.sum(axis=0)
+
+    def operator(d):
+        return d0 + mdp.discount * _push_forward(mdp, d[:, None] * policy)
+
+    d = solve_fixed_point(operator, d0, tol=tol,
+                          max_iterations=default_max_iterations(mdp.discount, tol))
+    return d[:, None] * policy
+
+
+def expected_return(mdp: TabularMDP, reward: jax.Array, policy: jax.Array,
+                    initial: jax.Array | None = None) -> jax.Array:
+    """Expected (discounted) return of `policy` under `reward (S,)` or `(S, A)`; a scalar."""
+    visits = state_action_visitation(mdp, policy, initial)
+    return jnp.sum(visits * as_state_action_reward(mdp, reward))
+
+
+def feature_expectations(mdp: TabularMDP, features: jax.Array, policy: jax.Array,
+                         initial: jax.Array | None = None) -> jax.Array:
+    """`(D,)` expected (discounted) feature counts of `policy`; `features (S, A, D)`."""
+    visits = state_action_visitation(mdp, policy, initial)
+    return jnp.einsum("sa,sad->d", visits, features)

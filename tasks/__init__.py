@@ -1,0 +1,21 @@
+"""Where data comes from: gridworlds, highway-env, temporal-logic specifications."""
+
+from .gridworld import (
+    ACTIONS,
+    GridTask,
+    block_gridworld,
+    colour_gridworld,
+    expert_demonstrations,
+    grid_mdp,
+    objectworld,
+)
+
+__all__ = [
+    "ACTIONS",
+    "GridTask",
+    "grid_mdp",
+    "colour_gridworld",
+    "objectworld",
+    "block_gridworld",
+    "expert_demonstrations",
+]
