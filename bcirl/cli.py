@@ -1,0 +1,181 @@
+"""The `bcirl` command line: fit, predict, demo, ltl.
+
+User errors (bad files, bad arguments, inconsistent data) exit with status 2 and one line on
+stderr; tracebacks are for bugs only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from bcirl.models import InputError
+
+__all__ = ["main", "build_parser", "FIT_METHODS"]
+
+
+def _fit_maxent(key, mdp, features, demos, args):
+    from bcirl.inference.maxent import fit_maxent
+
+    return fit_maxent(mdp, features, demos, l2=args.l2, max_iterations=args.max_iterations)
+
+
+def _fit_margin(key, mdp, features, demos, args):
+    from bcirl.inference.margin import fit_margin
+
+    return fit_margin(mdp, features, demos)
+
+
+def _fit_em(key, mdp, features, demos, args):
+    from bcirl.inference.em import fit_em
+
+    return fit_em(key, mdp, features, demos, max_clusters=args.max_clusters, alpha=args.alpha)
+
+
+def _fit_svi(key, mdp, features, demos, args):
+    from bcirl.inference.svi import fit_svi
+
+    return fit_svi(key, mdp, features, demos, max_clusters=args.max_clusters, alpha=args.alpha)
+
+
+#: method name -> `(key, mdp, features, demos, args) -> IRLResult`
+FIT_METHODS: dict[str, Callable] = {
+    "maxent": _fit_maxent,
+    "margin": _fit_margin,
+    "em": _fit_em,
+    "svi": _fit_svi,
+}
+
+
+def _available_methods() -> list[str]:
+    """Methods whose implementation module is importable in this installation."""
+    modules = {"maxent": "maxent", "margin": "margin", "em": "em", "svi": "svi"}
+    out = []
+    for name in FIT_METHODS:
+        try:
+            importlib.import_module(f"bcirl.inference.{modules[name]}")
+        except ModuleNotFoundError:
+            continue
+        out.append(name)
+    return out
+
+
+def _cmd_fit(args) -> int:
+    import jax
+
+    from bcirl.models import load_demos, load_mdp
+
+    if args.max_clusters < 1:
+        raise InputError(f"--max-clusters must be >= 1, got {args.max_clusters}")
+    if args.alpha <= 0:
+        raise InputError(f"--alpha must be > 0, got {args.alpha}")
+    mdp, features = load_mdp(args.mdp)
+    demos, _labels = load_demos(args.demos)  # labels are for evaluation only, never fitted
+    demos.check_mdp(mdp)
+    start = time.perf_counter()
+    result = FIT_METHODS[args.method](jax.random.key(args.seed), mdp, features, demos, args)
+    runtime = time.perf_counter() - start
+    summary = result.summary()
+    summary["runtime_s"] = runtime
+    summary["seed"] = args.seed
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    # predict needs the model the fit was made on
+    shutil.copyfile(args.mdp, os.path.join(args.out, "mdp.npz"))
+    if getattr(result, "posterior", None) is not None and hasattr(result, "to_arviz"):
+        result.to_arviz().to_netcdf(os.path.join(args.out, "posterior.nc"))
+    print(f"{args.method}: {summary['num_clusters']} cluster(s), log-likelihood "
+          f"{summary['log_likelihood']:.3f}, {runtime:.2f} s -> {args.out}/summary.json")
+    return 0
+
+
+def _cmd_predict(args) -> int:
+    from bcirl.inference.prediction import predict_clusters
+    from bcirl.models import load_demos, load_mdp
+
+    summary_path = os.path.join(args.fit, "summary.json")
+    if not os.path.exists(summary_path):
+        raise InputError(f"no fit found: {summary_path} does not exist (run `bcirl fit` first)")
+    with open(summary_path) as f:
+        summary = json.load(f)
+    mdp, features = load_mdp(os.path.join(args.fit, "mdp.npz"))
+    demos, _ = load_demos(args.demos)
+    demos.check_mdp(mdp)
+    prediction = predict_clusters(mdp, features, demos, np.asarray(summary["weights"]),
+                                  np.asarray(summary["mixing"]))
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "prediction.json"), "w") as f:
+        json.dump(prediction, f, indent=1)
+    print(f"predicted {len(prediction['assignments'])} demonstration(s) -> "
+          f"{args.out}/prediction.json")
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from bcirl.demo import run_demo
+
+    return run_demo(args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="bcirl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    fit = sub.add_parser("fit", help="fit a reward model to demonstrations")
+    fit.add_argument("--mdp", required=True, help="mdp.npz (see README: file formats)")
+    fit.add_argument("--demos", required=True, help="demos.npz")
+    fit.add_argument("--method", required=True, choices=_available_methods())
+    fit.add_argument("--max-clusters", type=int, default=10,
+                     help="truncation / number of clusters for mixtures (default 10)")
+    fit.add_argument("--alpha", type=float, default=1.0, help="DP concentration (default 1)")
+    fit.add_argument("--l2", type=float, default=0.0, help="Gaussian prior precision (maxent)")
+    fit.add_argument("--max-iterations", type=int, default=200)
+    fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--out", required=True, help="output directory")
+    fit.set_defaults(run=_cmd_fit)
+
+    predict = sub.add_parser("predict", help="cluster membership and likelihood of new demos")
+    predict.add_argument("--fit", required=True, help="directory written by `bcirl fit`")
+    predict.add_argument("--demos", required=True)
+    predict.add_argument("--out", required=True)
+    predict.set_defaults(run=_cmd_predict)
+
+    demo = sub.add_parser("demo", help="run the main example on the embedded data")
+    demo.add_argument("--out", default="bcirl-demo", help="output directory")
+    demo.set_defaults(run=_cmd_demo)
+
+    try:
+        ltl_command = importlib.import_module("bcirl.ltl_command")
+    except ModuleNotFoundError:
+        ltl_command = None
+    if ltl_command is not None:
+        ltl = sub.add_parser("ltl", help="LTL-accelerated actor-critic on a gridworld")
+        ltl_command.add_arguments(ltl)
+        ltl.set_defaults(run=ltl_command.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except InputError as err:
+        print(f"bcirl {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # unwritable output directory and the like
+        print(f"bcirl {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,61 @@
+"""Which behaviour a new demonstration belongs to, and how likely it is under the fit."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import logsumexp
+
+from bcirl.models import Demonstrations, Features, InputError, TabularMDP, log_likelihood
+
+__all__ = ["cluster_log_likelihoods", "predict_clusters"]
+
+
+def cluster_log_likelihoods(mdp: TabularMDP, features: Features, demos: Demonstrations,
+                            weights: jax.Array, temperature: float = 1.0) -> jax.Array:
+    """`(N, K)` log-likelihood of each demonstration under each cluster's reward.
+
+    One `vmap`ped soft-Bellman call over the K weight vectors `weights (K, D)`.
+    """
+
+    def per_cluster(w):
+        return log_likelihood(mdp, features.reward(w), demos, temperature=temperature)
+
+    return jax.vmap(per_cluster, out_axes=1)(weights)
+
+
+def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations, weights,
+                     mixing, temperature: float = 1.0) -> dict[str, Any]:
+    """Posterior cluster probabilities of new demonstrations under fitted weights and mixing.
+
+    Args:
+        mdp, features: the model the fit was made on.
+        demos: N new demonstrations.
+        weights: `(K, D)` fitted reward weights.
+        mixing: `(K,)` fitted cluster probabilities.
+
+    Returns:
+        JSON-ready dict: `responsibilities (N, K)`, `assignments (N)`, `log_likelihood (N)`
+        (marginal over clusters), `cluster_log_likelihood (N, K)`.
+    """
+    weights = jnp.asarray(weights, jnp.result_type(float))
+    mixing = jnp.asarray(mixing, jnp.result_type(float))
+    if weights.ndim != 2 or weights.shape[1] != features.num_features:
+        raise InputError(f"weights must have shape (K, {features.num_features}), "
+                         f"got {weights.shape}")
+    if mixing.shape != weights.shape[:1] or bool(jnp.any(mixing < 0)):
+        raise InputError(f"mixing must be {weights.shape[0]} non-negative probabilities")
+    demos.check_mdp(mdp)
+    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature)
+    joint = ll + jnp.log(mixing / mixing.sum())[None, :]
+    marginal = logsumexp(joint, axis=1)
+    resp = jnp.exp(joint - marginal[:, None])
+    return {
+        "responsibilities": np.asarray(resp).tolist(),
+        "assignments": np.asarray(jnp.argmax(resp, axis=1)).astype(int).tolist(),
+        "log_likelihood": np.asarray(marginal).tolist(),
+        "cluster_log_likelihood": np.asarray(ll).tolist(),
+    }
