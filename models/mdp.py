@@ -150,7 +150,7 @@ class TabularMDP:
         num_states = dense.shape[0]
         # K = the largest number of successors of any (s, a); stable sort puts them first.
         k = max(1, int((dense > 0).sum(axis=-1).max()))
-        order = np.argsort(-(dense > 0), axis=-1, kind="stable")[..., :k]
+        order = np.argsort(~(dense > 0), axis=-1, kind="stable")[..., :k]
         probs = np.take_along_axis(dense, order, axis=-1)
         if initial is None:
             initial = np.full(num_states, 1.0 / num_states)
