@@ -1,6 +1,5 @@
 """Every notebook runs top to bottom (small sizes via BCIRL_NOTEBOOK_QUICK=1)."""
 
-import os
 import pathlib
 
 import nbformat
