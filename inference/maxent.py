@@ -1,4 +1,5 @@
-"""Maximum (causal) entropy IRL on linear rewards (Ziebart et al. 2008, 2010).
+"""Maximum entropy IRL on linear rewards: causal (Ziebart et al. 2010, the default) and
+trajectory-level (Ziebart et al. 2008).
 
 The demonstrator is Boltzmann-rational in the soft-Bellman sense, `r = features . w`, and the
 weights maximise the demonstrations' log-likelihood, optionally with a Gaussian prior
@@ -69,13 +70,15 @@ def maxent_objective(
     *,
     l2: float = 0.0,
     temperature: float = 1.0,
+    causal: bool = True,
 ) -> jax.Array:
     """Mean negative log-likelihood per demonstration plus `l2 / 2 * |w|^2 / N`.
 
     The prior term is divided by N like the likelihood, so it is the MAP objective of
     `w ~ N(0, I / l2)` scaled by 1 / N.
     """
-    ll = log_likelihood(mdp, features.reward(weights), demos, temperature=temperature)
+    ll = log_likelihood(mdp, features.reward(weights), demos, temperature=temperature,
+                        causal=causal)
     n = demos.num_demos
     return -jnp.sum(ll) / n + 0.5 * l2 * jnp.sum(weights**2) / n
 
@@ -111,6 +114,7 @@ def build_step(
     temperature: float = 1.0,
     gtol: float = 1e-5,
     ftol: float = 1e-7,
+    causal: bool = True,
 ):
     """A pure `step(state, mdp, features, demos) -> (state, info)`.
 
@@ -120,7 +124,8 @@ def build_step(
 
     def step(state: MaxEntState, mdp, features, demos):
         def fun(w):
-            return maxent_objective(w, mdp, features, demos, l2=l2, temperature=temperature)
+            return maxent_objective(w, mdp, features, demos, l2=l2, temperature=temperature,
+                                    causal=causal)
 
         if _has_linesearch(state.opt_state):
             # L-BFGS's line search already evaluated the objective at the new point.
@@ -153,10 +158,11 @@ def fit_maxent(
     gtol: float = 1e-5,
     ftol: float = 1e-7,
     temperature: float = 1.0,
+    model: str = "causal",
     init_weights=None,
     progress: bool | None = None,
 ) -> IRLResult:
-    """Fit maximum causal entropy IRL.
+    """Fit maximum (causal) entropy IRL.
 
     Args:
         mdp: finite-horizon or discounted MDP.
@@ -168,6 +174,8 @@ def fit_maxent(
         max_iterations: cap on optimiser steps.
         gtol, ftol: convergence tolerances (see `build_step`).
         temperature: demonstrator temperature assumed by the likelihood.
+        model: 'causal' (maximum causal entropy; any horizon) or 'trajectory' (MaxEnt over
+            whole trajectories, finite horizon only; the same for deterministic dynamics).
         init_weights: `(D,)` start (zeros by default).
         progress: show a progress bar (default: when stderr is a terminal).
 
@@ -181,6 +189,9 @@ def fit_maxent(
     check_problem(mdp, features, demos)
     if l2 < 0:
         raise InputError(f"l2 (prior precision) must be >= 0, got {l2}")
+    if model not in ("causal", "trajectory"):
+        raise InputError(f"model must be 'causal' or 'trajectory', got {model!r}")
+    causal = model == "causal"
     if max_iterations < 1:
         raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
     start = time.perf_counter()
@@ -189,7 +200,7 @@ def fit_maxent(
     if w0.shape != (features.num_features,):
         raise InputError(f"init_weights must have shape ({features.num_features},), "
                          f"got {w0.shape}")
-    step = build_step(opt, l2=l2, temperature=temperature, gtol=gtol, ftol=ftol)
+    step = build_step(opt, l2=l2, temperature=temperature, gtol=gtol, ftol=ftol, causal=causal)
     state, infos, _ = run_chunked(step, init(w0, opt), (mdp, features, demos),
                                   max_iterations=max_iterations,
                                   is_converged=lambda s: s.converged, progress=progress,
@@ -197,7 +208,7 @@ def fit_maxent(
                                   metric=lambda i: float(i.objective))
     iterations = int(state.iteration)
     ll = np.asarray(log_likelihood(mdp, features.reward(state.weights), demos,
-                                   temperature=temperature))
+                                   temperature=temperature, causal=causal))
     n = demos.num_demos
     return IRLResult(
         method="maxent",
@@ -209,5 +220,5 @@ def fit_maxent(
         history=np.asarray(infos.objective)[:iterations],
         converged=bool(state.converged),
         runtime_s=time.perf_counter() - start,
-        extras={"iterations": iterations, "optimizer": optimizer, "l2": l2},
+        extras={"iterations": iterations, "optimizer": optimizer, "l2": l2, "model": model},
     )

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
+from .errors import InputError
 from .fixed_point import implicit_fixed_point, solve_fixed_point
 from .mdp import Demonstrations, TabularMDP
 
@@ -36,6 +37,7 @@ __all__ = [
     "SoftSolution",
     "as_state_action_reward",
     "expected_next_value",
+    "optimistic_next_value",
     "soft_backup",
     "soft_bellman",
     "log_policy",
@@ -78,8 +80,19 @@ def expected_next_value(mdp: TabularMDP, values: jax.Array) -> jax.Array:
     return jnp.sum(mdp.next_probs * values[mdp.next_states], axis=-1)
 
 
+def optimistic_next_value(mdp: TabularMDP, values: jax.Array, temperature: float = 1.0):
+    """`(S, A)` soft maximum `temperature * log E[exp(V(s') / temperature)]` over successors.
+
+    The backup of trajectory-level MaxEnt (Ziebart et al. 2008), where the demonstrator is
+    credited with the dynamics' luck; equal to `expected_next_value` for deterministic moves.
+    """
+    log_p = jnp.where(mdp.next_probs > 0, jnp.log(jnp.maximum(mdp.next_probs, 1e-38)), -jnp.inf)
+    return temperature * logsumexp(values[mdp.next_states] / temperature + log_p, axis=-1)
+
+
 def soft_backup(
-    mdp: TabularMDP, reward: jax.Array, values: jax.Array, temperature: float = 1.0
+    mdp: TabularMDP, reward: jax.Array, values: jax.Array, temperature: float = 1.0,
+    *, causal: bool = True,
 ) -> tuple[jax.Array, jax.Array]:
     """One soft Bellman backup.
 
@@ -88,11 +101,15 @@ def soft_backup(
         reward: `(S, A)`.
         values: `(S,)` values of the successors.
         temperature: rationality temperature (> 0); smaller is more rational.
+        causal: maximum causal entropy backup (expected successor value, default) or the
+            trajectory-level MaxEnt backup (`optimistic_next_value`).
 
     Returns:
         `(q (S, A), v (S,))`.
     """
-    q = reward + _continuation(mdp)[:, None] * expected_next_value(mdp, values)
+    future = (expected_next_value(mdp, values) if causal
+              else optimistic_next_value(mdp, values, temperature))
+    q = reward + _continuation(mdp)[:, None] * future
     v = temperature * logsumexp(q / temperature, axis=-1)
     return q, v
 
@@ -112,9 +129,9 @@ def _discounted_values(
     return implicit_fixed_point(backup, v0, tol=tol, max_iterations=max_iterations)
 
 
-def _finite_values(mdp: TabularMDP, reward: jax.Array, temperature: float):
+def _finite_values(mdp: TabularMDP, reward: jax.Array, temperature: float, causal: bool):
     def step(v_next, _):
-        q, v = soft_backup(mdp, reward, v_next, temperature)
+        q, v = soft_backup(mdp, reward, v_next, temperature, causal=causal)
         return v, (q, v)
 
     v_end = jnp.zeros(mdp.num_states, reward.dtype)
@@ -129,6 +146,7 @@ def soft_bellman(
     temperature: float = 1.0,
     tol: float = 1e-6,
     max_iterations: int | None = None,
+    causal: bool = True,
 ) -> SoftSolution:
     """Soft value iteration.
 
@@ -138,20 +156,29 @@ def soft_bellman(
         temperature: rationality temperature (> 0).
         tol: relative tolerance of the discounted fixed point (ignored for finite horizons).
         max_iterations: cap on discounted iterations; by default enough to contract by `tol`.
+        causal: maximum causal entropy (default) or trajectory-level MaxEnt (finite horizon
+            only; see `optimistic_next_value`).
 
     Returns:
         `SoftSolution`; time-indexed `(T, S, A)` for a finite horizon (index t = step t of an
         episode), stationary `(S, A)` when discounted.
     """
     reward = as_state_action_reward(mdp, reward)
+    _check_causal(mdp, causal)
     if mdp.horizon is not None:
-        q, v = _finite_values(mdp, reward, temperature)
+        q, v = _finite_values(mdp, reward, temperature, causal)
         return SoftSolution(q, v, (q - v[..., None]) / temperature)
     if max_iterations is None:
         max_iterations = default_max_iterations(mdp.discount, tol)
     v_next = _discounted_values(mdp, reward, temperature, tol, max_iterations)
     q, v = soft_backup(mdp, reward, v_next, temperature)
     return SoftSolution(q, v, (q - v[:, None]) / temperature)
+
+
+def _check_causal(mdp: TabularMDP, causal: bool) -> None:
+    if not causal and mdp.horizon is None:
+        raise InputError("trajectory-level MaxEnt (causal=False) needs a finite horizon; "
+                         "use causal=True for discounted MDPs")
 
 
 def log_policy(mdp: TabularMDP, reward: jax.Array, **kwargs) -> jax.Array:
@@ -167,6 +194,7 @@ def log_likelihood(
     temperature: float = 1.0,
     tol: float = 1e-6,
     max_iterations: int | None = None,
+    causal: bool = True,
 ) -> jax.Array:
     """Log-likelihood of each demonstration under the soft-optimal policy for `reward`.
 
@@ -179,11 +207,17 @@ def log_likelihood(
         reward: `(S,)` or `(S, A)`.
         demos: N demonstrations padded to T_d; no counted step may lie beyond the horizon.
         temperature, tol, max_iterations: as in `soft_bellman`.
+        causal: maximum causal entropy (default). With `causal=False` (finite horizon), the
+            trajectory-level MaxEnt likelihood `log P(tau) = sum_t r_t / temperature
+            - V_0(s_0) / temperature` (+ dynamics terms): the policy terms plus, for each
+            observed transition, `(V_{t+1}(s_{t+1}) - log E exp V_{t+1}) / temperature`.
 
     Returns:
-        `(N,)` sum over counted steps of `log pi_t(a_t | s_t)`.
+        `(N,)` reward-dependent log-likelihood of each demonstration (the dynamics terms
+        `log P(s'|s, a)` do not depend on the reward and are left out).
     """
     reward = as_state_action_reward(mdp, reward)
+    _check_causal(mdp, causal)
     states, actions, mask = demos.states, demos.actions, demos.mask
     if mdp.horizon is None:
         sol = soft_bellman(mdp, reward, temperature=temperature, tol=tol,
@@ -198,13 +232,21 @@ def log_likelihood(
     states_t = jnp.pad(states[:, :steps].T, ((0, pad), (0, 0)))
     actions_t = jnp.pad(actions[:, :steps].T, ((0, pad), (0, 0)))
     mask_t = jnp.pad(mask[:, :steps].T, ((0, pad), (0, 0)))
+    # The observed successor of step t (for the trajectory-level correction).
+    next_states_t = jnp.concatenate([states_t[1:], jnp.zeros_like(states_t[:1])])
+    next_mask_t = jnp.concatenate([mask_t[1:], jnp.zeros_like(mask_t[:1])])
 
     def step(v_next, xs):
-        s_t, a_t, m_t = xs
-        q, v = soft_backup(mdp, reward, v_next, temperature)
+        s_t, a_t, m_t, s_next, m_next = xs
+        q, v = soft_backup(mdp, reward, v_next, temperature, causal=causal)
         logp = (q[s_t, a_t] - v[s_t]) / temperature
+        if not causal:
+            # tilted dynamics: log P~(s'|s,a) - log P(s'|s,a) = (V(s') - log E exp V) / temp
+            optimistic = q[s_t, a_t] - reward[s_t, a_t]
+            logp = logp + jnp.where(m_next, (v_next[s_next] - optimistic) / temperature, 0.0)
         return v, jnp.where(m_t, logp, 0.0)
 
     v_end = jnp.zeros(mdp.num_states, reward.dtype)
-    _, logps = jax.lax.scan(step, v_end, (states_t, actions_t, mask_t), reverse=True)
+    _, logps = jax.lax.scan(step, v_end, (states_t, actions_t, mask_t, next_states_t,
+                                          next_mask_t), reverse=True)
     return jnp.sum(logps, axis=0)

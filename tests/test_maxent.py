@@ -74,10 +74,23 @@ def test_discounted_mdp(task):
     assert np.corrcoef(w, task.true_weights)[0, 1] > 0.95 and w[0] > 0 > w[1]
 
 
+def test_trajectory_maxent_with_slip(task):
+    slippery = colour_gridworld(slip=0.2)
+    demos = slippery.demonstrations(jax.random.key(7), 200)
+    causal = fit_maxent(slippery.mdp, slippery.features, demos)
+    traj = fit_maxent(slippery.mdp, slippery.features, demos, model="trajectory")
+    assert traj.extras["model"] == "trajectory" and traj.converged
+    # Both point the right way; the causal model generated the data, so it explains it better.
+    for w in (causal.weights[0], traj.weights[0]):
+        assert w[0] > 0 > w[1]
+    assert causal.log_likelihood > traj.log_likelihood - 1e-3
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [({"optimizer": "sgd"}, "optimizer"), ({"l2": -1.0}, "l2"),
-     ({"init_weights": np.zeros(3)}, "init_weights"), ({"max_iterations": 0}, "max_iterations")],
+     ({"init_weights": np.zeros(3)}, "init_weights"), ({"max_iterations": 0}, "max_iterations"),
+     ({"model": "bayes"}, "model")],
 )
 def test_bad_hyperparameters(task, kwargs, match):
     demos = task.demonstrations(jax.random.key(0), 3)
