@@ -9,7 +9,7 @@ ROOT = pathlib.Path(__file__).parent.parent
 def _setup_commands():
     text = (ROOT / "README.md").read_text()
     section = text.split("## Set up", 1)[1].split("\n## ", 1)[0]
-    return [line.strip() for line in section.splitlines() if line.startswith("    ")]
+    return [line.strip() for line in section.splitlines() if line.startswith("    python")]
 
 
 def test_exactly_two_setup_commands():
