@@ -1,0 +1,241 @@
+"""The temporal-logic gridworld against a plain-Python reference; layouts and the grid file."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bcirl.models import InputError
+from bcirl.tasks import ltl
+from bcirl.tasks import ltl_gridworld as G
+from bcirl.tasks import ltl_layout as L
+from bcirl.tasks.gridworld import grid_mdp
+
+GOALS = ("r1", "r2", "r3")
+MOVES = {0: (0, 0), 1: (-1, 0), 2: (1, 0), 3: (0, -1), 4: (0, 1)}
+
+
+def _params(layout, dfa, *, slip=0.0, max_steps=None, **kwargs):
+    labels = L.layout_labels(layout, dfa.atoms)
+    mdp = grid_mdp(*layout.shape, slip=slip, discount=0.99)
+    return G.make_params(mdp, labels, dfa.delta, dfa.accepting, dfa.initial,
+                         width=layout.shape[1], start=layout.start_index,
+                         max_steps=max_steps or layout.max_steps, **kwargs)
+
+
+class ReferenceGrid:
+    """Plain Python: cells as (row, col), regions as sets, the specification tracked by hand
+    (how many goals reached in order; an obstacle violates it)."""
+
+    def __init__(self, layout, max_steps):
+        self.layout, self.max_steps = layout, max_steps
+        self.regions = {a: set(cells) for a, cells in layout.regions.items()}
+
+    def advance(self, stage, cell):
+        if cell in self.regions["o"]:
+            return -1
+        while stage < len(GOALS) and cell in self.regions[GOALS[stage]]:
+            stage += 1
+        return stage
+
+    def reset(self):
+        return self.layout.start, self.advance(0, self.layout.start), 0
+
+    def step(self, state, action):
+        (r, c), stage, t = state
+        dr, dc = MOVES[action]
+        h, w = self.layout.shape
+        cell = (min(max(r + dr, 0), h - 1), min(max(c + dc, 0), w - 1))
+        stage, t = self.advance(stage, cell), t + 1
+        reward = 10.0 if stage == len(GOALS) else (-5.0 if stage == -1 else 0.0)
+        done = stage in (-1, len(GOALS)) or t >= self.max_steps
+        return (cell, stage, t), reward, done
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_step_env_matches_plain_python_reference(seed):
+    layout = L.thesis_grid()
+    dfa = L.sequence_dfa(GOALS, "o")
+    params = _params(layout, dfa, max_steps=40)
+    ref = ReferenceGrid(layout, 40)
+    rng = np.random.default_rng(seed)
+    step = jax.jit(G.step_env)
+    obs, state = G.reset_env(jax.random.key(seed), params)
+    ref_state = ref.reset()
+    key = jax.random.key(seed)
+    for _ in range(40):
+        # bias towards down/right/up so that episodes reach the regions
+        action = int(rng.choice(5, p=[0.05, 0.3, 0.2, 0.15, 0.3]))
+        key, sub = jax.random.split(key)
+        obs, state, reward, done, info = step(sub, state, action, params)
+        ref_state, ref_reward, ref_done = ref.step(ref_state, action)
+        (r, c), stage, t = ref_state
+        assert int(state.cell) == r * layout.shape[1] + c
+        assert int(state.q) == (dfa.sink if stage == -1 else stage)
+        assert int(obs) == int(state.q) * layout.num_cells + int(state.cell)
+        assert int(state.time) == t
+        assert float(reward) == ref_reward
+        assert bool(done) == ref_done
+        assert bool(info.success) == (stage == 3) and bool(info.violated) == (stage == -1)
+        if ref_done:
+            break
+
+
+def test_random_sequences_hit_every_outcome_and_match_reference():
+    """Many random episodes with the library automaton of the specification."""
+    layout = L.thesis_grid()
+    dfa = ltl.to_dfa(L.THESIS_SPEC)
+    params = _params(layout, dfa, max_steps=60)
+    ref = ReferenceGrid(layout, 60)
+    rng = np.random.default_rng(0)
+    outcomes = set()
+    episodes = 300
+    actions = rng.choice(5, size=(episodes, 60), p=[0.05, 0.3, 0.2, 0.15, 0.3])
+
+    def episode(key, acts):
+        def body(state, action):
+            _, nxt, reward, done, _ = G.step_env(key, state, action, params)
+            return nxt, (nxt.cell, reward, done)
+
+        return jax.lax.scan(body, G.reset_env(key, params)[1], acts)[1]
+
+    run = jax.jit(jax.vmap(episode))
+    cells, rewards, dones = run(jax.random.split(jax.random.key(1), episodes), actions)
+    for e in range(episodes):
+        state = ref.reset()
+        for t in range(60):
+            state, reward, done = ref.step(state, int(actions[e, t]))
+            assert int(cells[e, t]) == state[0][0] * 8 + state[0][1]
+            assert float(rewards[e, t]) == reward and bool(dones[e, t]) == done
+            if done:
+                outcomes.add(reward)
+                break
+    assert outcomes == {10.0, -5.0, 0.0}  # successes, violations and timeouts all occurred
+
+
+def test_auto_reset_step_restarts_after_done():
+    layout = L.thesis_grid()
+    params = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=3)
+    _, state = G.reset_env(jax.random.key(0), params)
+    for t in range(3):
+        obs, state, _, done, info = G.step(jax.random.key(t), state, jnp.int32(4), params)
+    assert bool(done) and bool(info.timeout)
+    assert int(state.time) == 0 and int(state.cell) == layout.start_index
+    assert int(obs) == layout.start_index  # q0 = 0 for the sequence automaton
+
+
+def test_slip_successors_follow_the_mdp_probabilities():
+    layout = L.thesis_grid()
+    params = _params(layout, L.sequence_dfa(GOALS, "o"), slip=0.5)
+    state = G.EnvState(jnp.int32(3 * 8 + 3), jnp.int32(0), jnp.int32(0))
+    keys = jax.random.split(jax.random.key(0), 20000)
+    _, nxt, *_ = jax.vmap(G.step_env, in_axes=(0, None, None, None))(keys, state, 4, params)
+    counts = np.bincount(np.asarray(nxt.cell), minlength=64)
+    expected = {27: 0.1, 19: 0.1, 35: 0.1, 26: 0.1, 28: 0.6}  # stay up down left right(+0.5)
+    for cell, p in expected.items():
+        assert abs(counts[cell] / 20000 - p) < 0.015
+    assert counts.sum() == sum(counts[c] for c in expected)
+
+
+def test_params_vmap_over_max_steps():
+    layout = L.thesis_grid()
+    p1 = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=1)
+    p5 = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=5)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), p1, p5)
+    _, state = G.reset_env(jax.random.key(0), p1)
+    out = jax.vmap(G.step_env, in_axes=(None, None, None, 0))(jax.random.key(0), state, 0, both)
+    np.testing.assert_array_equal(out[3], [True, False])
+
+
+def test_optimal_values_and_success_probability():
+    layout = L.thesis_grid()
+    params = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=100)
+    v = np.asarray(G.optimal_values(params, 0.9))
+    # the shortest satisfying path has 14 moves: V = 10 * 0.9 ** 13 at the start
+    np.testing.assert_allclose(v[0, layout.start_index], 10 * 0.9 ** 13, rtol=1e-5)
+    uniform = jnp.full((G.num_observations(params), 5), 0.2)
+    exact = float(G.success_probability(params, uniform))
+    run = jax.jit(jax.vmap(lambda k: _uniform_episode(k, params)))
+    won = np.asarray(run(jax.random.split(jax.random.key(0), 40000)))
+    assert abs(won.mean() - exact) < 4 * np.sqrt(exact * (1 - exact) / won.size) + 1e-4
+    greedy = jax.nn.one_hot(jnp.argmax(_optimal_q(params, 0.9), axis=-1), 5)
+    assert float(G.success_probability(params, greedy)) == pytest.approx(1.0)
+
+
+def _uniform_episode(key, params):
+    _, state = G.reset_env(key, params)
+
+    def body(carry, k):
+        state, finished, won = carry
+        k_a, k_s = jax.random.split(k)
+        _, nxt, _, done, info = G.step_env(k_s, state, jax.random.randint(k_a, (), 0, 5), params)
+        won = won | (~finished & info.success)
+        return (nxt, finished | done, won), None
+
+    init = (state, jnp.array(False), jnp.array(False))
+    (_, _, won), _ = jax.lax.scan(body, init, jax.random.split(key, 100))
+    return won
+
+
+def _optimal_q(params, gamma):
+    v = G.optimal_values(params, gamma).reshape(-1)
+    nxt, probs, reward, ends = G._product_successors(params)
+    return jnp.sum(probs * (reward + gamma * jnp.where(ends, 0.0, v[nxt])), axis=-1)
+
+
+def test_dead_states_and_observation_features():
+    dfa = L.sequence_dfa(GOALS, "o")
+    np.testing.assert_array_equal(G.dead_states(dfa.delta, dfa.accepting),
+                                  [False, False, False, False, True])
+    params = _params(L.thesis_grid(), dfa)
+    feats = np.asarray(G.observation_features(params))
+    assert feats.shape == (5 * 64, 64 + 2 + 5)
+    obs = 2 * 64 + 9  # q = 2, cell (1, 1)
+    assert feats[obs, 9] == 1 and feats[obs, 64 + 2 + 2] == 1 and feats[obs].sum() == 2 + 2 / 7
+
+
+def test_make_params_rejects_bad_input():
+    layout = L.thesis_grid()
+    dfa = L.sequence_dfa(GOALS, "o")
+    labels = L.layout_labels(layout, dfa.atoms)
+    mdp = grid_mdp(8, 8, discount=0.99)
+    with pytest.raises(InputError, match="start cell"):
+        G.make_params(mdp, labels, dfa.delta, dfa.accepting, 0, width=8, start=2 * 8 + 2)
+    with pytest.raises(InputError, match="labels"):
+        G.make_params(mdp, labels[:10], dfa.delta, dfa.accepting, 0, width=8, start=0)
+    with pytest.raises(InputError, match="alphabet"):
+        G.make_params(mdp, labels + 16, dfa.delta, dfa.accepting, 0, width=8, start=0)
+    with pytest.raises(InputError, match="max_steps"):
+        G.make_params(mdp, labels, dfa.delta, dfa.accepting, 0, width=8, start=0, max_steps=0)
+
+
+def test_thesis_labels_agree_with_the_library():
+    layout = L.thesis_grid()
+    dfa = ltl.to_dfa(L.THESIS_SPEC)
+    np.testing.assert_array_equal(L.layout_labels(layout, dfa.atoms),
+                                  ltl.labels_from_regions(layout.shape, layout.regions, dfa))
+    hand = L.sequence_dfa(GOALS, "o")
+    assert hand.atoms == dfa.atoms and hand.num_states == dfa.num_states
+
+
+def test_load_layout_round_trip_and_errors(tmp_path):
+    path = tmp_path / "grid.json"
+    path.write_text(json.dumps({"shape": [4, 5], "start": [3, 0], "slip": 0.1, "max_steps": 30,
+                                "regions": {"a": [[0, 4]], "o": [[1, 1], [2, 2]]}}))
+    layout = L.load_layout(path)
+    assert layout.shape == (4, 5) and layout.start_index == 15 and layout.max_steps == 30
+    assert layout.regions["o"] == ((1, 1), (2, 2))
+    with pytest.raises(InputError, match="does not exist"):
+        L.load_layout(tmp_path / "missing.json")
+    for bad, match in [({"shape": [4, 5], "start": [9, 0], "regions": {}}, "outside"),
+                       ({"shape": [4, 5], "regions": {}}, "needs the keys"),
+                       ({"shape": [4, 5], "start": [0, 0], "regions": {"A": [[0, 0]]}}, "atom"),
+                       ({"shape": [4, 5], "start": [0, 0], "regions": {}, "x": 1}, "unknown")]:
+        path.write_text(json.dumps(bad))
+        with pytest.raises(InputError, match=match):
+            L.load_layout(path)
+    path.write_text("{not json")
+    with pytest.raises(InputError, match="JSON"):
+        L.load_layout(path)
