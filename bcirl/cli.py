@@ -91,7 +91,7 @@ def _cmd_fit(args) -> int:
         json.dump(summary, f, indent=1)
     # predict needs the model the fit was made on
     shutil.copyfile(args.mdp, os.path.join(args.out, "mdp.npz"))
-    if getattr(result, "posterior", None) is not None and hasattr(result, "to_arviz"):
+    if result.posterior is not None:
         result.to_arviz().to_netcdf(os.path.join(args.out, "posterior.nc"))
     print(f"{args.method}: {summary['num_clusters']} cluster(s), log-likelihood "
           f"{summary['log_likelihood']:.3f}, {runtime:.2f} s -> {args.out}/summary.json")

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from bcirl.models import InputError
+
 __all__ = ["IRLResult"]
 
 
@@ -28,7 +30,9 @@ class IRLResult:
         converged: whether the stopping criterion was met.
         runtime_s: wall time of the fit.
         extras: method-specific outputs (JSON-serialisable), e.g. margins or ELBO.
-        posterior: optional posterior samples or an ArviZ DataTree, for the Bayesian methods.
+        posterior: for the Bayesian methods, an ArviZ DataTree or a dict of groups for
+            `arviz.from_dict`, e.g. `{"posterior": {"w": (chain, draw, K, D)},
+            "log_likelihood": {"demos": (chain, draw, N)}}`; None for point estimates.
     """
 
     method: str
@@ -55,6 +59,26 @@ class IRLResult:
     @property
     def log_likelihood(self) -> float:
         return float(np.sum(self.per_demo_log_likelihood))
+
+    def to_arviz(self):
+        """The posterior as an ArviZ DataTree (`posterior`, `log_likelihood`, ... groups).
+
+        Raises:
+            InputError: the method gives a point estimate (no posterior).
+        """
+        if self.posterior is None:
+            raise InputError(f"method {self.method!r} gives a point estimate, not a posterior")
+        if isinstance(self.posterior, dict):
+            import arviz
+
+            return arviz.from_dict(self.posterior)
+        return self.posterior
+
+    def predict(self, mdp, features, demos, temperature: float = 1.0) -> dict[str, Any]:
+        """Cluster responsibilities and marginal log-likelihood of new demonstrations."""
+        from .prediction import predict_clusters
+
+        return predict_clusters(mdp, features, demos, self.weights, self.mixing, temperature)
 
     def summary(self) -> dict[str, Any]:
         """The `summary.json` fields of the contract (plus `converged`, `history`, extras)."""
