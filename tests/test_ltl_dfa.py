@@ -1,0 +1,239 @@
+"""Tests for tasks/ltl/dfa.py: LTLf -> complete minimal DFA, checked against the reference."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bcirl import InputError
+from bcirl.tasks.ltl import DFA, check_satisfiable, evaluate, parse, to_dfa
+from bcirl.tasks.ltl.dfa import progression_automaton
+
+from .test_ltl_parser import formulas
+
+ATOMS = ("a", "b", "c")
+traces = st.lists(st.frozensets(st.sampled_from(ATOMS)), min_size=1, max_size=6)
+
+
+def distinguishable(dfa: DFA) -> np.ndarray:
+    """Table filling (independent of the Moore refinement in the library): `(Q, Q)` bool,
+    True where some word (the empty one included) tells the two states apart."""
+    acc = dfa.accepting
+    marked = acc[:, None] != acc[None, :]
+    while True:
+        wider = marked | marked[dfa.delta[:, None, :], dfa.delta[None, :, :]].any(axis=-1)
+        if (wider == marked).all():
+            return marked
+        marked = wider
+
+
+def assert_minimal(dfa: DFA) -> None:
+    q = dfa.num_states
+    reachable = {dfa.initial}
+    frontier = [dfa.initial]
+    while frontier:
+        nxt = {int(t) for s in frontier for t in dfa.delta[s]} - reachable
+        reachable |= nxt
+        frontier = list(nxt)
+    assert reachable == set(range(q)), "unreachable states"
+    marked = distinguishable(dfa)
+    assert marked[~np.eye(q, dtype=bool)].all(), "two states accept the same language"
+    if not (dfa.delta == dfa.initial).any():
+        # The empty trace is no LTLf trace: the initial state must differ from every other
+        # state on some non-empty trace too.
+        for other in range(q):
+            if other != dfa.initial:
+                assert marked[dfa.delta[dfa.initial], dfa.delta[other]].any()
+
+
+def assert_complete(dfa: DFA) -> None:
+    assert dfa.delta.shape == (dfa.num_states, 2 ** len(dfa.atoms))
+    assert dfa.delta.dtype == np.int32
+    assert ((dfa.delta >= 0) & (dfa.delta < dfa.num_states)).all()
+    assert dfa.accepting.shape == (dfa.num_states,)
+
+
+@settings(max_examples=250, deadline=None)
+@given(formulas(), st.lists(traces, min_size=1, max_size=12))
+def test_dfa_agrees_with_the_recursive_semantics(f, trace_list):
+    dfa = to_dfa(f, atoms=ATOMS)
+    assert_complete(dfa)
+    for trace in trace_list:
+        assert dfa.accepts(trace) == evaluate(f, trace), (str(f), trace)
+
+
+@settings(max_examples=120, deadline=None)
+@given(formulas(("a", "b")))
+def test_dfa_agrees_on_every_short_trace_and_is_minimal(f):
+    dfa = to_dfa(f, atoms=("a", "b"))
+    steps = [frozenset(s) for s in ([], ["a"], ["b"], ["a", "b"])]
+    accepted = False
+    for n in range(1, 5):
+        for trace in itertools.product(steps, repeat=n):
+            assert dfa.accepts(trace) == evaluate(f, trace)
+            accepted |= dfa.accepts(trace)
+    assert_minimal(dfa)
+    if accepted:
+        assert dfa.satisfiable
+    elif dfa.num_states <= 4:  # a shortest accepted trace is shorter than the state count
+        assert not dfa.satisfiable
+
+
+@settings(max_examples=60, deadline=None)
+@given(formulas())
+def test_without_pruning_the_language_is_the_same(f):
+    pruned, plain = to_dfa(f, atoms=ATOMS), to_dfa(f, atoms=ATOMS, simplify=False)
+    assert pruned.num_states == plain.num_states
+    # Same minimal DFA up to the breadth-first numbering, which both use.
+    assert (pruned.delta == plain.delta).all() and (pruned.accepting == plain.accepting).all()
+
+
+@pytest.mark.parametrize("text, states, has_sink", [
+    ("F a", 2, False),
+    ("G a", 2, True),
+    ("a U b", 3, True),
+    ("F(a & F b)", 3, False),
+    ("X a", 4, True),
+    ("WX a", 4, True),
+    ("a", 3, True),
+    ("true", 1, False),
+    ("false", 1, True),
+    ("G false", 1, True),  # no non-empty trace satisfies it
+    ("G F a", 2, False),
+    ("a R b", 3, True),
+    ("F(r1 & F(r2 & F r3)) & G !o", 5, True),
+])
+def test_known_minimal_sizes(text, states, has_sink):
+    dfa = to_dfa(text)
+    assert dfa.num_states == states
+    assert (dfa.sink is not None) == has_sink
+    assert dfa.initial == 0
+    assert_minimal(dfa)
+    assert_complete(dfa)
+
+
+def test_eventually_a_structure():
+    dfa = to_dfa("F a")
+    assert dfa.atoms == ("a",)
+    assert not dfa.accepting[dfa.initial]
+    done = dfa.step(dfa.initial, dfa.label({"a"}))
+    assert dfa.accepting[done] and (dfa.delta[done] == done).all()
+    assert dfa.step(dfa.initial, dfa.label(set())) == dfa.initial
+
+
+def test_always_a_has_an_explicit_sink():
+    dfa = to_dfa("G a")
+    sink = dfa.step(dfa.initial, dfa.label(set()))
+    assert sink == dfa.sink and not dfa.accepting[sink]
+    assert (dfa.delta[sink] == sink).all()
+    assert dfa.accepts([{"a"}, {"a"}]) and not dfa.accepts([{"a"}, set(), {"a"}])
+
+
+def test_goal_sequence_is_linear_and_ordered():
+    dfa = to_dfa("F(r1 & F(r2 & F r3)) & G !o")
+    assert dfa.atoms == ("o", "r1", "r2", "r3")
+    states = dfa.run([{"r1"}, set(), {"r2"}, {"r3"}])
+    assert len(set(states)) == 4 and dfa.accepting[states[-1]]
+    assert dfa.accepts([{"r1", "r2", "r3"}])  # one step may satisfy several goals
+    assert dfa.run([{"o"}])[-1] == dfa.sink
+
+
+def test_extra_atoms_widen_the_alphabet():
+    dfa = to_dfa("F r1", atoms=["r2", "o", "r1"])
+    assert dfa.atoms == ("o", "r1", "r2") and dfa.num_labels == 8
+    assert dfa.num_states == 2
+    assert dfa.accepts([{"o"}, {"r1", "r2"}])
+    assert dfa.label({"r1", "r2"}) == 0b110
+
+
+def test_unknown_atoms_are_reported():
+    with pytest.raises(InputError, match="unknown atom 'r4'"):
+        to_dfa("F r4 & G !o", atoms=["o", "r1", "r2", "r3"])
+    dfa = to_dfa("F a")
+    with pytest.raises(InputError, match="unknown atom 'z'"):
+        dfa.accepts([{"a"}, {"z"}])
+    with pytest.raises(InputError, match="step 1"):
+        dfa.accepts([{"a"}, {"z"}])
+    with pytest.raises(InputError, match="set of atom names"):
+        dfa.label("a")
+    with pytest.raises(InputError, match="lower-case"):
+        to_dfa("F a", atoms=["a", "B"])
+    with pytest.raises(InputError, match="non-empty"):
+        dfa.accepts([])
+
+
+def test_unsatisfiable_specifications_are_detected():
+    for text in ("F a & G !a", "a & !a", "X false", "G a & F !a", "F(a & X false) & G !b & b"):
+        dfa = to_dfa(text)
+        assert not dfa.satisfiable
+        with pytest.raises(InputError, match="unsatisfiable"):
+            check_satisfiable(dfa)
+    assert check_satisfiable(to_dfa("F a")).num_states == 2
+
+
+def test_too_many_atoms_is_an_input_error():
+    names = [f"g{i}" for i in range(17)]
+    with pytest.raises(InputError, match="at most 16"):
+        to_dfa(" | ".join(names))
+
+
+def test_arrays_are_read_only_and_jax_indexable():
+    dfa = to_dfa("F(a & F b) & G !c")
+    with pytest.raises(ValueError):
+        dfa.delta[0, 0] = 1
+    arrays = dfa.as_jax()
+    labels = jnp.array([dfa.label({"a"}), 0, dfa.label({"b"})])
+
+    @jax.jit
+    def run(labels):
+        def step(q, label):
+            q = arrays.delta[q, label]
+            return q, q
+        return jax.lax.scan(step, arrays.initial, labels)[0]
+
+    final = run(labels)
+    assert bool(arrays.accepting[final])
+    assert int(jnp.argmax(arrays.rejecting)) == dfa.sink
+
+
+def test_hand_built_dfa_is_validated():
+    with pytest.raises(InputError, match="shape"):
+        DFA(("a",), np.zeros((2, 3), int), np.zeros(2, bool))
+    with pytest.raises(InputError, match="outside"):
+        DFA(("a",), np.full((1, 2), 5), np.zeros(1, bool))
+    with pytest.raises(InputError, match="not a rejecting sink"):
+        DFA(("a",), np.array([[0, 1], [1, 1]]), np.array([False, True]), sink=1)
+
+
+def test_guards_dot_and_drawing():
+    dfa = to_dfa("F(r1 & F r2) & G !o")
+    guards = dfa.guards(dfa.initial)
+    assert guards[dfa.sink] == "o"
+    assert guards[dfa.initial] == "!o & !r1"
+    assert set().union(*[dfa.guards(q).keys() for q in range(dfa.num_states)]) == set(
+        range(dfa.num_states))
+    dot = dfa.to_dot()
+    assert dot.startswith("digraph") and "doublecircle" in dot and 'label="o"' in dot
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ax = dfa.draw()
+    assert ax.get_title().startswith("F (r1")
+    plt.close("all")
+
+
+def test_progression_stays_linear_for_goal_sequences():
+    for n in (3, 6, 8):
+        inner = f"g{n}"
+        for k in range(n - 1, 0, -1):
+            inner = f"g{k} & F({inner})"
+        f = parse(f"F({inner}) & G !o")
+        delta, accepting, residuals = progression_automaton(f, tuple(sorted(f.atoms())))
+        assert len(residuals) == n + 2  # one per goal reached, the start, and the sink
+        assert to_dfa(f).num_states == n + 2
