@@ -246,38 +246,36 @@ def _check_atoms(atoms: Iterable[str]) -> tuple[str, ...]:
 def _minimise(delta: np.ndarray, accepting: np.ndarray) -> np.ndarray:
     """Moore partition refinement: `(Q,)` block index of each state (blocks = classes)."""
     block = accepting.astype(np.int64)
-    count = len(np.unique(block))
+    count = len(set(block.tolist()))
     while True:
-        signature = np.concatenate([block[:, None], block[delta]], axis=1)
-        _, new = np.unique(signature, axis=0, return_inverse=True)
-        new = new.reshape(-1)
-        new_count = int(new.max()) + 1
-        block = new
-        if new_count == count:
-            return block
-        count = new_count
+        signature = np.ascontiguousarray(np.concatenate([block[:, None], block[delta]], axis=1))
+        ids: dict[bytes, int] = {}
+        new = np.array([ids.setdefault(row.tobytes(), len(ids)) for row in signature])
+        if len(ids) == count:
+            return new
+        block, count = new, len(ids)
 
 
 def _quotient(delta, accepting, residuals, initial):
     """Minimal automaton renumbered in breadth-first order from the initial state."""
     block = _minimise(delta, accepting)
-    order, index = [], {}
-    rep: dict[int, int] = {}
+    rep = {}
     for q in np.argsort([len(r) for r in residuals], kind="stable"):
         rep.setdefault(int(block[q]), int(q))  # shortest residual text represents a block
-    frontier = [int(block[initial])]
-    index[frontier[0]] = 0
-    while frontier:
-        b = frontier.pop(0)
-        order.append(b)
-        for t in block[delta[rep[b]]]:
-            if int(t) not in index:
-                index[int(t)] = len(index)
-                frontier.append(int(t))
-    new_delta = np.stack([[index[int(t)] for t in block[delta[rep[b]]]] for b in order])
-    new_accepting = np.array([accepting[rep[b]] for b in order])
-    new_residuals = tuple(residuals[rep[b]] for b in order)
-    return new_delta.astype(np.int32), new_accepting, new_residuals
+    reps = np.array([rep[b] for b in range(len(rep))])
+    block_delta = block[delta[reps]]  # (B, L)
+    index = np.full(len(reps), -1)
+    order = [int(block[initial])]
+    index[order[0]] = 0
+    for b in order:  # grows while iterating: breadth-first, labels in increasing order
+        row = block_delta[b]
+        _, first = np.unique(row, return_index=True)
+        for t in row[np.sort(first)]:
+            if index[t] < 0:
+                index[t] = len(order)
+                order.append(int(t))
+    new_delta = index[block_delta[order]].astype(np.int32)
+    return new_delta, accepting[reps[order]], tuple(residuals[reps[b]] for b in order)
 
 
 def _sink(delta: np.ndarray, accepting: np.ndarray) -> int | None:
@@ -348,14 +346,14 @@ def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
             raise InputError(f"the formula {str(formula)!r} mentions unknown atom "
                              f"{missing[0]!r}; the known atoms are {list(atoms)}")
     delta, accepting, residuals = progression_automaton(formula, atoms, simplify=simplify)
-    best = _quotient(delta, accepting, residuals, 0)
-    if not (delta == 0).any():  # no way back to the initial state: its bit is free
+    new_delta, new_accepting, new_residuals = _quotient(delta, accepting, residuals, 0)
+    if not (delta == 0).any() and ((new_delta[1:] == new_delta[0]).all(axis=1)
+                                   & (new_accepting[1:] != new_accepting[0])).any():
+        # No way back to the initial state, so its accepting bit only decides the empty
+        # trace, which is no LTLf trace: flip it to merge the state with its twin.
         flipped = accepting.copy()
         flipped[0] = not flipped[0]
-        other = _quotient(delta, flipped, residuals, 0)
-        if len(other[0]) < len(best[0]):
-            best = other
-    new_delta, new_accepting, new_residuals = best
+        new_delta, new_accepting, new_residuals = _quotient(delta, flipped, residuals, 0)
     return DFA(atoms, new_delta, new_accepting, 0, _sink(new_delta, new_accepting),
                str(formula), new_residuals)
 
