@@ -13,6 +13,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 from bcirl.models.sampling import sample_demonstrations
 from bcirl.models.soft_bellman import log_policy
