@@ -1,30 +1,45 @@
-"""Drawing a DFA with matplotlib alone (no Graphviz): states left to right in breadth-first
-order, accepting states double-circled, the rejecting sink grey, guards on the arrows."""
+"""Drawing a DFA with matplotlib alone (no Graphviz): states left to right in the order the
+automaton moves through them, the rejecting sink grey and alone below, accepting states
+double-circled, guards on the arrows."""
 
 from __future__ import annotations
 
 import numpy as np
 
 
+def _layers(dfa) -> np.ndarray:
+    """`(Q,)` column of each state: the longest path from the initial state through the
+    automaton's strongly connected components (states of one cycle share a column)."""
+    q_count = dfa.num_states
+    step = np.zeros((q_count, q_count), bool)
+    step[np.repeat(np.arange(q_count), dfa.num_labels), dfa.delta.reshape(-1)] = True
+    reach = step.copy()
+    while True:
+        wider = reach | ((reach.astype(np.int32) @ reach.astype(np.int32)) > 0)
+        if (wider == reach).all():
+            break
+        reach = wider
+    same = (reach & reach.T) | np.eye(q_count, dtype=bool)
+    layer = np.zeros(q_count, int)
+    for q in sorted(range(q_count), key=lambda q: -int(reach[q].sum())):  # ancestors first
+        for t in np.flatnonzero(step[q] & ~same[q]):
+            layer[t] = max(layer[t], layer[q] + 1)
+    return layer
+
+
 def _positions(dfa) -> np.ndarray:
-    """Breadth-first layers left to right, states of a layer stacked vertically."""
-    depth = {dfa.initial: 0}
-    frontier = [dfa.initial]
-    while frontier:
-        nxt = []
-        for q in frontier:
-            for t in np.unique(dfa.delta[q]):
-                if int(t) not in depth:
-                    depth[int(t)] = depth[q] + 1
-                    nxt.append(int(t))
-        frontier = nxt
-    for q in range(dfa.num_states):  # hand-built automata may have unreachable states
-        depth.setdefault(q, max(depth.values()) + 1)
+    """Columns by `_layers`, states of a column stacked; the sink alone below the middle."""
+    layer = _layers(dfa)
+    others = [q for q in range(dfa.num_states) if q != dfa.sink]
+    if dfa.sink is not None and others:
+        layer[dfa.sink] = -1
     pos = np.zeros((dfa.num_states, 2))
-    for layer in set(depth.values()):
-        members = sorted(q for q, d in depth.items() if d == layer)
+    for column in sorted(set(layer[others].tolist())):
+        members = [q for q in others if layer[q] == column]
         for i, q in enumerate(members):
-            pos[q] = (2.2 * layer, 1.6 * (i - (len(members) - 1) / 2))
+            pos[q] = (2.2 * column, 1.6 * (i - (len(members) - 1) / 2))
+    if dfa.sink is not None and others:
+        pos[dfa.sink] = (pos[others, 0].mean(), pos[others, 1].min() - 2.0)
     return pos
 
 
@@ -44,6 +59,7 @@ def draw_dfa(dfa, ax=None, *, fontsize: float = 8.0, radius: float = 0.35, max_g
     if ax is None:
         _, ax = plt.subplots(figsize=(2.2 + 1.8 * dfa.num_states, 3.5))
     pos = _positions(dfa)
+    layer = _layers(dfa)
 
     def short(text: str) -> str:
         return text if len(text) <= max_guard else text[: max_guard - 3] + "..."
@@ -70,11 +86,14 @@ def draw_dfa(dfa, ax=None, *, fontsize: float = 8.0, radius: float = 0.35, max_g
                 continue
             direction = np.array([u - x, v - y]) / np.hypot(u - x, v - y)
             start, end = pos[q] + radius * direction, pos[t] - radius * direction
-            bend = 0.25 if t < q else 0.0  # arrows pointing back curve away from forward ones
+            gap = layer[t] - layer[q]
+            # arrows skipping columns arc over the ones in between; backward ones bend too
+            bend = 0.0 if t == dfa.sink or gap == 1 else (-0.2 * (gap - 1) if gap > 1 else 0.3)
             ax.add_patch(FancyArrowPatch(tuple(start), tuple(end), arrowstyle="-|>",
                                          connectionstyle=f"arc3,rad={bend}", mutation_scale=10,
                                          color="dimgray"))
-            mid = (start + end) / 2 + np.array([-direction[1], direction[0]]) * (0.15 + bend)
+            chord = end - start  # arc3's curve passes mid + bend / 2 * (dy, -dx)
+            mid = (start + end) / 2 + 0.5 * bend * np.array([chord[1], -chord[0]])
             ax.text(mid[0], mid[1], short(guard), ha="center", va="center",
                     fontsize=fontsize * 0.85, bbox=dict(facecolor="white", edgecolor="none",
                                                         alpha=0.8, pad=0.5))
