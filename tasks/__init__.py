@@ -1,5 +1,6 @@
 """Where data comes from: gridworlds, highway-env, temporal-logic specifications."""
 
+from . import ltl
 from .gridworld import (
     ACTIONS,
     GridTask,
@@ -11,6 +12,7 @@ from .gridworld import (
 )
 
 __all__ = [
+    "ltl",
     "ACTIONS",
     "GridTask",
     "grid_mdp",
