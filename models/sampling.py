@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .errors import InputError
 from .mdp import Demonstrations, TabularMDP
 
 __all__ = ["sample_demonstrations"]
@@ -14,7 +15,7 @@ def _rollout(key: jax.Array, mdp: TabularMDP, log_policy: jax.Array, length: int
     """One trajectory of `length` steps; returns states, actions `(T,)` and the counted length."""
     time_indexed = log_policy.ndim == 3
     key_init, key_steps = jax.random.split(key)
-    s0 = jax.random.categorical(key_init, jnp.log(mdp.initial))
+    s0 = jax.random.categorical(key_init, jnp.log(mdp.initial)).astype(jnp.int32)
 
     def step(carry, xs):
         s, done = carry
@@ -22,7 +23,7 @@ def _rollout(key: jax.Array, mdp: TabularMDP, log_policy: jax.Array, length: int
         k_act, k_next = jax.random.split(k)
         logits = log_policy[jnp.minimum(t, log_policy.shape[0] - 1), s] if time_indexed \
             else log_policy[s]
-        a = jax.random.categorical(k_act, logits)
+        a = jax.random.categorical(k_act, logits).astype(jnp.int32)
         succ = jax.random.categorical(k_next, jnp.log(mdp.next_probs[s, a]))
         s_next = mdp.next_states[s, a, succ]
         counted = ~done
@@ -50,10 +51,14 @@ def sample_demonstrations(
 
     Returns:
         `Demonstrations` with `(N, length)` arrays.
+
+    Raises:
+        InputError: `length` missing for a discounted MDP.
     """
     if length is None:
         if mdp.horizon is None:
-            raise ValueError("give `length` for a discounted MDP")
+            raise InputError(
+                "length is required for a discounted MDP (it has no horizon); pass length=T")
         length = mdp.horizon
     keys = jax.random.split(key, num_demos)
     states, actions, lengths = jax.vmap(_rollout, in_axes=(0, None, None, None))(

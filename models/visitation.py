@@ -5,8 +5,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .fixed_point import implicit_fixed_point
 from .mdp import TabularMDP
-from .soft_bellman import as_state_action_reward, default_max_iterations, solve_fixed_point
+from .soft_bellman import as_state_action_reward, default_max_iterations
 
 __all__ = ["state_action_visitation", "expected_return", "feature_expectations"]
 
@@ -58,20 +59,28 @@ def state_action_visitation(
     def operator(d):
         return d0 + mdp.discount * _push_forward(mdp, d[:, None] * policy)
 
-    d = solve_fixed_point(operator, d0, tol=tol,
-                          max_iterations=default_max_iterations(mdp.discount, tol))
+    # Implicit differentiation, so returns and feature expectations are differentiable in the
+    # policy (and the start distribution) without storing the iterations.
+    d = implicit_fixed_point(operator, d0, tol=tol,
+                             max_iterations=default_max_iterations(mdp.discount, tol))
     return d[:, None] * policy
 
 
 def expected_return(mdp: TabularMDP, reward: jax.Array, policy: jax.Array,
-                    initial: jax.Array | None = None) -> jax.Array:
-    """Expected (discounted) return of `policy` under `reward (S,)` or `(S, A)`; a scalar."""
-    visits = state_action_visitation(mdp, policy, initial)
+                    initial: jax.Array | None = None, *, tol: float = 1e-6) -> jax.Array:
+    """Expected (discounted) return of `policy` under `reward (S,)` or `(S, A)`; a scalar.
+
+    `tol` is the relative tolerance of the discounted fixed point.
+    """
+    visits = state_action_visitation(mdp, policy, initial, tol=tol)
     return jnp.sum(visits * as_state_action_reward(mdp, reward))
 
 
 def feature_expectations(mdp: TabularMDP, features: jax.Array, policy: jax.Array,
-                         initial: jax.Array | None = None) -> jax.Array:
-    """`(D,)` expected (discounted) feature counts of `policy`; `features (S, A, D)`."""
-    visits = state_action_visitation(mdp, policy, initial)
+                         initial: jax.Array | None = None, *, tol: float = 1e-6) -> jax.Array:
+    """`(D,)` expected (discounted) feature counts of `policy`; `features (S, A, D)`.
+
+    `tol` is the relative tolerance of the discounted fixed point.
+    """
+    visits = state_action_visitation(mdp, policy, initial, tol=tol)
     return jnp.einsum("sa,sad->d", visits, features)
