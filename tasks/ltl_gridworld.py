@@ -39,6 +39,7 @@ __all__ = [
     "dead_states",
     "optimal_values",
     "success_probability",
+    "policy_values",
 ]
 
 
@@ -294,6 +295,20 @@ def optimal_values(params: EnvParams, discount: float, iterations: int = 500) ->
     def backup(v, _):
         q = jnp.sum(probs * (reward + discount * jnp.where(ends, 0.0, v[nxt])), axis=-1)
         return q.max(axis=-1), None
+
+    v, _ = jax.lax.scan(backup, jnp.zeros(nxt.shape[0]), None, length=iterations)
+    return v.reshape(params.delta.shape[0], -1)
+
+
+def policy_values(params: EnvParams, policy: jax.Array, discount: float,
+                  iterations: int = 1000) -> jax.Array:
+    """Discounted values `(Q, S)` of `policy (Q * S, A)` without the time limit (as
+    `optimal_values`, with the policy's average in place of the max)."""
+    nxt, probs, reward, ends = _product_successors(params)
+
+    def backup(v, _):
+        q = jnp.sum(probs * (reward + discount * jnp.where(ends, 0.0, v[nxt])), axis=-1)
+        return jnp.sum(policy * q, axis=-1), None
 
     v, _ = jax.lax.scan(backup, jnp.zeros(nxt.shape[0]), None, length=iterations)
     return v.reshape(params.delta.shape[0], -1)

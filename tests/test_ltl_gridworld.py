@@ -162,6 +162,8 @@ def test_optimal_values_and_success_probability():
     assert abs(won.mean() - exact) < 4 * np.sqrt(exact * (1 - exact) / won.size) + 1e-4
     greedy = jax.nn.one_hot(jnp.argmax(_optimal_q(params, 0.9), axis=-1), 5)
     assert float(G.success_probability(params, greedy)) == pytest.approx(1.0)
+    np.testing.assert_allclose(G.policy_values(params, greedy, 0.9), v, atol=1e-4)
+    assert float(G.policy_values(params, uniform, 0.9)[0, layout.start_index]) < 0.5
 
 
 def _uniform_episode(key, params):
