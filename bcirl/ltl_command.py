@@ -30,6 +30,7 @@ __all__ = ["Experiment", "build_experiment", "compare", "summarise", "plot_curve
            "add_arguments", "run"]
 
 VARIANTS = ("prior", "no_prior")
+MLP_LR = 0.003  # Adam learning rate for --network mlp (the tabular defaults are larger)
 
 
 class Experiment(NamedTuple):
@@ -197,7 +198,9 @@ def run(args: argparse.Namespace) -> int:
     config = ac.ActorCriticConfig(num_seeds=args.seeds, num_envs=args.envs,
                                   num_updates=max(1, -(-args.steps // per_update)),
                                   network=args.network, prior=args.prior_mode,
-                                  discount=experiment.discount)
+                                  discount=experiment.discount,
+                                  **(dict(actor_lr=MLP_LR, critic_lr=MLP_LR)
+                                     if args.network == "mlp" else {}))
     os.makedirs(args.out, exist_ok=True)
     results = compare(jax.random.key(args.seed), experiment, config)
     summary = summarise(results)
