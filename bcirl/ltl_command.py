@@ -137,15 +137,27 @@ def summarise(results: dict[str, ac.TrainResult], *, threshold: float = 0.9,
     return out
 
 
-def plot_curves(summary: dict[str, dict], path: str, *, title: str = "",
-                threshold: float = 0.9) -> None:
-    """Success rate and mean return vs environment steps, mean and 5-95% band per variant."""
-    import matplotlib
+def plot_curves(summary: dict[str, dict], path: str | None = None, *, axes=None,
+                title: str = "", threshold: float = 0.9):
+    """Success rate and mean return vs environment steps, mean and 5-95% band per variant.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Args:
+        summary: from `summarise`.
+        path: where to save a PNG (only when `axes` is None).
+        axes: two matplotlib axes to draw into (e.g. from `plt.subplots(1, 2)`); default a
+            new figure (no pyplot, so no backend is touched).
+        title: figure title.
+        threshold: drawn as a dashed line on the success panel.
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    Returns:
+        The matplotlib `Figure`.
+    """
+    from matplotlib.figure import Figure
+
+    if axes is None:
+        fig = Figure(figsize=(10, 3.8))
+        axes = fig.subplots(1, 2)
+    fig = axes[0].figure
     labels = {"prior": "heuristic critic init (V0)", "no_prior": "no prior"}
     for name, s in summary.items():
         steps = np.asarray(s["env_steps"])
@@ -160,8 +172,9 @@ def plot_curves(summary: dict[str, dict], path: str, *, title: str = "",
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
