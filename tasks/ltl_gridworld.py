@@ -166,11 +166,14 @@ def make_params(
     if start.shape != (num_cells,) or (start < 0).any() or abs(start.sum() - 1) > 1e-6:
         raise InputError(f"start must be a cell or a ({num_cells},) distribution")
     dead = dead_states(delta, accepting)
-    q_start = delta[int(initial_q), labels[start > 0]]
-    if accepting[q_start].any() or dead[q_start].any():
-        cell = int(np.flatnonzero(start > 0)[accepting[q_start] | dead[q_start]][0])
-        raise InputError(f"start cell {cell} already satisfies or violates the specification; "
-                         "start the agent elsewhere")
+    cells = np.flatnonzero(start > 0)
+    q_start = delta[int(initial_q), labels[cells]]
+    if accepting[q_start].any():
+        raise InputError(f"the specification is already satisfied in start cell "
+                         f"{int(cells[accepting[q_start]][0])}; nothing is left to learn")
+    if dead[q_start].any():
+        raise InputError(f"start cell {int(cells[dead[q_start]][0])} already violates the "
+                         "specification (e.g. an obstacle); start the agent elsewhere")
     rows, cols = np.divmod(np.arange(num_cells), width)
     height = max(int(rows.max()), 1)
     coords = np.stack([rows / height, cols / max(width - 1, 1)], axis=1)

@@ -43,6 +43,7 @@ def test_ltl_writes_curves_and_plot(tmp_path, capsys):
     (["--spec", "F(r1 & "], "column"),
     (["--spec", "F r1 & G !r1"], "unsatisfiable"),
     (["--spec", "F r9"], "no region"),
+    (["--spec", "G !o"], "already satisfied"),
     (["--grid", "/nonexistent/grid.json"], "does not exist"),
     (["--steps", "0"], ">= 1"),
 ])
