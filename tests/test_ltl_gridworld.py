@@ -6,6 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bcirl.models import InputError
 from bcirl.tasks import ltl
@@ -80,6 +82,26 @@ def test_step_env_matches_plain_python_reference(seed):
         assert bool(done) == ref_done
         assert bool(info.success) == (stage == 3) and bool(info.violated) == (stage == -1)
         if ref_done:
+            break
+
+
+_STEP = jax.jit(G.step_env)
+_THESIS = _params(L.thesis_grid(), L.sequence_dfa(GOALS, "o"), max_steps=30)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 4), min_size=1, max_size=30), st.integers(0, 2 ** 31 - 1))
+def test_step_env_matches_reference_on_any_action_sequence(actions, seed):
+    ref = ReferenceGrid(L.thesis_grid(), 30)
+    _, state = G.reset_env(jax.random.key(seed), _THESIS)
+    ref_state = ref.reset()
+    for action in actions:
+        _, state, reward, done, _ = _STEP(jax.random.key(seed), state, action, _THESIS)
+        ref_state, ref_reward, ref_done = ref.step(ref_state, action)
+        (r, c), stage, _ = ref_state
+        assert (int(state.cell), float(reward), bool(done)) == (r * 8 + c, ref_reward, ref_done)
+        assert int(state.q) == (4 if stage == -1 else stage)
+        if done:
             break
 
 
