@@ -18,6 +18,12 @@ computed in log space and costs O(S * A * K) per backup on the sparse successor 
 causal-entropy likelihood; the dynamics terms do not depend on the reward and are left out).
 It is differentiable in the reward and `vmap`s over rewards, so an `(N, K)` matrix for K
 reward hypotheses is `jax.vmap(log_likelihood, in_axes=(None, 0, None), out_axes=1)`.
+
+Internally the scans and fixed-point iterations work on a transposed layout: successors
+`(K, A, S)` and rewards `(A, S)`, so the sums over successors and the logsumexp over actions
+are element-wise operations on contiguous length-S vectors instead of reductions over a short
+minor axis (measured 1.3-1.7x faster for value and gradient on CPU at 10^4-10^6 states; see
+`benchmarks/bench_soft_bellman.py`). The public functions keep the `(S, A)` convention.
 """
 
 from __future__ import annotations
@@ -114,6 +120,43 @@ def soft_backup(
     return q, v
 
 
+class _Transposed(NamedTuple):
+    """The MDP's successor lists in the internal layout (see the module docstring)."""
+
+    next_states: jax.Array  # (K, A, S)
+    next_probs: jax.Array  # (K, A, S)
+    log_probs: jax.Array | None  # (K, A, S), -inf for impossible successors (non-causal only)
+    continuation: jax.Array  # (S,)
+
+
+def _transposed(mdp: TabularMDP, causal: bool = True) -> _Transposed:
+    probs = jnp.transpose(mdp.next_probs, (2, 1, 0))
+    log_probs = None
+    if not causal:
+        log_probs = jnp.where(probs > 0, jnp.log(jnp.maximum(probs, 1e-38)), -jnp.inf)
+    return _Transposed(jnp.transpose(mdp.next_states, (2, 1, 0)), probs, log_probs,
+                       _continuation(mdp))
+
+
+def _soft_max(x: jax.Array, temperature) -> jax.Array:
+    """`temperature * logsumexp(x / temperature, axis=0)`, element-wise over the other axes."""
+    m = jax.lax.stop_gradient(jnp.max(x, axis=0))
+    m = jnp.where(jnp.isfinite(m), m, 0.0)
+    return m + temperature * jnp.log(jnp.sum(jnp.exp((x - m) / temperature), axis=0))
+
+
+def _backup_transposed(succ: _Transposed, reward_t: jax.Array, values: jax.Array,
+                       temperature, causal: bool = True) -> tuple[jax.Array, jax.Array]:
+    """`soft_backup` in the internal layout: `reward_t (A, S)` -> `(q (A, S), v (S,))`."""
+    successor_values = values[succ.next_states]
+    if causal:
+        future = jnp.sum(succ.next_probs * successor_values, axis=0)
+    else:
+        future = _soft_max(successor_values + temperature * succ.log_probs, temperature)
+    q = reward_t + succ.continuation * future
+    return q, _soft_max(q, temperature)
+
+
 def default_max_iterations(discount: float, tol: float) -> int:
     """Iterations for value iteration to contract an initial error by `tol` (twice, to spare)."""
     return int(2 * math.ceil(math.log(tol) / math.log(discount))) + 100
@@ -122,21 +165,25 @@ def default_max_iterations(discount: float, tol: float) -> int:
 def _discounted_values(
     mdp: TabularMDP, reward: jax.Array, temperature: float, tol: float, max_iterations: int
 ) -> jax.Array:
+    succ, reward_t = _transposed(mdp), reward.T
+
     def backup(v):
-        return soft_backup(mdp, reward, v, temperature)[1]
+        return _backup_transposed(succ, reward_t, v, temperature)[1]
 
     v0 = jnp.zeros(mdp.num_states, reward.dtype)
     return implicit_fixed_point(backup, v0, tol=tol, max_iterations=max_iterations)
 
 
 def _finite_values(mdp: TabularMDP, reward: jax.Array, temperature: float, causal: bool):
+    succ, reward_t = _transposed(mdp, causal), reward.T
+
     def step(v_next, _):
-        q, v = soft_backup(mdp, reward, v_next, temperature, causal=causal)
+        q, v = _backup_transposed(succ, reward_t, v_next, temperature, causal)
         return v, (q, v)
 
     v_end = jnp.zeros(mdp.num_states, reward.dtype)
     _, (q, v) = jax.lax.scan(step, v_end, None, length=mdp.horizon, reverse=True)
-    return q, v
+    return jnp.swapaxes(q, 1, 2), v  # (T, A, S) -> (T, S, A)
 
 
 def soft_bellman(
@@ -236,17 +283,22 @@ def log_likelihood(
     next_states_t = jnp.concatenate([states_t[1:], jnp.zeros_like(states_t[:1])])
     next_mask_t = jnp.concatenate([mask_t[1:], jnp.zeros_like(mask_t[:1])])
 
+    succ, reward_t = _transposed(mdp, causal), reward.T
+
     def step(v_next, xs):
-        s_t, a_t, m_t, s_next, m_next = xs
-        q, v = soft_backup(mdp, reward, v_next, temperature, causal=causal)
-        logp = (q[s_t, a_t] - v[s_t]) / temperature
+        s_t, a_t, m_t = xs[:3]
+        q, v = _backup_transposed(succ, reward_t, v_next, temperature, causal)
+        logp = (q[a_t, s_t] - v[s_t]) / temperature
         if not causal:
             # tilted dynamics: log P~(s'|s,a) - log P(s'|s,a) = (V(s') - log E exp V) / temp
-            optimistic = q[s_t, a_t] - reward[s_t, a_t]
+            s_next, m_next = xs[3:]
+            optimistic = q[a_t, s_t] - reward_t[a_t, s_t]
             logp = logp + jnp.where(m_next, (v_next[s_next] - optimistic) / temperature, 0.0)
         return v, jnp.where(m_t, logp, 0.0)
 
     v_end = jnp.zeros(mdp.num_states, reward.dtype)
-    _, logps = jax.lax.scan(step, v_end, (states_t, actions_t, mask_t, next_states_t,
-                                          next_mask_t), reverse=True)
+    xs = (states_t, actions_t, mask_t)
+    if not causal:
+        xs = (*xs, next_states_t, next_mask_t)
+    _, logps = jax.lax.scan(step, v_end, xs, reverse=True)
     return jnp.sum(logps, axis=0)
