@@ -33,6 +33,8 @@ import optax
 
 from bcirl.models import InputError
 
+from .learning_curves import rolling_mean_return, rolling_success_rate, steps_to_success
+
 __all__ = ["ActorCriticConfig", "Environment", "AgentParams", "TrainState", "Transition",
            "UpdateMetrics", "TrainResult", "Kernels", "build_kernels", "make_train",
            "greedy_policy", "policy_probabilities", "rolling_success_rate", "rolling_mean_return",
@@ -374,37 +376,3 @@ def greedy_policy(config: ActorCriticConfig, env: Environment, agent: AgentParam
     """`(P, A)` one-hot greedy policy of one run's actor."""
     probs = policy_probabilities(config, env, agent)
     return jax.nn.one_hot(jnp.argmax(probs, axis=-1), probs.shape[-1])
-
-
-def _rolling(x, window: int) -> np.ndarray:
-    c = np.cumsum(np.asarray(x, float), axis=-1)
-    return c - np.concatenate([np.zeros(c.shape[:-1] + (window,)), c], axis=-1)[..., :c.shape[-1]]
-
-
-def rolling_success_rate(metrics: UpdateMetrics, window: int) -> np.ndarray:
-    """Success rate over the episodes that ended in the last `window` updates, `(..., U)`."""
-    episodes = _rolling(metrics.episodes, window)
-    return np.where(episodes > 0, _rolling(metrics.successes, window) / np.maximum(episodes, 1),
-                    0.0)
-
-
-def rolling_mean_return(metrics: UpdateMetrics, window: int) -> np.ndarray:
-    """Mean true return of the episodes that ended in the last `window` updates, `(..., U)`."""
-    episodes = _rolling(metrics.episodes, window)
-    return np.where(episodes > 0, _rolling(metrics.return_sum, window) / np.maximum(episodes, 1),
-                    0.0)
-
-
-def steps_to_success(metrics: UpdateMetrics, threshold: float = 0.9,
-                     window: int = 4) -> np.ndarray:
-    """Environment steps until the rolling success rate first reaches `threshold`.
-
-    Returns:
-        `(...)` float steps (counted at the end of the update), `inf` where never reached.
-    """
-    rate = rolling_success_rate(metrics, window)
-    steps = np.asarray(metrics.env_steps, float)
-    reached = rate >= threshold
-    first = np.argmax(reached, axis=-1)
-    at = np.take_along_axis(steps, first[..., None], axis=-1)[..., 0]
-    return np.where(reached.any(axis=-1), at, np.inf)
