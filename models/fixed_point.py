@@ -43,8 +43,29 @@ def implicit_fixed_point(operator, x0: jax.Array, *, tol: float, max_iterations:
         x0: `(n,)` starting point.
         tol, max_iterations: as in `solve_fixed_point` (used by both solves).
     """
-    converted, consts = jax.closure_convert(operator, x0)
+    converted, consts = _hoist_tracers(operator, x0)
     return _fixed_point(converted, tol, max_iterations, consts, x0)
+
+
+def _hoist_tracers(operator, x0: jax.Array):
+    """`operator` as `f(x, *consts)` with every closed-over tracer made an explicit argument.
+
+    Unlike `jax.closure_convert`, which hoists only floating-point tracers, this also hoists
+    integer ones (successor indices closed over from an enclosing `jit`): left inside the
+    custom-VJP rule, they would escape their trace when the backward pass is built outside it
+    (for instance `grad` of a function that calls a jitted likelihood).
+    """
+    closed = jax.make_jaxpr(operator)(x0)
+    hoist = [isinstance(c, jax.core.Tracer) for c in closed.consts]
+    hoisted = [c for c, h in zip(closed.consts, hoist, strict=True) if h]
+    kept = [c for c, h in zip(closed.consts, hoist, strict=True) if not h]
+
+    def converted(x, *args):
+        args_it, kept_it = iter(args), iter(kept)
+        consts = [next(args_it) if h else next(kept_it) for h in hoist]
+        return jax.core.eval_jaxpr(closed.jaxpr, consts, x)[0]
+
+    return converted, hoisted
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2))

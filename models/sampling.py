@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 
@@ -60,7 +62,12 @@ def sample_demonstrations(
             raise InputError(
                 "length is required for a discounted MDP (it has no horizon); pass length=T")
         length = mdp.horizon
-    keys = jax.random.split(key, num_demos)
-    states, actions, lengths = jax.vmap(_rollout, in_axes=(0, None, None, None))(
-        keys, mdp, log_policy, length)
+    states, actions, lengths = _sample_arrays(key, mdp, log_policy, num_demos, length)
     return Demonstrations(states, actions, lengths)
+
+
+@partial(jax.jit, static_argnames=("num_demos", "length"))
+def _sample_arrays(key, mdp, log_policy, num_demos: int, length: int):
+    """Jitted once per shape, so repeated eager calls do not retrace and recompile the scan."""
+    keys = jax.random.split(key, num_demos)
+    return jax.vmap(_rollout, in_axes=(0, None, None, None))(keys, mdp, log_policy, length)

@@ -29,6 +29,7 @@ minor axis (measured 1.3-1.7x faster for value and gradient on CPU at 10^4-10^6 
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -212,11 +213,19 @@ def soft_bellman(
     """
     reward = as_state_action_reward(mdp, reward)
     _check_causal(mdp, causal)
+    if mdp.discount is not None and max_iterations is None:
+        max_iterations = default_max_iterations(mdp.discount, tol)
+    return _soft_bellman(mdp, reward, temperature, tol=tol, max_iterations=max_iterations,
+                         causal=causal)
+
+
+# Jitted (the temperature traced), so that eager calls compile once per shape instead of
+# retracing the scan or fixed point every time; inside other transformations it is inlined.
+@partial(jax.jit, static_argnames=("tol", "max_iterations", "causal"))
+def _soft_bellman(mdp, reward, temperature, *, tol, max_iterations, causal) -> SoftSolution:
     if mdp.horizon is not None:
         q, v = _finite_values(mdp, reward, temperature, causal)
         return SoftSolution(q, v, (q - v[..., None]) / temperature)
-    if max_iterations is None:
-        max_iterations = default_max_iterations(mdp.discount, tol)
     v_next = _discounted_values(mdp, reward, temperature, tol, max_iterations)
     q, v = soft_backup(mdp, reward, v_next, temperature)
     return SoftSolution(q, v, (q - v[:, None]) / temperature)
@@ -265,6 +274,14 @@ def log_likelihood(
     """
     reward = as_state_action_reward(mdp, reward)
     _check_causal(mdp, causal)
+    if mdp.discount is not None and max_iterations is None:
+        max_iterations = default_max_iterations(mdp.discount, tol)
+    return _log_likelihood(mdp, reward, demos, temperature, tol=tol,
+                           max_iterations=max_iterations, causal=causal)
+
+
+@partial(jax.jit, static_argnames=("tol", "max_iterations", "causal"))
+def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, causal):
     states, actions, mask = demos.states, demos.actions, demos.mask
     if mdp.horizon is None:
         sol = soft_bellman(mdp, reward, temperature=temperature, tol=tol,

@@ -112,3 +112,22 @@ def test_reverse_mode_holds_no_per_iteration_state():
     small, large = grad_program(7777), grad_program(123456)
     assert "scan" not in large and "7777" in small and "123456" in large
     assert small.replace("7777", "#") == large.replace("123456", "#")
+
+
+def test_integer_arrays_closed_over_from_an_inner_jit_do_not_leak():
+    """Regression: `jax.closure_convert` hoists only float tracers; an index array closed
+    over inside a jitted caller escaped its trace when `grad` built the backward pass."""
+    gamma, n = 0.5, 4
+    perm = jnp.array([2, 0, 3, 1])
+
+    @jax.jit
+    def solve(b, index):
+        return implicit_fixed_point(lambda x: b + gamma * x[index], jnp.zeros(n), tol=1e-7,
+                                    max_iterations=1000)
+
+    b = jnp.arange(1.0, n + 1.0)
+    x = solve(b, perm)
+    np.testing.assert_allclose(x, b + gamma * x[perm], rtol=1e-5)
+    # sum(x*) = sum(b) / (1 - gamma) for a permutation, so every partial is 1 / (1 - gamma).
+    grad = jax.grad(lambda b: solve(b, perm).sum())(b)
+    np.testing.assert_allclose(grad, np.full(n, 1.0 / (1.0 - gamma)), rtol=1e-5)

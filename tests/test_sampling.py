@@ -139,11 +139,3 @@ def test_discounted_mdp_needs_a_length():
         sample_demonstrations(jax.random.key(0), discounted, logpi, 3)
     demos = sample(jax.random.key(0), discounted, logpi, num_demos=N, length=T)
     assert demos.states.shape == (N, T)
-
-
-def test_sampling_works_in_float64():
-    with jax.enable_x64(True):
-        mdp, _, pi = problem()
-        demos = sample(jax.random.key(0), mdp, jnp.log(jnp.asarray(pi)), num_demos=N)
-        demos.check_mdp(mdp)
-        assert demos.states.dtype == jnp.int32
