@@ -10,9 +10,10 @@ where `c(s)` is 1 (finite horizon) or the discount, and 0 after a terminal state
 computed in log space and costs O(S * A * K) per backup on the sparse successor lists.
 
 - Finite horizon T: a backward `lax.scan` gives the time-indexed policy `pi_t`.
-- Discounted: `V` is the fixed point of the backup, found by iteration inside
-  `lax.custom_root`, so its gradient comes from the implicit-function theorem (another
-  fixed-point solve) and memory does not grow with the number of iterations.
+- Discounted: `V` is the fixed point of the backup, found by iteration inside a custom-VJP
+  fixed point (`fixed_point.implicit_fixed_point`), so its gradient comes from the
+  implicit-function theorem (another fixed-point solve) and memory does not grow with the
+  number of iterations.
 
 `log_likelihood` sums `log pi_t(a_t | s_t)` over the counted steps of each demonstration (the
 causal-entropy likelihood; the dynamics terms do not depend on the reward and are left out).
