@@ -5,7 +5,7 @@ from .io import load_demos, load_mdp, save_demos, save_mdp
 from .mdp import Demonstrations, Features, TabularMDP
 from .planning import OptimalSolution, greedy_policy, value_iteration
 from .sampling import sample_demonstrations
-from .soft_bellman import SoftSolution, log_likelihood, log_policy, soft_bellman
+from .soft_bellman import SoftSolution, log_likelihood, log_policy, soft_value_iteration
 from .visitation import expected_return, feature_expectations, state_action_visitation
 
 __all__ = [
@@ -18,7 +18,7 @@ __all__ = [
     "load_demos",
     "save_demos",
     "SoftSolution",
-    "soft_bellman",
+    "soft_value_iteration",
     "log_policy",
     "log_likelihood",
     "state_action_visitation",

@@ -95,6 +95,12 @@ class TabularMDP:
         term = np.asarray(term)
         if term.shape != (num_states,):
             raise InputError(f"terminal must have shape ({num_states},), got {term.shape}")
+        if term.dtype != bool:
+            not_flag = ~np.isin(term, (0, 1))
+            if not_flag.any():
+                i = v.first_index(not_flag)
+                raise InputError(f"terminal must hold booleans (or 0/1), got {term[i]} at "
+                                 f"index {i}")
         if (self.horizon is None) == (self.discount is None):
             raise InputError("set exactly one of horizon (finite) or discount (infinite)")
         if self.horizon is not None:

@@ -47,7 +47,7 @@ __all__ = [
     "expected_next_value",
     "optimistic_next_value",
     "soft_backup",
-    "soft_bellman",
+    "soft_value_iteration",
     "log_policy",
     "log_likelihood",
     "default_max_iterations",
@@ -188,7 +188,7 @@ def _finite_values(mdp: TabularMDP, reward: jax.Array, temperature: float, causa
     return jnp.swapaxes(q, 1, 2), v  # (T, A, S) -> (T, S, A)
 
 
-def soft_bellman(
+def soft_value_iteration(
     mdp: TabularMDP,
     reward: jax.Array,
     *,
@@ -239,8 +239,8 @@ def _check_causal(mdp: TabularMDP, causal: bool) -> None:
 
 
 def log_policy(mdp: TabularMDP, reward: jax.Array, **kwargs) -> jax.Array:
-    """`log pi(a|s)`: `(T, S, A)` or `(S, A)`; keyword arguments as in `soft_bellman`."""
-    return soft_bellman(mdp, reward, **kwargs).log_policy
+    """`log pi(a|s)`: `(T, S, A)` or `(S, A)`; keyword arguments as in `soft_value_iteration`."""
+    return soft_value_iteration(mdp, reward, **kwargs).log_policy
 
 
 def log_likelihood(
@@ -263,7 +263,7 @@ def log_likelihood(
         mdp: the MDP; demonstrations must fit it (see `Demonstrations.check_mdp`).
         reward: `(S,)` or `(S, A)`.
         demos: N demonstrations padded to T_d; no counted step may lie beyond the horizon.
-        temperature, tol, max_iterations: as in `soft_bellman`.
+        temperature, tol, max_iterations: as in `soft_value_iteration`.
         causal: maximum causal entropy (default). With `causal=False` (finite horizon), the
             trajectory-level MaxEnt likelihood `log P(tau) = sum_t r_t / temperature
             - V_0(s_0) / temperature` (+ dynamics terms): the policy terms plus, for each
@@ -285,7 +285,7 @@ def log_likelihood(
 def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, causal):
     states, actions, mask = demos.states, demos.actions, demos.mask
     if mdp.horizon is None:
-        sol = soft_bellman(mdp, reward, temperature=temperature, tol=tol,
+        sol = soft_value_iteration(mdp, reward, temperature=temperature, tol=tol,
                            max_iterations=max_iterations)
         logp = sol.log_policy[states, actions]
         return jnp.sum(jnp.where(mask, logp, 0.0), axis=1)

@@ -320,3 +320,11 @@ def test_demonstrations_pytree_under_jit():
     demos = Demonstrations(*demos_arrays())
     counted = jax.jit(lambda d: jnp.sum(d.mask))(demos)
     assert int(counted) == 5
+
+
+def test_terminal_must_be_boolean():
+    dense = np.full((3, 2, 3), 1 / 3)
+    with pytest.raises(InputError, match=r"terminal must hold booleans.*0.5 at index \(1,\)"):
+        TabularMDP.from_dense(dense, None, np.array([0.0, 0.5, 1.0]), horizon=2)
+    mdp = TabularMDP.from_dense(dense, None, np.array([0, 1, 0]), horizon=2)
+    assert mdp.terminal.dtype == bool and bool(mdp.terminal[1])

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcirl.models import TabularMDP, greedy_policy, soft_bellman, value_iteration
+from bcirl.models import TabularMDP, greedy_policy, soft_value_iteration, value_iteration
 
 
 def in_x64(fn):
@@ -78,14 +78,14 @@ def test_soft_values_bracket_the_optimal_values(temperature):
     horizon, num_actions = 6, 3
     mdp = TabularMDP.from_dense(P, None, np.zeros(7, bool), horizon=horizon)
     hard = value_iteration(mdp, jnp.asarray(R)).v
-    soft = soft_bellman(mdp, jnp.asarray(R), temperature=temperature).v
+    soft = soft_value_iteration(mdp, jnp.asarray(R), temperature=temperature).v
     to_go = np.arange(horizon, 0, -1)[:, None]
     assert np.all(np.asarray(soft) >= np.asarray(hard) - 1e-12)
     assert np.all(np.asarray(soft) <= np.asarray(hard) + temperature * np.log(num_actions)
                   * to_go + 1e-12)
     discounted = TabularMDP.from_dense(P, None, terminal, discount=0.8)
     hard = value_iteration(discounted, jnp.asarray(R), tol=1e-12).v
-    soft = soft_bellman(discounted, jnp.asarray(R), temperature=temperature, tol=1e-12).v
+    soft = soft_value_iteration(discounted, jnp.asarray(R), temperature=temperature, tol=1e-12).v
     gap = np.asarray(soft) - np.asarray(hard)
     assert np.all(gap >= -1e-9) and np.all(gap <= temperature * np.log(3) / 0.2 + 1e-9)
 
@@ -95,7 +95,8 @@ def test_soft_policy_tends_to_greedy_at_low_temperature():
     P, terminal, R = random_problem(4)
     mdp = TabularMDP.from_dense(P, None, terminal, discount=0.9)
     greedy = value_iteration(mdp, jnp.asarray(R), tol=1e-12).policy
-    soft = jnp.exp(soft_bellman(mdp, jnp.asarray(R), temperature=1e-3, tol=1e-12).log_policy)
+    soft = soft_value_iteration(mdp, jnp.asarray(R), temperature=1e-3, tol=1e-12)
+    soft = jnp.exp(soft.log_policy)
     np.testing.assert_allclose(soft, greedy, atol=1e-3)
 
 

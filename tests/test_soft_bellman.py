@@ -23,7 +23,7 @@ from bcirl.models import (
     feature_expectations,
     log_likelihood,
     log_policy,
-    soft_bellman,
+    soft_value_iteration,
     state_action_visitation,
 )
 from bcirl.models.sampling import sample_demonstrations
@@ -38,7 +38,7 @@ sample = jax.jit(sample_demonstrations, static_argnames=("num_demos", "length"))
 
 @functools.partial(jax.jit, static_argnames=("tol",))
 def solve(mdp, reward, temperature, tol=1e-12):
-    return soft_bellman(mdp, reward, temperature=temperature, tol=tol)
+    return soft_value_iteration(mdp, reward, temperature=temperature, tol=tol)
 
 
 @functools.partial(jax.jit, static_argnames=("tol",))
@@ -245,7 +245,7 @@ def test_terminal_states_have_no_future():
     R = np.arange(15.0).reshape(5, 3)
     for kwargs in (dict(horizon=4), dict(discount=0.9)):
         mdp = TabularMDP.from_dense(P, initial, terminal, **kwargs)
-        sol = soft_bellman(mdp, jnp.asarray(R), tol=1e-12)
+        sol = soft_value_iteration(mdp, jnp.asarray(R), tol=1e-12)
         q = sol.q if sol.q.ndim == 2 else sol.q[0]
         np.testing.assert_allclose(q[terminal], R[terminal], atol=1e-12)
         assert np.all(np.asarray(q[~terminal]) > R[~terminal])
@@ -431,7 +431,7 @@ def _per_demo_gradient_noise(mdp, features, w, demos):
     phi = features.values
     empirical = jnp.sum(jnp.where(demos.mask[..., None], phi[demos.states, demos.actions], 0),
                         axis=1)
-    policy = jnp.exp(soft_bellman(mdp, features.reward(w)).log_policy)
+    policy = jnp.exp(soft_value_iteration(mdp, features.reward(w)).log_policy)
     # Expected counts from each start state: one forward pass per start (vmapped).
     from_start = jax.vmap(lambda d0: feature_expectations(mdp, phi, policy, d0))(
         jnp.eye(mdp.num_states))
@@ -554,7 +554,7 @@ def test_no_nan_or_inf_for_large_rewards_and_long_horizons(kwargs, temperature):
     w = jnp.asarray(rng.normal(size=3) * 1e3, jnp.float32)
     length = 500 if "horizon" in kwargs else 50
     demos = Demonstrations(*random_demos(rng, 12, 4, 6, length))
-    sol = soft_bellman(mdp, features.reward(w), temperature=temperature)
+    sol = soft_value_iteration(mdp, features.reward(w), temperature=temperature)
     for name in ("q", "v", "log_policy"):
         assert np.all(np.isfinite(getattr(sol, name))), name
     value, grad = jax.jit(jax.value_and_grad(

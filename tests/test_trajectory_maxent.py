@@ -14,8 +14,8 @@ from bcirl.models import (
     log_likelihood,
     log_policy,
     sample_demonstrations,
+    soft_value_iteration,
 )
-from bcirl.models.soft_bellman import soft_bellman
 
 
 def _random_mdp(rng, s, a, horizon):
@@ -57,7 +57,7 @@ def test_matches_enumeration(seed, temperature):
     dynamics = np.array([parts[k][1] for k in keys])
     np.testing.assert_allclose(ours + dynamics, [exact[k] for k in keys], rtol=1e-4, atol=1e-4)
     # Closed form: sum_t r_t / temperature - V_0(s_0) / temperature.
-    v0 = soft_bellman(mdp, jnp.asarray(reward), temperature=temperature, causal=False).v[0]
+    v0 = soft_value_iteration(mdp, jnp.asarray(reward), temperature=temperature, causal=False).v[0]
     closed = np.array([sum(reward[p, a] for p, a in zip(*k, strict=True)) for k in keys])
     np.testing.assert_allclose(ours, (closed - float(v0[s0])) / temperature, rtol=1e-4,
                                atol=1e-4)
