@@ -2,23 +2,12 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from bcirl.models import TabularMDP, greedy_policy, soft_value_iteration, value_iteration
-
-
-def in_x64(fn):
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with jax.enable_x64(True):
-            return fn(*args, **kwargs)
-
-    return wrapper
 
 
 def random_problem(seed, num_states=7, num_actions=3):
@@ -53,7 +42,7 @@ def dense_value_iteration(P, R, terminal, horizon=None, discount=None):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("kwargs", [dict(horizon=6), dict(discount=0.9)])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_value_iteration_matches_dense(seed, kwargs):
     P, terminal, R = random_problem(seed)
     mdp = TabularMDP.from_dense(P, None, terminal, **kwargs)
@@ -71,7 +60,7 @@ def test_greedy_policy_is_one_hot_with_ties_to_the_lowest_action():
 
 
 @pytest.mark.parametrize("temperature", [1.0, 0.1])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_soft_values_bracket_the_optimal_values(temperature):
     """V* <= V_soft <= V* + temperature * log(A) * (steps to go), per step and state."""
     P, terminal, R = random_problem(3)
@@ -90,7 +79,7 @@ def test_soft_values_bracket_the_optimal_values(temperature):
     assert np.all(gap >= -1e-9) and np.all(gap <= temperature * np.log(3) / 0.2 + 1e-9)
 
 
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_soft_policy_tends_to_greedy_at_low_temperature():
     P, terminal, R = random_problem(4)
     mdp = TabularMDP.from_dense(P, None, terminal, discount=0.9)

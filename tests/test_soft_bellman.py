@@ -57,15 +57,6 @@ def likelihood_grad(mdp, features, w, demos, temperature, tol=1e-12):
     return jax.grad(total)(w)
 
 
-def in_x64(fn):
-    """Run the test body with 64-bit JAX types (arrays must be built inside)."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with jax.enable_x64(True):
-            return fn(*args, **kwargs)
-
-    return wrapper
 
 
 # ---------------------------------------------------------------------------------------------
@@ -204,7 +195,7 @@ temperatures = st.sampled_from([1.0, 0.3, 2.5])
 
 @SETTINGS
 @given(sizes=sizes, horizon=horizons, temperature=temperatures, state_reward=st.booleans())
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_finite_horizon_matches_dense_reference(sizes, horizon, temperature, state_reward):
     num_states, num_actions, seed = sizes
     rng, P, terminal, initial = random_problem(seed, num_states, num_actions)
@@ -224,7 +215,7 @@ def test_finite_horizon_matches_dense_reference(sizes, horizon, temperature, sta
 
 @SETTINGS
 @given(sizes=sizes, discount=st.sampled_from([0.5, 0.9, 0.97]), temperature=temperatures)
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_discounted_matches_dense_reference(sizes, discount, temperature):
     num_states, num_actions, seed = sizes
     rng, P, terminal, initial = random_problem(seed, num_states, num_actions)
@@ -237,7 +228,7 @@ def test_discounted_matches_dense_reference(sizes, discount, temperature):
     np.testing.assert_allclose(sol.log_policy, logpi, rtol=1e-5, atol=1e-5)
 
 
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_terminal_states_have_no_future():
     """Q of a terminal state is its immediate reward, whatever the successors are worth."""
     _, P, _, initial = random_problem(3, 5, 3)
@@ -251,7 +242,7 @@ def test_terminal_states_have_no_future():
         assert np.all(np.asarray(q[~terminal]) > R[~terminal])
 
 
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_backup_and_expectation_match_dense():
     rng, P, terminal, initial = random_problem(11, 6, 3)
     mdp = TabularMDP.from_dense(P, initial, terminal, discount=0.8)
@@ -282,7 +273,7 @@ def test_state_reward_equals_broadcast_state_action_reward():
 @SETTINGS
 @given(sizes=sizes, horizon=horizons, extra=st.sampled_from([-2, 0, 3]),
        temperature=temperatures, discounted=st.booleans())
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_log_likelihood_matches_dense_reference(sizes, horizon, extra, temperature, discounted):
     """Any padding width: shorter than, equal to or (with counted steps within) beyond T."""
     num_states, num_actions, seed = sizes
@@ -366,7 +357,7 @@ def test_vmap_over_weights_gives_the_likelihood_matrix(discounted):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("temperature", [1.0, 0.5])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_gradient_is_empirical_minus_expected_counts(seed, temperature):
     """Deterministic dynamics: grad = (empirical - expected feature counts) / temperature.
 
@@ -408,7 +399,7 @@ def test_gradient_is_empirical_minus_expected_counts(seed, temperature):
 
 @SETTINGS
 @given(sizes=sizes, horizon=horizons, temperature=temperatures)
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_finite_gradient_matches_dense_reference_stochastic(sizes, horizon, temperature):
     num_states, num_actions, seed = sizes
     rng, P, terminal, initial = random_problem(seed, num_states, num_actions)
@@ -457,7 +448,7 @@ def test_stochastic_gradient_identity_holds_in_expectation(seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_discounted_gradient_matches_finite_differences(seed):
     """Implicit-diff gradient vs central differences of the dense float64 reference."""
     num_states, num_actions, discount, temperature = 6, 3, 0.9, 0.7
@@ -483,7 +474,7 @@ def test_discounted_gradient_matches_finite_differences(seed):
     np.testing.assert_allclose(grad, analytic, rtol=1e-5, atol=1e-5)
 
 
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_discounted_gradient_under_vmap_and_jit():
     rng, P, terminal, initial = random_problem(31, 5, 3)
     mdp = TabularMDP.from_dense(P, initial, terminal, discount=0.95)

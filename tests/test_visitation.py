@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,15 +13,6 @@ from bcirl.models import (
     feature_expectations,
     state_action_visitation,
 )
-
-
-def in_x64(fn):
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with jax.enable_x64(True):
-            return fn(*args, **kwargs)
-
-    return wrapper
 
 
 def random_problem(seed, num_states=6, num_actions=3, terminal_frac=0.3, horizon=5):
@@ -57,7 +46,7 @@ def dense_discounted_visits(P, terminal, initial, pi, discount):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_finite_time_indexed_matches_dense(seed):
     _, P, terminal, initial, pi = random_problem(seed)
     mdp = TabularMDP.from_dense(P, initial, terminal, horizon=5)
@@ -66,7 +55,7 @@ def test_finite_time_indexed_matches_dense(seed):
                                atol=1e-12)
 
 
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_finite_stationary_policy_is_repeated():
     _, P, terminal, initial, pi = random_problem(3)
     mdp = TabularMDP.from_dense(P, initial, terminal, horizon=5)
@@ -75,7 +64,7 @@ def test_finite_stationary_policy_is_repeated():
     np.testing.assert_allclose(visits, ref, atol=1e-12)
 
 
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_finite_mass_is_horizon_without_terminals_and_scales_with_initial():
     _, P, _, initial, pi = random_problem(4)
     mdp = TabularMDP.from_dense(P, initial, np.zeros(6, bool), horizon=5)
@@ -89,7 +78,7 @@ def test_finite_mass_is_horizon_without_terminals_and_scales_with_initial():
 
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("discount", [0.5, 0.95])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_discounted_matches_linear_solve(seed, discount):
     _, P, terminal, initial, pi = random_problem(seed)
     mdp = TabularMDP.from_dense(P, initial, terminal, discount=discount)
@@ -102,7 +91,7 @@ def test_discounted_matches_linear_solve(seed, discount):
 
 
 @pytest.mark.parametrize("kwargs", [dict(horizon=5), dict(discount=0.9)])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_expected_return_and_feature_expectations(kwargs):
     rng, P, terminal, initial, pi = random_problem(5)
     mdp = TabularMDP.from_dense(P, initial, terminal, **kwargs)
@@ -125,7 +114,7 @@ def test_expected_return_and_feature_expectations(kwargs):
 
 
 @pytest.mark.parametrize("kwargs", [dict(horizon=5), dict(discount=0.9)])
-@in_x64
+@pytest.mark.usefixtures("x64")
 def test_expected_return_is_differentiable_in_the_policy(kwargs):
     """d return / d pi(a|s) = d(s) * Q^pi(s, a); checked against a dense finite difference."""
     rng, P, terminal, initial, pi = random_problem(6)
