@@ -3,6 +3,16 @@
 from .errors import InputError
 from .io import load_demos, load_mdp, save_demos, save_mdp
 from .mdp import Demonstrations, Features, TabularMDP
+from .mixture import (
+    bayesian_irl,
+    check_problem,
+    cluster_log_likelihoods,
+    cluster_responsibilities,
+    dp_mixture_irl,
+    log_stick_breaking,
+    mixture_irl,
+    mixture_log_likelihood,
+)
 from .planning import OptimalSolution, greedy_policy, value_iteration
 from .sampling import sample_demonstrations
 from .soft_bellman import SoftSolution, log_likelihood, log_policy, soft_value_iteration
@@ -28,4 +38,12 @@ __all__ = [
     "value_iteration",
     "greedy_policy",
     "sample_demonstrations",
+    "bayesian_irl",
+    "mixture_irl",
+    "dp_mixture_irl",
+    "check_problem",
+    "cluster_log_likelihoods",
+    "cluster_responsibilities",
+    "mixture_log_likelihood",
+    "log_stick_breaking",
 ]

@@ -1,0 +1,175 @@
+"""The moves of the non-parametric EM (see `em`): evidence, proposals, merge tests.
+
+Everything here is pure and works on K cluster slots with an `active (K,)` mask. `config` is an
+`em.EMConfig` (any object with its attributes).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax.scipy.special import gammaln
+
+from bcirl.models import log_likelihood
+from bcirl.models.mixture import cluster_responsibilities, mixture_log_likelihood
+
+__all__ = ["log_mixing", "refresh", "demo_gradients", "log_evidence", "refit_one",
+           "propose_cluster", "merge_test"]
+
+
+def log_mixing(mass: jax.Array, active: jax.Array) -> jax.Array:
+    m = jnp.where(active, mass, 0.0)
+    return jnp.where(active, jnp.log(jnp.maximum(m, 1e-30) / jnp.maximum(m.sum(), 1e-30)),
+                     -jnp.inf)
+
+
+def demo_gradients(mdp, features, demos, weights, temperature) -> jax.Array:
+    """`(K, N, D)`: gradient of each demonstration's log-likelihood at each cluster's weights."""
+
+    def one(w):
+        return jax.jacfwd(lambda v: log_likelihood(mdp, features.reward(v), demos,
+                                                   temperature=temperature))(w)
+
+    return jax.vmap(one)(weights)
+
+
+def log_evidence(weights, mass, active, loglik, grads, resp, config):
+    """Laplace-approximated log evidence of a soft clustering (the merge-test score).
+
+    Args:
+        weights: `(K, D)`; mass, active: `(K,)`; loglik, resp: `(N, K)`;
+        grads: `(K, N, D)` per-demonstration gradients at each cluster's weights.
+        config: supplies alpha and the base measure.
+
+    Returns:
+        `(score, log_likelihood)`: `sum_nk r_nk log(p_nk / r_nk) + log Ewens(mass; alpha) -
+        sum_k Occam_k` (up to a constant), and the marginal log-likelihood
+        `sum_n log sum_k pi_k p_nk` with `pi = mass / N`.
+    """
+    log_mix = log_mixing(mass, active)
+    ll = jnp.sum(mixture_log_likelihood(log_mix, loglik))
+    # Collapsed over the mixing proportions: replace the plug-in `sum_k m_k log pi_k` inside
+    # `ll` by the Ewens log-probability `sum_k (log alpha + log Gamma(m_k))` (soft counts,
+    # clamped at one so that a nearly empty cluster earns nothing).
+    plug_in = jnp.sum(jnp.where(active, mass * log_mix, 0.0))
+    ewens = jnp.sum(jnp.where(active, jnp.log(config.alpha) + gammaln(jnp.maximum(mass, 1.0)),
+                              0.0))
+    s2 = config.prior_scale**2
+    fisher = jnp.einsum("nk,knd,kne->kde", resp, grads, grads)
+    eye = jnp.eye(weights.shape[1], dtype=weights.dtype)
+    logdet = jnp.linalg.slogdet(eye + s2 * fisher)[1]
+    occam = 0.5 * logdet + jnp.sum((weights - config.prior_mean) ** 2, axis=1) / (2 * s2)
+    return ll - plug_in + ewens - jnp.sum(jnp.where(active, occam, 0.0)), ll
+
+
+def refresh(loglik, mass, active):
+    """Plain E-step: responsibilities and mass under `pi = mass / N`."""
+    resp = cluster_responsibilities(log_mixing(mass, active), loglik)
+    return resp, resp.sum(axis=0)
+
+
+def refit_one(w0, resp_col, mdp, features, demos, config):
+    """L-BFGS on one cluster's responsibility-weighted log-posterior; returns `(D,)`."""
+    opt = optax.lbfgs()
+
+    def loss(w):
+        ll = log_likelihood(mdp, features.reward(w), demos, temperature=config.temperature)
+        prior = jnp.sum((w - config.prior_mean) ** 2) / (2 * config.prior_scale**2)
+        return -(jnp.sum(resp_col * ll) - prior)
+
+    value_and_grad = optax.value_and_grad_from_state(loss)
+
+    def body(carry, _):
+        w, s = carry
+        value, grad = value_and_grad(w, state=s)
+        updates, s = opt.update(grad, s, w, value=value, grad=grad, value_fn=loss)
+        return (w + updates, s), None
+
+    (w, _), _ = jax.lax.scan(body, (w0, opt.init(w0)), None, length=config.merge_steps)
+    return w
+
+
+def propose_cluster(key, weights, mass, active, resp, mdp, features, demos, config):
+    """A data-driven candidate for the CRP's new cluster (the auxiliary parameter of Neal's
+    algorithm 8, drawn from the data rather than from the base measure).
+
+    A cluster k is drawn with probability proportional to its mass and split along the
+    principal direction of its demonstrations' log-likelihood gradients at `w_k` (the top
+    eigenvector of its empirical Fisher information): the candidate is the MAP reward, by
+    L-BFGS from `w_k`, of the responsibility mass on the positive side. A cluster that mixes
+    two behaviours splits along the direction that tells them apart.
+
+    Args:
+        key: PRNG key.
+        weights: `(K, D)`; mass, active: `(K,)`; resp: `(N, K)` current responsibilities.
+
+    Returns:
+        `(weights (D,), log-likelihood of every demonstration (N,))`.
+    """
+
+    def ll_of(v):
+        return log_likelihood(mdp, features.reward(v), demos, temperature=config.temperature)
+
+    k = jax.random.categorical(key, jnp.where(active, jnp.log(jnp.maximum(mass, 1e-30)),
+                                              -jnp.inf))
+    r = resp[:, k]
+    g = jax.jacfwd(ll_of)(weights[k])  # (N, D)
+    g = g - (r @ g / jnp.maximum(r.sum(), 1e-12))[None, :]
+    _, vecs = jnp.linalg.eigh(jnp.einsum("n,nd,ne->de", r, g, g))
+    side = (g @ vecs[:, -1]) > 0
+    w = refit_one(weights[k], jnp.where(side, r, 0.0), mdp, features, demos, config)
+    return w, ll_of(w)
+
+
+def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos,
+                config):
+    """Propose `merge_candidates` pair merges at once; keep the best iff the evidence rises.
+
+    Each candidate pair (k, j) is drawn with k proportional to 1 / mass (small clusters are
+    the likely over-fits) and j uniform among the other clusters. Cluster j takes k's
+    responsibilities, starts at the mass-weighted mean of both rewards and is refitted by
+    `merge_steps` L-BFGS iterations (a merged reward can lie far from both parts); the
+    candidates are refitted together with `vmap`. The best merge is kept iff the Laplace log
+    evidence (`log_evidence`) of the merged clustering beats the current one.
+
+    Returns:
+        `(weights, mass, alive, score, log_likelihood, merged)`.
+    """
+    k_first, k_second = jax.random.split(key)
+    slots = jnp.arange(weights.shape[0])
+    num = config.merge_candidates
+    grads = demo_gradients(mdp, features, demos, weights, config.temperature)
+    score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config)
+    first = jax.random.categorical(
+        k_first, jnp.where(alive, -jnp.log(jnp.maximum(mass, 1e-6)), -jnp.inf), shape=(num,))
+    others = alive[None, :] & (slots[None, :] != first[:, None])
+    second = jax.random.categorical(k_second, jnp.where(others, 0.0, -jnp.inf), axis=1)
+
+    def propose(k, j):
+        w0 = (mass[j] * weights[j] + mass[k] * weights[k]) / jnp.maximum(mass[j] + mass[k],
+                                                                          1e-12)
+        w = refit_one(w0, resp[:, j] + resp[:, k], mdp, features, demos, config)
+
+        def ll_of(v):
+            return log_likelihood(mdp, features.reward(v), demos,
+                                  temperature=config.temperature)
+
+        keep = alive & (slots != k)
+        w2, l2 = weights.at[j].set(w), loglik.at[:, j].set(ll_of(w))
+        g2 = grads.at[j].set(jax.jacfwd(ll_of)(w))
+        r2, m2 = refresh(l2, mass.at[j].add(mass[k]).at[k].set(0.0), keep)
+        s2, ll2 = log_evidence(w2, m2, keep, l2, g2, r2, config)
+        return w2, m2, keep, s2, ll2
+
+    w2, m2, keep, s2, ll2 = jax.vmap(propose)(first, second)
+    best = jnp.argmax(s2)
+    merged = (s2[best] > score) & (jnp.sum(alive) > 1)
+
+    def pick(a, b):
+        return jnp.where(merged, a[best], b)
+
+    return (pick(w2, weights), pick(m2, mass), pick(keep, alive), pick(s2, score),
+            pick(ll2, ll), merged)
+
+

@@ -1,0 +1,468 @@
+"""Behaviour clustering by EM: parametric (Babes-Vroman et al. 2011) and non-parametric
+(Rajasekaran's behaviour-clustering IRL with a Chinese Restaurant Process).
+
+Both work on K cluster slots `weights (K, D)` with an `active (K,)` mask, so every shape is
+static and all clusters are updated together (one `vmap`ped soft-Bellman call gives the
+`(N, K)` log-likelihood matrix; one gradient of the responsibility-weighted objective moves
+all K rewards, each with its own Adam moments).
+
+Parametric EM, per iteration: E-step `r_nk ∝ pi_k p(demo_n | w_k)`; M-step a few Adam steps
+on `sum_nk r_nk log p(demo_n | w_k) + log N(w_k; mean, scale^2)` (the inverse problem is not
+solved to the end each time); prior update `pi_k = sum_n r_nk / N`.
+
+Non-parametric EM, per iteration:
+1. CRP E-step. Demonstration n joins existing cluster k with prior weight equal to the soft
+   assignment mass of k without n (`m_k - r_nk`), or a new cluster with weight `alpha`; the
+   new cluster's reward is a fresh draw from the base measure `N(mean, scale^2 I)` in a free
+   slot (Neal's algorithm 8 with one auxiliary draw), so there is always a non-zero
+   probability of opening a cluster.
+2. Weighted resampling (as in particle filters): each demonstration draws one cluster from its
+   responsibilities; clusters that no demonstration draws are dropped and their mass goes
+   back to the others.
+3. M-step as above, all clusters at once.
+4. Merge test (Occam's razor). The score of a configuration is a Laplace approximation of
+   the log evidence: the marginal log-likelihood, plus the Ewens (CRP) log-probability of the
+   soft partition, minus each cluster's Occam factor
+   `|w_k - mean|^2 / (2 scale^2) + 1/2 log det(I + scale^2 F_k)` with `F_k` the
+   responsibility-weighted empirical Fisher information from per-demonstration gradients.
+   One cluster, drawn by how cheaply its demonstrations are explained by the others, is
+   removed tentatively, the others are refitted for a few steps, and the removal is kept iff
+   the score rises. Without this step maximum likelihood keeps splitting a behaviour into
+   sub-clusters that over-fit their few demonstrations.
+
+The fit starts over-complete by default (every slot seeded by k-means++ on the
+demonstrations' gradient directions, see `_clustering`), so the number of clusters is learned
+by pruning and merging; new clusters from the CRP recover anything pruned by mistake.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models.mixture import (
+    cluster_log_likelihoods,
+    cluster_responsibilities,
+    mixture_log_likelihood,
+)
+
+from ._clustering import (
+    check_clustering_inputs,
+    clustering_result,
+    default_min_mass,
+    demo_directions,
+    fit_weights,
+    keep_clusters,
+    kmeans_assign,
+    make_adam,
+)
+from ._em_moves import (
+    demo_gradients,
+    log_evidence,
+    log_mixing,
+    merge_test,
+    propose_cluster,
+    refit_one,
+    refresh,
+)
+from .results import IRLResult
+
+__all__ = ["EMConfig", "EMState", "EMInfo", "init", "build_step", "log_evidence", "fit_em"]
+
+
+@dataclasses.dataclass(frozen=True)
+class EMConfig:
+    """Hyperparameters of an EM fit (hashable: it is static under `jit`).
+
+    Attributes:
+        nonparametric: CRP prior, new clusters, resampling and merges (False: plain EM).
+        alpha: CRP concentration (> 0); larger opens new clusters more readily.
+        prior_mean, prior_scale: the Gaussian base measure / prior over each cluster's weights.
+        temperature: demonstrator temperature of the likelihood.
+        learning_rate: Adam step size of the M-step.
+        inner_steps: Adam steps per M-step.
+        merge_steps: L-BFGS iterations refitting a merged cluster.
+        merge_candidates: pair merges proposed (and refitted in parallel) per test.
+        merge_every: iterations between merge tests.
+        resample: drop clusters that no demonstration draws (non-parametric only).
+        merge: run the merge test (non-parametric only).
+    """
+
+    nonparametric: bool = True
+    alpha: float = 1.0
+    prior_mean: float = 0.0
+    prior_scale: float = 1.0
+    temperature: float = 1.0
+    learning_rate: float = 0.1
+    inner_steps: int = 5
+    merge_steps: int = 20
+    merge_candidates: int = 4
+    merge_every: int = 1
+    resample: bool = True
+    merge: bool = True
+
+
+class EMState(NamedTuple):
+    """State of an EM fit over K cluster slots.
+
+    Attributes:
+        weights: `(K, D)` reward weights (rows of inactive slots are ignored).
+        mass: `(K,)` soft assignment mass `sum_n r_nk` (0 for inactive slots).
+        active: `(K,)` bool, slots holding a cluster.
+        opt_state: Adam state per slot (leading axis K).
+        log_likelihood: scalar, marginal log-likelihood of the demonstrations.
+        score: scalar, the Laplace log-evidence (non-parametric) or log-posterior (parametric).
+        iteration: scalar int.
+        explore: scalar bool; whether the CRP may open new clusters (`fit_em` turns it off
+            for its final settling iterations).
+    """
+
+    weights: jax.Array
+    mass: jax.Array
+    active: jax.Array
+    opt_state: optax.OptState
+    log_likelihood: jax.Array
+    score: jax.Array
+    iteration: jax.Array
+    explore: jax.Array
+
+
+class EMInfo(NamedTuple):
+    """Per-iteration diagnostics (scalars).
+
+    Attributes:
+        log_likelihood: marginal log-likelihood after the iteration.
+        score: as in `EMState`.
+        num_clusters: active clusters.
+        opened: whether the CRP opened a new cluster.
+        merged: whether a merge test removed a cluster.
+    """
+
+    log_likelihood: jax.Array
+    score: jax.Array
+    num_clusters: jax.Array
+    opened: jax.Array
+    merged: jax.Array
+
+
+def _reset_rows(opt_state, rows, fresh):
+    def pick(old, new):
+        mask = rows.reshape(rows.shape + (1,) * (old.ndim - 1))
+        return jnp.where(mask, new, old)
+
+    return jax.tree.map(pick, opt_state, fresh)
+
+
+def init(key: jax.Array, mdp: TabularMDP, features: Features, demos: Demonstrations, *,
+         num_slots: int, init_clusters: int, config: EMConfig = EMConfig(),
+         init_steps: int = 20) -> EMState:
+    """Seed `init_clusters` of `num_slots` slots by k-means++ on gradient directions.
+
+    Args:
+        key: PRNG key (deterministic per key).
+        mdp, features, demos: the problem.
+        num_slots: K, the truncation (static).
+        init_clusters: clusters to start with (<= K); the rest are free slots.
+        config: hyperparameters.
+        init_steps: Adam steps fitting each seed cluster to its k-means group.
+
+    Returns:
+        `EMState` with the seeded clusters active.
+    """
+    opt = make_adam(config.learning_rate)
+    d = features.num_features
+    directions = demo_directions(mdp, features, demos, temperature=config.temperature)
+    z = kmeans_assign(key, directions, init_clusters)
+    resp = jax.nn.one_hot(z, num_slots, dtype=directions.dtype)
+    mass = resp.sum(axis=0)
+    active = mass > 0
+    weights = jnp.full((num_slots, d), config.prior_mean, directions.dtype)
+    opt_state = jax.vmap(opt.init)(weights)
+    weights, _ = fit_weights(weights, opt_state, resp, active, mdp, features, demos,
+                             optimizer=opt, steps=init_steps, prior_mean=config.prior_mean,
+                             prior_scale=config.prior_scale, temperature=config.temperature)
+    loglik = cluster_log_likelihoods(mdp, features, demos, weights,
+                                     temperature=config.temperature)
+    ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, active), loglik))
+    return EMState(weights, mass, active, jax.vmap(opt.init)(weights), ll, ll,
+                   jnp.array(0, jnp.int32), jnp.array(config.nonparametric))
+
+
+def build_step(config: EMConfig = EMConfig()):
+    """A pure `step(key, state, mdp, features, demos) -> (EMState, EMInfo)` (not jitted)."""
+    opt = make_adam(config.learning_rate)
+    fit_kw = dict(optimizer=opt, prior_mean=config.prior_mean, prior_scale=config.prior_scale,
+                  temperature=config.temperature)
+
+    def loglik_of(w, mdp, features, demos):
+        return cluster_log_likelihoods(mdp, features, demos, w, temperature=config.temperature)
+
+    def parametric(key, state, mdp, features, demos):
+        del key
+        loglik = loglik_of(state.weights, mdp, features, demos)
+        resp, mass = refresh(loglik, state.mass, state.active)
+        ll = jnp.sum(mixture_log_likelihood(log_mixing(state.mass, state.active), loglik))
+        weights, opt_state = fit_weights(state.weights, state.opt_state, resp, state.active,
+                                         mdp, features, demos, steps=config.inner_steps,
+                                         **fit_kw)
+        new = EMState(weights, mass, state.active, opt_state, ll, ll, state.iteration + 1,
+                      state.explore)
+        return new, EMInfo(ll, ll, jnp.sum(state.active), jnp.array(False), jnp.array(False))
+
+    def nonparametric(key, state, mdp, features, demos):
+        k_new, k_res, k_merge = jax.random.split(key, 3)
+        num_slots, d = state.weights.shape
+        slots = jnp.arange(num_slots)
+        active = state.active
+        # 1. CRP E-step with one candidate new cluster in a free slot.
+        can_open = ~jnp.all(active) & state.explore
+        new_slot = (slots == jnp.argmin(active)) & can_open
+        loglik = loglik_of(state.weights, mdp, features, demos)
+        log_mix = log_mixing(state.mass, active)
+        r_old = cluster_responsibilities(log_mix, loglik)
+        loo = jnp.maximum(state.mass[None, :] - r_old, 1e-30)
+        log_prior = jnp.where(active[None, :], jnp.log(loo), -jnp.inf)
+        w_new, ll_new = jax.lax.cond(
+            can_open,
+            lambda: propose_cluster(k_new, state.weights, state.mass, active, r_old, mdp,
+                                    features, demos, config),
+            lambda: (state.weights[0], loglik[:, 0]))
+        weights = jnp.where(new_slot[:, None], w_new, state.weights)
+        loglik = jnp.where(new_slot[None, :], ll_new[:, None], loglik)
+        log_prior = jnp.where(new_slot[None, :], jnp.log(config.alpha), log_prior)
+        resp = cluster_responsibilities(log_prior, loglik)
+        # 2. Weighted resampling: keep the clusters that some demonstration draws.
+        alive = active | new_slot
+        if config.resample:
+            draws = jax.random.categorical(k_res, jnp.log(jnp.maximum(resp, 1e-38)), axis=1)
+            alive = alive & jnp.zeros(num_slots, bool).at[draws].set(True)
+        resp = jnp.where(alive[None, :], resp, 0.0)
+        resp = resp / resp.sum(axis=1, keepdims=True)
+        opened = jnp.any(new_slot & alive)
+        opt_state = _reset_rows(state.opt_state, new_slot, jax.vmap(opt.init)(weights))
+        # 3. M-step, all clusters together.
+        weights, opt_state = fit_weights(weights, opt_state, resp, alive, mdp, features, demos,
+                                         steps=config.inner_steps, **fit_kw)
+        loglik = loglik_of(weights, mdp, features, demos)
+        resp, mass = refresh(loglik, resp.sum(axis=0), alive)
+        ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
+        score, merged = state.score, jnp.array(False)
+        if config.merge:
+            # 4. Merge test every `merge_every` iterations (Occam's razor).
+            def test(args):
+                return merge_test(k_merge, *args, mdp, features, demos, config)
+
+            def skip(args):
+                w, m, a, _, _, _ = args
+                return w, m, a, score, ll, jnp.array(False)
+
+            weights, mass, alive, score, ll, merged = jax.lax.cond(
+                state.iteration % config.merge_every == 0, test, skip,
+                (weights, mass, alive, loglik, resp, ll))
+        mass = jnp.where(alive, mass, 0.0)
+        new = EMState(weights, mass, alive, opt_state, ll, score, state.iteration + 1,
+                      state.explore)
+        return new, EMInfo(ll, score, jnp.sum(alive), opened, merged)
+
+    return nonparametric if config.nonparametric else parametric
+
+
+@functools.partial(jax.jit, static_argnames=("config", "length"))
+def _run_chunk(key, state, mdp, features, demos, *, config: EMConfig, length: int):
+    step = build_step(config)
+
+    def body(s, _):
+        return step(jax.random.fold_in(key, s.iteration), s, mdp, features, demos)
+
+    return jax.lax.scan(body, state, None, length=length)
+
+
+@functools.partial(jax.jit, static_argnames=("num_slots", "init_clusters", "config"))
+def _init_jit(key, mdp, features, demos, *, num_slots, init_clusters, config):
+    return init(key, mdp, features, demos, num_slots=num_slots, init_clusters=init_clusters,
+                config=config)
+
+
+def _polish(state: EMState, mdp, features, demos, config: EMConfig) -> EMState:
+    """Refit every active cluster by L-BFGS on its responsibilities, then one E-step."""
+    loglik = cluster_log_likelihoods(mdp, features, demos, state.weights,
+                                     temperature=config.temperature)
+    resp, _ = refresh(loglik, state.mass, state.active)
+    refit = jax.vmap(lambda w, r: refit_one(w, r, mdp, features, demos, config),
+                     in_axes=(0, 1))(state.weights, resp)
+    weights = jnp.where(state.active[:, None], refit, state.weights)
+    loglik = cluster_log_likelihoods(mdp, features, demos, weights,
+                                     temperature=config.temperature)
+    resp, mass = refresh(loglik, state.mass, state.active)
+    mass = jnp.where(state.active, mass, 0.0)
+    if config.nonparametric:
+        grads = demo_gradients(mdp, features, demos, weights, config.temperature)
+        score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config)
+    else:
+        ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, state.active), loglik))
+        prior = jnp.sum((weights - config.prior_mean) ** 2, axis=1) / (2 * config.prior_scale**2)
+        score = ll - jnp.sum(jnp.where(state.active, prior, 0.0))
+    return state._replace(weights=weights, mass=mass, log_likelihood=ll, score=score)
+
+
+_polish_jit = jax.jit(_polish, static_argnames=("config",))
+
+
+def _run(key, mdp, features, demos, *, num_slots, init_clusters, config, max_iterations,
+         min_iterations, tol, check_every, settle_iterations, bar):
+    """One EM run to convergence; returns `(state, stacked infos, iterations, converged)`."""
+    k_init, k_run = jax.random.split(key)
+    state = _init_jit(k_init, mdp, features, demos, num_slots=num_slots,
+                      init_clusters=init_clusters, config=config)
+    infos, done, converged = [], 0, False
+    while done < max_iterations:
+        length = min(check_every, max_iterations - done)
+        state, info = _run_chunk(k_run, state, mdp, features, demos, config=config,
+                                 length=length)
+        info = jax.tree.map(np.asarray, info)
+        infos.append(info)
+        done += length
+        if bar is not None:
+            bar.update(length)
+            bar.set_postfix(loglik=f"{info.log_likelihood[-1]:.1f}",
+                            clusters=int(info.num_clusters[-1]))
+        ll = info.log_likelihood
+        stable = np.all(info.num_clusters == info.num_clusters[-1])
+        change = abs(ll[-1] - ll[0]) / max(len(ll) - 1, 1)
+        if done >= min_iterations and stable and change <= tol * abs(ll[-1]):
+            converged = True
+            break
+    if config.nonparametric and settle_iterations > 0:
+        # Settle without new clusters, so that no transient candidate is reported.
+        state, info = _run_chunk(k_run, state._replace(explore=jnp.array(False)), mdp,
+                                 features, demos, config=config, length=settle_iterations)
+        infos.append(jax.tree.map(np.asarray, info))
+        done += settle_iterations
+    state = _polish_jit(state, mdp, features, demos, config=config)
+    return state, jax.tree.map(lambda *xs: np.concatenate(xs), *infos), done, converged
+
+
+def fit_em(
+    key: jax.Array,
+    mdp: TabularMDP,
+    features: Features,
+    demos: Demonstrations,
+    *,
+    max_clusters: int = 10,
+    alpha: float = 1.0,
+    nonparametric: bool = True,
+    init_clusters: int | None = None,
+    restarts: int = 3,
+    prior_mean: float = 0.0,
+    prior_scale: float = 1.0,
+    temperature: float = 1.0,
+    learning_rate: float = 0.1,
+    inner_steps: int = 5,
+    merge_steps: int = 20,
+    max_iterations: int = 200,
+    min_iterations: int = 30,
+    tol: float = 1e-5,
+    check_every: int = 10,
+    settle_iterations: int = 10,
+    min_mass: float | None = None,
+    progress: bool | None = None,
+) -> IRLResult:
+    """Fit a mixture of rewards by EM (non-parametric CRP by default).
+
+    Args:
+        key: PRNG key; the fit is a deterministic function of it.
+        mdp, features, demos: the problem (validated).
+        max_clusters: K, the number of slots (truncation) for the non-parametric fit, or the
+            number of clusters for parametric EM.
+        alpha: CRP concentration (non-parametric only, > 0).
+        nonparametric: False for parametric EM with exactly `max_clusters` clusters.
+        init_clusters: clusters seeded at the start (default: `max_clusters`; over-complete).
+        restarts: independent runs (different seeds); the one with the highest score (the
+            Laplace log evidence, or the log-posterior for parametric EM) is returned. EM
+            finds local optima; the score tells them apart.
+        prior_mean, prior_scale: Gaussian prior / base measure over each cluster's weights.
+        temperature: demonstrator temperature.
+        learning_rate, inner_steps: the M-step's Adam; merge_steps: see `EMConfig`.
+        max_iterations, min_iterations: bounds on EM iterations per run.
+        tol: stop when the cluster count is stable over `check_every` iterations and the
+            log-likelihood changes by less than `tol * |log-likelihood|` per iteration.
+        check_every: iterations per jitted chunk (and between convergence checks).
+        settle_iterations: final non-parametric iterations with no new clusters opened.
+        min_mass: clusters holding fewer demonstrations (soft count) are not reported; their
+            demonstrations are re-assigned (default: 5% of N, at least 1).
+        progress: tqdm progress bar (default: when stderr is a terminal).
+
+    Returns:
+        `IRLResult` (method `"em"`) with the learned clusters only, sorted by mass: `weights
+        (K', D)`, `mixing (K',)`, `responsibilities (N, K')`, per-demonstration marginal
+        log-likelihood; `history` = log-likelihood per iteration of the chosen run; `extras`
+        holds `score`, `restart_scores`, `num_clusters_history`, `iterations`, `alpha`,
+        `nonparametric` and `max_clusters`. Every cluster's weights are polished by L-BFGS
+        on its final responsibilities.
+
+    Raises:
+        InputError: `max_clusters < 1`, `alpha <= 0`, bad hyperparameters, or demonstrations
+            that do not fit the MDP.
+    """
+    start = time.perf_counter()
+    k = check_clustering_inputs(mdp, features, demos, max_clusters=max_clusters,
+                                alpha=alpha if nonparametric else None,
+                                prior_scale=prior_scale, temperature=temperature)
+    init_k = (k if init_clusters is None else int(init_clusters)) if nonparametric else k
+    if not 1 <= init_k <= k:
+        raise InputError(f"init_clusters must lie in [1, max_clusters={k}], got {init_clusters}")
+    for name, value in (("restarts", restarts), ("inner_steps", inner_steps),
+                        ("merge_steps", merge_steps), ("max_iterations", max_iterations),
+                        ("check_every", check_every)):
+        if int(value) < 1:
+            raise InputError(f"{name} must be >= 1, got {value}")
+    make_adam(learning_rate)
+    threshold = default_min_mass(demos.num_demos, min_mass)
+    config = EMConfig(nonparametric=bool(nonparametric), alpha=float(alpha),
+                      prior_mean=float(prior_mean), prior_scale=float(prior_scale),
+                      temperature=float(temperature), learning_rate=float(learning_rate),
+                      inner_steps=int(inner_steps), merge_steps=int(merge_steps))
+    if progress is None:
+        progress = sys.stderr.isatty()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(restarts) * max_iterations, desc="em", leave=False)
+    runs = []
+    try:
+        for r in range(int(restarts)):
+            runs.append(_run(jax.random.fold_in(key, r), mdp, features, demos, num_slots=k,
+                             init_clusters=init_k, config=config,
+                             max_iterations=int(max_iterations),
+                             min_iterations=int(min_iterations), tol=float(tol),
+                             check_every=int(check_every),
+                             settle_iterations=int(settle_iterations), bar=bar))
+    finally:
+        if bar is not None:
+            bar.close()
+    scores = [float(run[0].score) for run in runs]
+    state, info, done, converged = runs[int(np.argmax(scores))]
+    active = np.asarray(state.active)
+    weights, mixing, resp, per_demo = keep_clusters(
+        mdp, features, demos, np.asarray(state.weights)[active], np.asarray(state.mass)[active],
+        temperature=temperature, min_mass=threshold)
+    return clustering_result(
+        "em", features, weights, mixing, resp, per_demo,
+        history=info.log_likelihood, converged=converged,
+        runtime_s=time.perf_counter() - start,
+        extras={"iterations": done, "nonparametric": bool(nonparametric),
+                "alpha": float(alpha), "max_clusters": k, "score": float(state.score),
+                "restart_scores": scores,
+                "num_clusters_history": info.num_clusters.astype(int).tolist(),
+                "min_mass": threshold},
+    )

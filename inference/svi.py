@@ -1,0 +1,249 @@
+"""Behaviour clustering by stochastic variational inference on `dp_mixture_irl`.
+
+Two phases, both NumPyro `SVI` on the same program (`bcirl.models.dp_mixture_irl`):
+
+1. MAP (`AutoDelta`) with deterministic annealing of the likelihood: the factor is scaled by
+   `beta` rising geometrically from `anneal_start` to 1 over the first `anneal_fraction` of
+   the steps. At small beta the prior dominates and all truncation slots sit together near
+   the base measure's mean; as beta grows they split where the data demand it (Rose 1998;
+   Ueda & Nakano 1998), so the fit does not lock into the first partition it sees. Several
+   restarts (different symmetry-breaking jitter) run in parallel with `vmap`; the one with
+   the best final objective wins.
+2. With `guide="normal"`, `AutoNormal` (mean-field Gaussian in the unconstrained space),
+   started at the MAP, refines an approximate posterior at beta = 1.
+
+Both use optax Adam with an exponential learning-rate decay. The learned number of clusters is
+the number of clusters whose expected mass (the posterior expectation of the summed
+responsibilities, over guide draws for `AutoNormal`) reaches `min_mass` demonstrations.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from numpyro.infer import SVI, Trace_ELBO, init_to_value
+from numpyro.infer.autoguide import AutoDelta, AutoNormal
+
+from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models.mixture import (
+    cluster_log_likelihoods,
+    cluster_responsibilities,
+    dp_mixture_irl,
+    log_stick_breaking,
+    mixture_log_likelihood,
+)
+
+from ._clustering import (
+    check_clustering_inputs,
+    clustering_result,
+    default_min_mass,
+    keep_clusters,
+)
+from .results import IRLResult
+
+__all__ = ["annealing_schedule", "expected_responsibilities", "fit_svi"]
+
+
+def annealing_schedule(num_steps: int, anneal_fraction: float, anneal_start: float):
+    """`(num_steps,)` likelihood scales: geometric from `anneal_start` to 1, then 1."""
+    ramp = int(round(anneal_fraction * num_steps))
+    if ramp <= 0:
+        return jnp.ones(num_steps)
+    return jnp.concatenate([jnp.geomspace(anneal_start, 1.0, ramp),
+                            jnp.ones(num_steps - ramp)])
+
+
+def expected_responsibilities(mdp, features, demos, weights, log_mixing, *,
+                              temperature: float = 1.0) -> jax.Array:
+    """Responsibilities averaged over draws.
+
+    Args:
+        weights: `(S, K, D)` drawn cluster weights; log_mixing: `(S, K)`.
+
+    Returns:
+        `(N, K)` posterior mean of the responsibilities.
+    """
+
+    def one(w, lm):
+        ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=temperature)
+        return cluster_responsibilities(lm, ll)
+
+    return jnp.mean(jax.lax.map(lambda x: one(*x), (weights, log_mixing)), axis=0)
+
+
+def _check_settings(guide, num_steps, vi_steps, restarts, learning_rate, anneal_fraction,
+                    anneal_start):
+    if guide not in ("normal", "delta"):
+        raise InputError(f"guide must be 'normal' (AutoNormal) or 'delta' (AutoDelta, MAP), "
+                         f"got {guide!r}")
+    for name, value in (("num_steps", num_steps), ("restarts", restarts)):
+        if int(value) < 1:
+            raise InputError(f"{name} must be >= 1, got {value}")
+    if int(vi_steps) < 0:
+        raise InputError(f"vi_steps must be >= 0, got {vi_steps}")
+    if not np.isfinite(learning_rate) or learning_rate <= 0:
+        raise InputError(f"learning_rate must be positive, got {learning_rate!r}")
+    if not 0.0 <= anneal_fraction <= 1.0:
+        raise InputError(f"anneal_fraction must lie in [0, 1], got {anneal_fraction}")
+    if not 0.0 < anneal_start <= 1.0:
+        raise InputError(f"anneal_start must lie in (0, 1], got {anneal_start}")
+
+
+def fit_svi(
+    key: jax.Array,
+    mdp: TabularMDP,
+    features: Features,
+    demos: Demonstrations,
+    *,
+    max_clusters: int = 10,
+    alpha: float = 1.0,
+    alpha_prior: tuple[float, float] | None = None,
+    guide: str = "normal",
+    prior_mean: float = 0.0,
+    prior_scale: float = 1.0,
+    temperature: float = 1.0,
+    num_steps: int = 2000,
+    learning_rate: float = 0.05,
+    restarts: int = 4,
+    anneal_fraction: float = 0.6,
+    anneal_start: float = 0.02,
+    vi_steps: int = 1000,
+    vi_learning_rate: float = 0.01,
+    num_samples: int = 100,
+    min_mass: float | None = None,
+    progress: bool | None = None,
+) -> IRLResult:
+    """Fit the truncated Dirichlet-process mixture of rewards by SVI.
+
+    Args:
+        key: PRNG key; the fit is a deterministic function of it.
+        mdp, features, demos: the problem (validated).
+        max_clusters: the stick-breaking truncation.
+        alpha: DP concentration (> 0); ignored with `alpha_prior`.
+        alpha_prior: `(shape, rate)` of a Gamma prior on alpha, to learn it.
+        guide: `"normal"` (AutoNormal after the MAP phase) or `"delta"` (AutoDelta: MAP).
+        prior_mean, prior_scale: Gaussian base measure over each cluster's weights.
+        temperature: demonstrator temperature.
+        num_steps, learning_rate: MAP phase; Adam with exponential decay to a tenth.
+        restarts: parallel MAP restarts (`vmap`); the best final objective wins.
+        anneal_fraction, anneal_start: the likelihood-annealing ramp of the MAP phase.
+        vi_steps, vi_learning_rate: AutoNormal phase (`guide="normal"` only).
+        num_samples: guide draws for the expected masses and the ArviZ posterior.
+        min_mass: a cluster counts when its expected mass reaches this many demonstrations
+            (default: 5% of N, at least 1).
+        progress: print a line per phase (default: when stderr is a terminal).
+
+    Returns:
+        `IRLResult` (method `"svi"`) with the learned clusters only, sorted by mass: `weights
+        (K', D)` (guide medians), `mixing (K',)`, `responsibilities (N, K')`,
+        per-demonstration marginal log-likelihood, `history` = ELBO per step (the MAP
+        phase's ELBO is tempered while annealing); `extras` holds `expected_mass`
+        (truncation,), `guide`, `elbo` and `restart_losses`; `posterior` (AutoNormal only)
+        holds guide draws and pointwise log-likelihoods for ArviZ.
+
+    Raises:
+        InputError: `max_clusters < 1`, `alpha <= 0`, an unknown guide, bad settings, or
+            demonstrations that do not fit the MDP.
+    """
+    start = time.perf_counter()
+    k = check_clustering_inputs(mdp, features, demos, max_clusters=max_clusters,
+                                alpha=None if alpha_prior is not None else alpha,
+                                prior_scale=prior_scale, temperature=temperature)
+    _check_settings(guide, num_steps, vi_steps, restarts, learning_rate, anneal_fraction,
+                    anneal_start)
+    threshold = default_min_mass(demos.num_demos, min_mass)
+    if progress is None:
+        progress = sys.stderr.isatty()
+    d = features.num_features
+
+    def model(scale=1.0):
+        return dp_mixture_irl(mdp, features, demos, alpha=alpha, alpha_prior=alpha_prior,
+                              truncation=k, prior_mean=prior_mean, prior_scale=prior_scale,
+                              temperature=temperature, likelihood_scale=scale)
+
+    def init_values(w):
+        values = {"weights": w}
+        if k > 1:
+            values["beta"] = jnp.full(k - 1, 0.5)
+        if alpha_prior is not None:
+            values["alpha"] = jnp.asarray(1.0)
+        return values
+
+    scales = annealing_schedule(int(num_steps), anneal_fraction, anneal_start)
+    schedule = optax.exponential_decay(learning_rate, int(num_steps), 0.1)
+
+    def map_run(run_key):
+        jitter = prior_mean + 0.01 * jax.random.normal(run_key, (k, d))
+        delta = AutoDelta(model, init_loc_fn=init_to_value(values=init_values(jitter)))
+        svi = SVI(model, delta, optax.adam(schedule), Trace_ELBO())
+        state = svi.init(run_key, 1.0)
+        state, losses = jax.lax.scan(svi.update, state, scales)
+        return delta.median(svi.get_params(state)), losses
+
+    k_map, k_vi, k_draw = jax.random.split(key, 3)
+    map_params, map_losses = jax.jit(jax.vmap(map_run))(jax.random.split(k_map, restarts))
+    final = np.asarray(map_losses[:, -1])
+    best = int(np.nanargmin(np.where(np.isfinite(final), final, np.inf)))
+    point = {name: value[best] for name, value in map_params.items()}
+    history = -np.asarray(map_losses[best])
+    if progress:
+        print(f"svi: MAP phase done, objective {-final[best]:.1f}", file=sys.stderr)
+
+    posterior = None
+    if guide == "normal" and int(vi_steps) > 0:
+        values = {name: point[name] for name in ("weights", "beta", "alpha") if name in point}
+        normal = AutoNormal(model, init_loc_fn=init_to_value(values=values), init_scale=0.05)
+        vi_schedule = optax.exponential_decay(vi_learning_rate, int(vi_steps), 0.1)
+        svi = SVI(model, normal, optax.adam(vi_schedule), Trace_ELBO())
+
+        @jax.jit
+        def vi_run(run_key):
+            state = svi.init(run_key, 1.0)
+            state, losses = jax.lax.scan(lambda s, _: svi.update(s, 1.0), state, None,
+                                         length=int(vi_steps))
+            return svi.get_params(state), losses
+
+        params, vi_losses = vi_run(k_vi)
+        history = np.concatenate([history, -np.asarray(vi_losses)])
+        draws = normal.sample_posterior(k_draw, params, sample_shape=(int(num_samples),))
+        point = normal.median(params)
+        draw_w = draws["weights"]
+        draw_lm = log_stick_breaking(draws["beta"]) if k > 1 else jnp.zeros((num_samples, 1))
+        resp = expected_responsibilities(mdp, features, demos, draw_w, draw_lm,
+                                         temperature=temperature)
+
+        def pointwise(w, lm):
+            ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=temperature)
+            return mixture_log_likelihood(lm, ll)
+
+        ll_draws = jax.lax.map(lambda x: pointwise(*x), (draw_w, draw_lm))
+        posterior = {
+            "posterior": {"weights": np.asarray(draw_w)[None],
+                          "mixing": np.exp(np.asarray(draw_lm))[None]},
+            "log_likelihood": {"demonstrations": np.asarray(ll_draws)[None]},
+        }
+        if progress:
+            print(f"svi: AutoNormal phase done, ELBO {-float(vi_losses[-1]):.1f}",
+                  file=sys.stderr)
+    else:
+        log_mix = log_stick_breaking(point["beta"]) if k > 1 else jnp.zeros(1)
+        ll = cluster_log_likelihoods(mdp, features, demos, point["weights"],
+                                     temperature=temperature)
+        resp = cluster_responsibilities(log_mix, ll)
+    expected_mass = np.asarray(resp.sum(axis=0))
+    weights, mixing, resp_kept, per_demo = keep_clusters(
+        mdp, features, demos, np.asarray(point["weights"]), expected_mass,
+        temperature=temperature, min_mass=threshold)
+    return clustering_result(
+        "svi", features, weights, mixing, resp_kept, per_demo, history=history,
+        converged=bool(np.isfinite(history[-1])), runtime_s=time.perf_counter() - start,
+        extras={"guide": guide, "max_clusters": k, "alpha": float(alpha),
+                "expected_mass": expected_mass.tolist(), "min_mass": threshold,
+                "elbo": float(history[-1]), "restart_losses": final.tolist()},
+        posterior=posterior,
+    )

@@ -1,0 +1,160 @@
+"""NumPyro programs: exact marginalisation checked by brute force over assignments; one
+program serves MAP, SVI and NUTS; bad static arguments raise InputError."""
+
+import itertools
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import optax
+import pytest
+from numpyro.infer import MCMC, NUTS, SVI, Trace_ELBO
+from numpyro.infer.autoguide import AutoDelta, AutoNormal
+from numpyro.infer.util import log_density
+from scipy import stats
+from scipy.special import logsumexp
+
+from bcirl.models import InputError, log_likelihood
+from bcirl.models.mixture import (
+    bayesian_irl,
+    check_problem,
+    cluster_log_likelihoods,
+    cluster_responsibilities,
+    dp_mixture_irl,
+    log_stick_breaking,
+    mixture_irl,
+)
+from bcirl.tasks import block_gridworld
+
+
+def _tiny(num_demos=3, seed=0):
+    """A 4x4 block world (D = 4), horizon 4, demonstrations from two experts."""
+    task = block_gridworld(jax.random.key(seed), 2, size=4, block=2, reward_scale=2.0,
+                           horizon=4)
+    a = task.demonstrations(jax.random.key(seed + 1), num_demos - num_demos // 2, expert=0)
+    b = task.demonstrations(jax.random.key(seed + 2), num_demos // 2, expert=1)
+    demos = type(a)(np.concatenate([a.states, b.states]), np.concatenate([a.actions, b.actions]),
+                    np.concatenate([a.lengths, b.lengths]))
+    return task, demos
+
+
+def _brute_force(log_mixing, per):
+    """log sum over all K^N assignments of prod_n mixing_{z_n} p(demo_n | w_{z_n})."""
+    n, k = per.shape
+    terms = [sum(log_mixing[z[i]] + per[i, z[i]] for i in range(n))
+             for z in itertools.product(range(k), repeat=n)]
+    return logsumexp(terms)
+
+
+def _per_demo_matrix(task, demos, weights):
+    return np.stack([np.asarray(log_likelihood(task.mdp, task.features.reward(w), demos))
+                     for w in np.asarray(weights)], axis=1)
+
+
+def test_log_stick_breaking_matches_numpy():
+    beta = np.array([0.3, 0.5, 0.9])
+    expected = [0.3, 0.7 * 0.5, 0.7 * 0.5 * 0.9, 0.7 * 0.5 * 0.1]
+    got = np.exp(np.asarray(log_stick_breaking(jnp.asarray(beta))))
+    assert got == pytest.approx(expected, rel=1e-6)
+    assert got.sum() == pytest.approx(1.0)
+
+
+def test_cluster_matrix_is_one_vmapped_call_equal_to_a_loop():
+    task, demos = _tiny(5)
+    w = jax.random.normal(jax.random.key(3), (3, task.features.num_features))
+    got = cluster_log_likelihoods(task.mdp, task.features, demos, w)
+    assert got.shape == (5, 3)
+    assert np.asarray(got) == pytest.approx(_per_demo_matrix(task, demos, w), rel=1e-5)
+    resp = cluster_responsibilities(jnp.log(jnp.array([0.2, 0.3, 0.5])), got)
+    assert np.asarray(resp.sum(axis=1)) == pytest.approx(np.ones(5), rel=1e-6)
+
+
+def test_mixture_log_density_equals_brute_force_sum_over_assignments(x64):
+    task, demos = _tiny(3)
+    d = task.features.num_features
+    weights = np.asarray(jax.random.normal(jax.random.key(4), (2, d)))
+    mixing = np.array([0.35, 0.65])
+    model = mixture_irl
+    args = (task.mdp, task.features, demos, 2)
+    kw = dict(concentration=1.5, prior_scale=2.0)
+    joint, _ = log_density(model, args, kw, {"mixing": mixing, "weights": weights})
+    prior = stats.dirichlet.logpdf(mixing, [1.5, 1.5]) + stats.norm.logpdf(weights, 0, 2).sum()
+    per = _per_demo_matrix(task, demos, weights)
+    assert float(joint) == pytest.approx(prior + _brute_force(np.log(mixing), per), rel=1e-9)
+
+
+def test_dp_log_density_equals_brute_force_sum_over_assignments(x64):
+    task, demos = _tiny(4, seed=1)
+    d = task.features.num_features
+    weights = np.asarray(jax.random.normal(jax.random.key(5), (3, d)))
+    beta = np.array([0.6, 0.3])
+    args = (task.mdp, task.features, demos)
+    joint, _ = log_density(dp_mixture_irl, args, dict(alpha=0.7, truncation=3),
+                           {"beta": beta, "weights": weights})
+    prior = stats.beta.logpdf(beta, 1.0, 0.7).sum() + stats.norm.logpdf(weights).sum()
+    log_mixing = np.log([0.6, 0.4 * 0.3, 0.4 * 0.7])
+    per = _per_demo_matrix(task, demos, weights)
+    assert float(joint) == pytest.approx(prior + _brute_force(log_mixing, per), rel=1e-9)
+
+
+def test_pointwise_log_likelihood_is_one_factor_per_demonstration():
+    task, demos = _tiny(4)
+    model = dp_mixture_irl
+    args = (task.mdp, task.features, demos)
+    samples = {"beta": jnp.full((2, 2), 0.5),
+               "weights": jax.random.normal(jax.random.key(6), (2, 3, 4))}
+    ll = numpyro.infer.log_likelihood(model, samples, *args, truncation=3)
+    assert set(ll) == {"demonstrations"} and ll["demonstrations"].shape == (2, 4)
+    log_mixing = np.log([0.5, 0.25, 0.25])
+    per = _per_demo_matrix(task, demos, samples["weights"][1])
+    assert np.asarray(ll["demonstrations"][1]) == pytest.approx(
+        logsumexp(log_mixing + per, axis=1), rel=1e-5)
+
+
+def test_tempered_program_scales_only_the_likelihood():
+    task, demos = _tiny(3)
+    params = {"weights": jnp.ones(4)}
+    args = (task.mdp, task.features, demos)
+    full, _ = log_density(bayesian_irl, args, {}, params)
+    half, _ = log_density(bayesian_irl, args, {"likelihood_scale": 0.5}, params)
+    prior = stats.norm.logpdf(np.ones(4)).sum()
+    assert float(half - prior) == pytest.approx(0.5 * float(full - prior), rel=1e-5)
+
+
+def test_one_program_serves_map_svi_and_nuts_with_arviz_loo():
+    import arviz
+
+    task, demos = _tiny(6)
+    args = (task.mdp, task.features, demos)
+    for guide in (AutoDelta, AutoNormal):
+        svi = SVI(mixture_irl, guide(mixture_irl), optax.adam(0.05), Trace_ELBO())
+        run = svi.run(jax.random.key(0), 30, *args, 2, progress_bar=False)
+        assert np.all(np.isfinite(np.asarray(run.losses)))
+    mcmc = MCMC(NUTS(bayesian_irl), num_warmup=40, num_samples=40, progress_bar=False)
+    mcmc.run(jax.random.key(1), *args)
+    data = arviz.from_numpyro(mcmc, log_likelihood=True)
+    assert data["log_likelihood"]["demonstrations"].shape[-1] == 6
+    with warnings.catch_warnings():  # 40 draws: Pareto-k warnings are expected
+        warnings.simplefilter("ignore")
+        result = arviz.loo(data)
+    assert np.isfinite(float(result.elpd))
+
+
+def test_bad_static_arguments_raise_input_error():
+    task, demos = _tiny(3)
+    args = (task.mdp, task.features, demos)
+    with pytest.raises(InputError, match="num_clusters must be an integer >= 1"):
+        log_density(mixture_irl, args + (0,), {}, {})
+    with pytest.raises(InputError, match="truncation must be an integer >= 1"):
+        log_density(dp_mixture_irl, args, {"truncation": 0}, {})
+    with pytest.raises(InputError, match="alpha must be a positive number"):
+        log_density(dp_mixture_irl, args, {"alpha": 0.0}, {})
+    with pytest.raises(InputError, match="alpha_prior"):
+        log_density(dp_mixture_irl, args, {"alpha_prior": (1.0,)}, {})
+    with pytest.raises(InputError, match="prior_scale"):
+        log_density(bayesian_irl, args, {"prior_scale": -1.0}, {})
+    bad = type(demos)(np.full_like(demos.states, 99), demos.actions, demos.lengths)
+    with pytest.raises(InputError, match="state index 99"):
+        check_problem(task.mdp, task.features, bad)
