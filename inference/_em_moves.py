@@ -14,7 +14,7 @@ from jax.scipy.special import gammaln
 from bcirl.models import log_likelihood
 from bcirl.models.mixture import cluster_responsibilities, mixture_log_likelihood
 
-__all__ = ["log_mixing", "refresh", "demo_gradients", "log_evidence", "refit_one",
+__all__ = ["log_mixing", "refresh", "crp_log_prior", "demo_gradients", "log_evidence", "refit_one",
            "propose_cluster", "merge_test"]
 
 
@@ -22,6 +22,20 @@ def log_mixing(mass: jax.Array, active: jax.Array) -> jax.Array:
     m = jnp.where(active, mass, 0.0)
     return jnp.where(active, jnp.log(jnp.maximum(m, 1e-30) / jnp.maximum(m.sum(), 1e-30)),
                      -jnp.inf)
+
+
+def crp_log_prior(mass, active, resp, new_slot, alpha) -> jax.Array:
+    """`(N, K)` log CRP prior weights of the E-step (up to a per-row constant).
+
+    Demonstration n joins active cluster k with weight `m_k - r_nk` (the soft mass of k
+    without n) and the new cluster (`new_slot`) with weight `alpha`; inactive slots get 0.
+
+    Args:
+        mass: `(K,)`; active, new_slot: `(K,)` bool; resp: `(N, K)` current responsibilities.
+    """
+    loo = jnp.maximum(mass[None, :] - resp, 1e-30)
+    log_prior = jnp.where(active[None, :], jnp.log(loo), -jnp.inf)
+    return jnp.where(new_slot[None, :], jnp.log(alpha), log_prior)
 
 
 def demo_gradients(mdp, features, demos, weights, temperature) -> jax.Array:

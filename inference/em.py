@@ -66,6 +66,7 @@ from ._clustering import (
     make_adam,
 )
 from ._em_moves import (
+    crp_log_prior,
     demo_gradients,
     log_evidence,
     log_mixing,
@@ -227,10 +228,7 @@ def build_step(config: EMConfig = EMConfig()):
         can_open = ~jnp.all(active) & state.explore
         new_slot = (slots == jnp.argmin(active)) & can_open
         loglik = loglik_of(state.weights, mdp, features, demos)
-        log_mix = log_mixing(state.mass, active)
-        r_old = cluster_responsibilities(log_mix, loglik)
-        loo = jnp.maximum(state.mass[None, :] - r_old, 1e-30)
-        log_prior = jnp.where(active[None, :], jnp.log(loo), -jnp.inf)
+        r_old = cluster_responsibilities(log_mixing(state.mass, active), loglik)
         w_new, ll_new = jax.lax.cond(
             can_open,
             lambda: propose_cluster(k_new, state.weights, state.mass, active, r_old, mdp,
@@ -238,7 +236,7 @@ def build_step(config: EMConfig = EMConfig()):
             lambda: (state.weights[0], loglik[:, 0]))
         weights = jnp.where(new_slot[:, None], w_new, state.weights)
         loglik = jnp.where(new_slot[None, :], ll_new[:, None], loglik)
-        log_prior = jnp.where(new_slot[None, :], jnp.log(config.alpha), log_prior)
+        log_prior = crp_log_prior(state.mass, active, r_old, new_slot, config.alpha)
         resp = cluster_responsibilities(log_prior, loglik)
         # 2. Weighted resampling: keep the clusters that some demonstration draws.
         alive = active | new_slot

@@ -19,6 +19,8 @@ responsibilities, over guide draws for `AutoNormal`) reaches `min_mass` demonstr
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import sys
 import time
 
@@ -46,7 +48,101 @@ from ._clustering import (
 )
 from .results import IRLResult
 
-__all__ = ["annealing_schedule", "expected_responsibilities", "fit_svi"]
+__all__ = ["SVISettings", "annealing_schedule", "expected_responsibilities", "fit_svi"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SVISettings:
+    """Static hyperparameters of `fit_svi` (hashable, so compiled phases are cached).
+
+    Attributes mirror the keyword arguments of `fit_svi`; `truncation` is `max_clusters`.
+    """
+
+    truncation: int = 10
+    alpha: float = 1.0
+    alpha_prior: tuple[float, float] | None = None
+    prior_mean: float = 0.0
+    prior_scale: float = 1.0
+    temperature: float = 1.0
+    num_steps: int = 2000
+    learning_rate: float = 0.05
+    anneal_fraction: float = 0.6
+    anneal_start: float = 0.02
+    vi_steps: int = 1000
+    vi_learning_rate: float = 0.01
+    num_samples: int = 100
+
+
+def _model(mdp, features, demos, settings: SVISettings):
+    def model(scale=1.0):
+        return dp_mixture_irl(mdp, features, demos, alpha=settings.alpha,
+                              alpha_prior=settings.alpha_prior, truncation=settings.truncation,
+                              prior_mean=settings.prior_mean, prior_scale=settings.prior_scale,
+                              temperature=settings.temperature, likelihood_scale=scale)
+
+    return model
+
+
+def _init_values(weights, settings: SVISettings):
+    values = {"weights": weights}
+    if settings.truncation > 1:
+        values["beta"] = jnp.full(settings.truncation - 1, 0.5, weights.dtype)
+    if settings.alpha_prior is not None:
+        values["alpha"] = jnp.asarray(1.0, weights.dtype)
+    return values
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _map_phase(keys, mdp, features, demos, settings: SVISettings):
+    """Annealed AutoDelta runs, one per key (`vmap`); returns `(medians, losses (R, steps))`."""
+    model = _model(mdp, features, demos, settings)
+    scales = annealing_schedule(settings.num_steps, settings.anneal_fraction,
+                                settings.anneal_start)
+    schedule = optax.exponential_decay(settings.learning_rate, settings.num_steps, 0.1)
+    shape = (settings.truncation, features.num_features)
+
+    def run(key):
+        jitter = settings.prior_mean + 0.01 * jax.random.normal(key, shape)
+        delta = AutoDelta(model, init_loc_fn=init_to_value(
+            values=_init_values(jitter, settings)))
+        svi = SVI(model, delta, optax.adam(schedule), Trace_ELBO())
+        state, losses = jax.lax.scan(svi.update, svi.init(key, 1.0), scales)
+        return delta.median(svi.get_params(state)), losses
+
+    return jax.vmap(run)(keys)
+
+
+def _log_mix(beta, settings: SVISettings):
+    if settings.truncation == 1:
+        return jnp.zeros(beta.shape[:-1] + (1,))
+    return log_stick_breaking(beta)
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _vi_phase(key, point, mdp, features, demos, settings: SVISettings):
+    """AutoNormal from the MAP `point`; returns medians, losses, expected responsibilities
+    `(N, K)` and per-draw weights, mixing and pointwise log-likelihoods."""
+    model = _model(mdp, features, demos, settings)
+    normal = AutoNormal(model, init_loc_fn=init_to_value(values=point), init_scale=0.05)
+    schedule = optax.exponential_decay(settings.vi_learning_rate, settings.vi_steps, 0.1)
+    svi = SVI(model, normal, optax.adam(schedule), Trace_ELBO())
+    k_init, k_draw = jax.random.split(key)
+    state, losses = jax.lax.scan(lambda s, _: svi.update(s, 1.0), svi.init(k_init, 1.0), None,
+                                 length=settings.vi_steps)
+    params = svi.get_params(state)
+    draws = normal.sample_posterior(k_draw, params, sample_shape=(settings.num_samples,))
+    draw_w = draws["weights"]
+    draw_lm = _log_mix(draws.get("beta", jnp.zeros((settings.num_samples, 0))), settings)
+    resp = expected_responsibilities(mdp, features, demos, draw_w, draw_lm,
+                                     temperature=settings.temperature)
+
+    def pointwise(x):
+        w, lm = x
+        ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=settings.temperature)
+        return mixture_log_likelihood(lm, ll)
+
+    pointwise_ll = jax.lax.map(pointwise, (draw_w, draw_lm))
+    return normal.median(params), losses, resp, draw_w, jnp.exp(draw_lm), pointwise_ll
 
 
 def annealing_schedule(num_steps: int, anneal_fraction: float, anneal_start: float):
@@ -156,85 +252,46 @@ def fit_svi(
                                 prior_scale=prior_scale, temperature=temperature)
     _check_settings(guide, num_steps, vi_steps, restarts, learning_rate, anneal_fraction,
                     anneal_start)
+    if alpha_prior is not None:
+        if len(alpha_prior) != 2 or min(float(x) for x in alpha_prior) <= 0:
+            raise InputError(f"alpha_prior must be (shape, rate) > 0, got {alpha_prior!r}")
+        alpha_prior = (float(alpha_prior[0]), float(alpha_prior[1]))
     threshold = default_min_mass(demos.num_demos, min_mass)
     if progress is None:
         progress = sys.stderr.isatty()
-    d = features.num_features
-
-    def model(scale=1.0):
-        return dp_mixture_irl(mdp, features, demos, alpha=alpha, alpha_prior=alpha_prior,
-                              truncation=k, prior_mean=prior_mean, prior_scale=prior_scale,
-                              temperature=temperature, likelihood_scale=scale)
-
-    def init_values(w):
-        values = {"weights": w}
-        if k > 1:
-            values["beta"] = jnp.full(k - 1, 0.5)
-        if alpha_prior is not None:
-            values["alpha"] = jnp.asarray(1.0)
-        return values
-
-    scales = annealing_schedule(int(num_steps), anneal_fraction, anneal_start)
-    schedule = optax.exponential_decay(learning_rate, int(num_steps), 0.1)
-
-    def map_run(run_key):
-        jitter = prior_mean + 0.01 * jax.random.normal(run_key, (k, d))
-        delta = AutoDelta(model, init_loc_fn=init_to_value(values=init_values(jitter)))
-        svi = SVI(model, delta, optax.adam(schedule), Trace_ELBO())
-        state = svi.init(run_key, 1.0)
-        state, losses = jax.lax.scan(svi.update, state, scales)
-        return delta.median(svi.get_params(state)), losses
-
-    k_map, k_vi, k_draw = jax.random.split(key, 3)
-    map_params, map_losses = jax.jit(jax.vmap(map_run))(jax.random.split(k_map, restarts))
+    settings = SVISettings(
+        truncation=k, alpha=float(alpha), alpha_prior=alpha_prior,
+        prior_mean=float(prior_mean), prior_scale=float(prior_scale),
+        temperature=float(temperature), num_steps=int(num_steps),
+        learning_rate=float(learning_rate), anneal_fraction=float(anneal_fraction),
+        anneal_start=float(anneal_start), vi_steps=int(vi_steps),
+        vi_learning_rate=float(vi_learning_rate), num_samples=int(num_samples))
+    k_map, k_vi = jax.random.split(key)
+    map_params, map_losses = _map_phase(jax.random.split(k_map, int(restarts)), mdp, features,
+                                        demos, settings)
     final = np.asarray(map_losses[:, -1])
-    best = int(np.nanargmin(np.where(np.isfinite(final), final, np.inf)))
+    best = int(np.argmin(np.where(np.isfinite(final), final, np.inf)))
     point = {name: value[best] for name, value in map_params.items()}
     history = -np.asarray(map_losses[best])
     if progress:
         print(f"svi: MAP phase done, objective {-final[best]:.1f}", file=sys.stderr)
-
     posterior = None
-    if guide == "normal" and int(vi_steps) > 0:
-        values = {name: point[name] for name in ("weights", "beta", "alpha") if name in point}
-        normal = AutoNormal(model, init_loc_fn=init_to_value(values=values), init_scale=0.05)
-        vi_schedule = optax.exponential_decay(vi_learning_rate, int(vi_steps), 0.1)
-        svi = SVI(model, normal, optax.adam(vi_schedule), Trace_ELBO())
-
-        @jax.jit
-        def vi_run(run_key):
-            state = svi.init(run_key, 1.0)
-            state, losses = jax.lax.scan(lambda s, _: svi.update(s, 1.0), state, None,
-                                         length=int(vi_steps))
-            return svi.get_params(state), losses
-
-        params, vi_losses = vi_run(k_vi)
+    if guide == "normal" and settings.vi_steps > 0:
+        point, vi_losses, resp, draw_w, draw_mix, pointwise = _vi_phase(
+            k_vi, point, mdp, features, demos, settings)
         history = np.concatenate([history, -np.asarray(vi_losses)])
-        draws = normal.sample_posterior(k_draw, params, sample_shape=(int(num_samples),))
-        point = normal.median(params)
-        draw_w = draws["weights"]
-        draw_lm = log_stick_breaking(draws["beta"]) if k > 1 else jnp.zeros((num_samples, 1))
-        resp = expected_responsibilities(mdp, features, demos, draw_w, draw_lm,
-                                         temperature=temperature)
-
-        def pointwise(w, lm):
-            ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=temperature)
-            return mixture_log_likelihood(lm, ll)
-
-        ll_draws = jax.lax.map(lambda x: pointwise(*x), (draw_w, draw_lm))
         posterior = {
             "posterior": {"weights": np.asarray(draw_w)[None],
-                          "mixing": np.exp(np.asarray(draw_lm))[None]},
-            "log_likelihood": {"demonstrations": np.asarray(ll_draws)[None]},
+                          "mixing": np.asarray(draw_mix)[None]},
+            "log_likelihood": {"demonstrations": np.asarray(pointwise)[None]},
         }
         if progress:
-            print(f"svi: AutoNormal phase done, ELBO {-float(vi_losses[-1]):.1f}",
-                  file=sys.stderr)
+            print(f"svi: AutoNormal phase done, ELBO {history[-1]:.1f}", file=sys.stderr)
     else:
-        log_mix = log_stick_breaking(point["beta"]) if k > 1 else jnp.zeros(1)
         ll = cluster_log_likelihoods(mdp, features, demos, point["weights"],
                                      temperature=temperature)
-        resp = cluster_responsibilities(log_mix, ll)
+        resp = cluster_responsibilities(_log_mix(point.get("beta", jnp.zeros(0)), settings),
+                                        ll)
     expected_mass = np.asarray(resp.sum(axis=0))
     weights, mixing, resp_kept, per_demo = keep_clusters(
         mdp, features, demos, np.asarray(point["weights"]), expected_mass,

@@ -1,0 +1,190 @@
+"""EM behaviour clustering: NumPy references for the E-step and the evidence, purity and
+determinism of the step, and the statistical claims on the Choi & Kim block gridworld.
+
+Data (shared with tests/test_svi.py): the 8x8 block world, 3 experts with weights
+`3 * N(0, 1)` per 2x2 block, horizon 30, 20 soft-optimal demonstrations per expert (N = 60)
+from uniform start cells. The fit's base measure is matched, `N(0, 3^2)`. At this scale a
+demonstration heads for its expert's best block; 30 steps and 20 demonstrations are enough
+for the true rewards to classify every demonstration of the tested seeds correctly (checked
+below), so the behaviours are honestly distinguishable. Seeds 0, 2 and 3 are tested.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.special import gammaln, logsumexp
+
+from bcirl.inference import adjusted_rand_index, fit_em
+from bcirl.inference._em_moves import crp_log_prior, log_evidence, refresh
+from bcirl.inference.em import EMConfig, build_step, init
+from bcirl.inference.maxent import fit_maxent
+from bcirl.models import Demonstrations, InputError
+from bcirl.models.mixture import cluster_log_likelihoods, cluster_responsibilities
+from bcirl.tasks import block_gridworld
+
+SCALE, HORIZON, PER_EXPERT = 3.0, 30, 20
+SEEDS = (0, 2, 3)
+
+
+def behaviours(seed, num_experts=3, n=PER_EXPERT):
+    """The block gridworld task and n demonstrations per expert, with their labels."""
+    task = block_gridworld(jax.random.key(seed), num_experts, reward_scale=SCALE,
+                           horizon=HORIZON)
+    parts = [task.demonstrations(jax.random.fold_in(jax.random.key(1000 + seed), e), n,
+                                 expert=e) for e in range(num_experts)]
+    demos = Demonstrations(*(np.concatenate([np.asarray(getattr(p, f)) for p in parts])
+                             for f in ("states", "actions", "lengths")))
+    return task, demos, np.repeat(np.arange(num_experts), n)
+
+
+def test_crp_e_step_matches_numpy():
+    rng = np.random.default_rng(0)
+    n, k = 6, 4
+    loglik = rng.normal(-20, 3, (n, k))
+    active = np.array([True, True, False, False])
+    new = np.array([False, False, True, False])
+    r_old = np.stack([rng.dirichlet([1, 1]) for _ in range(n)])
+    r_old = np.concatenate([r_old, np.zeros((n, 2))], axis=1)
+    mass, alpha = r_old.sum(axis=0), 0.7
+    got = cluster_responsibilities(crp_log_prior(jnp.asarray(mass), jnp.asarray(active),
+                                                 jnp.asarray(r_old), jnp.asarray(new),
+                                                 alpha), jnp.asarray(loglik))
+    prior = np.zeros((n, k))
+    prior[:, :2] = (mass[:2] - r_old[:, :2]) / (n - 1 + alpha)
+    prior[:, 2] = alpha / (n - 1 + alpha)
+    unnorm = prior * np.exp(loglik - loglik.max(axis=1, keepdims=True))
+    assert np.asarray(got) == pytest.approx(unnorm / unnorm.sum(axis=1, keepdims=True),
+                                            rel=1e-5, abs=1e-9)
+    # The plain E-step: pi = mass / N.
+    resp, m = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active))
+    joint = np.log(mass[:2] / mass[:2].sum()) + loglik[:, :2]
+    ref = np.exp(joint - logsumexp(joint, axis=1, keepdims=True))
+    assert np.asarray(resp)[:, :2] == pytest.approx(ref, rel=1e-5)
+    assert np.asarray(m) == pytest.approx(np.concatenate([ref.sum(axis=0), [0, 0]]), rel=1e-5)
+
+
+def test_log_evidence_matches_numpy():
+    rng = np.random.default_rng(1)
+    n, k, d = 5, 3, 2
+    w = rng.normal(size=(k, d))
+    loglik = rng.normal(-10, 2, (n, k))
+    grads = rng.normal(size=(k, n, d))
+    active = np.array([True, True, False])
+    mass = np.array([3.2, 1.8, 0.0])
+    config = EMConfig(alpha=0.5, prior_scale=1.5)
+    resp, mass = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active))
+    score, ll = log_evidence(jnp.asarray(w), mass, jnp.asarray(active), jnp.asarray(loglik),
+                             jnp.asarray(grads), resp, config)
+    resp, mass = np.asarray(resp), np.asarray(mass)
+    pi = mass[:2] / mass[:2].sum()
+    ref_ll = logsumexp(np.log(pi) + loglik[:, :2], axis=1).sum()
+    ref = ref_ll - np.sum(mass[:2] * np.log(pi))
+    ref += np.sum(np.log(0.5) + gammaln(np.maximum(mass[:2], 1.0)))
+    for c in range(2):
+        fisher = sum(resp[i, c] * np.outer(grads[c, i], grads[c, i]) for i in range(n))
+        ref -= 0.5 * np.linalg.slogdet(np.eye(d) + 1.5**2 * fisher)[1]
+        ref -= np.sum(w[c] ** 2) / (2 * 1.5**2)
+    assert float(ll) == pytest.approx(ref_ll, rel=1e-5)
+    assert float(score) == pytest.approx(ref, rel=1e-5)
+
+
+def test_parametric_step_is_pure_and_the_same_with_and_without_jit():
+    # (The non-parametric step's purity is covered by the determinism of `fit_em` below.)
+    task, demos, _ = behaviours(0, n=3)
+    config = EMConfig(nonparametric=False, prior_scale=SCALE, inner_steps=2)
+    state = init(jax.random.key(0), task.mdp, task.features, demos, num_slots=3,
+                 init_clusters=3, config=config, init_steps=3)
+    step = build_step(config)
+    args = (jax.random.key(1), state, task.mdp, task.features, demos)
+    jitted, info = jax.jit(step)(*args)
+    eager, _ = step(*args)
+    for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted), strict=True):
+        assert np.asarray(a) == pytest.approx(np.asarray(b), rel=1e-4, abs=1e-4)
+    again, _ = step(*args)
+    for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(again), strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    assert int(info.num_clusters) == 3 and np.isfinite(float(info.log_likelihood))
+
+
+def test_fit_is_deterministic_per_key_and_reports_the_contract_fields():
+    # Full-size data, so that the compiled EM chunk is shared with the fits below.
+    task, demos, _ = behaviours(2)
+    kw = dict(max_clusters=10, prior_scale=SCALE, restarts=1, max_iterations=10,
+              min_iterations=10, settle_iterations=10)
+    a = fit_em(jax.random.key(5), task.mdp, task.features, demos, **kw)
+    b = fit_em(jax.random.key(5), task.mdp, task.features, demos, **kw)
+    assert np.array_equal(a.weights, b.weights)
+    assert np.array_equal(a.responsibilities, b.responsibilities)
+    summary = a.summary()
+    k = a.num_clusters
+    assert np.asarray(summary["weights"]).shape == (k, task.features.num_features)
+    assert np.asarray(summary["responsibilities"]).shape == (60, k)
+    assert len(summary["per_demo_log_likelihood"]) == 60
+    assert sum(summary["mixing"]) == pytest.approx(1.0)
+    assert summary["method"] == "em" and len(summary["history"]) == a.extras["iterations"]
+
+
+@pytest.fixture(scope="module")
+def dp_fits():
+    """DP-EM fits on the tested seeds: (labels, task, demos, result) per seed."""
+    out = {}
+    for seed in SEEDS:
+        task, demos, labels = behaviours(seed)
+        out[seed] = (labels, task, demos,
+                     fit_em(jax.random.key(seed), task.mdp, task.features, demos,
+                            max_clusters=10, alpha=1.0, prior_scale=SCALE))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS)
+def test_dp_em_finds_the_three_behaviours(dp_fits, seed):
+    labels, task, demos, result = dp_fits[seed]
+    # Precondition (about the data, not the method): the true rewards tell them apart.
+    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
+                                      jnp.asarray(task.true_weights))
+    assert np.mean(np.argmax(np.asarray(true_ll), axis=1) == labels) >= 0.95
+    assert result.num_clusters == 3
+    assert adjusted_rand_index(labels, result.assignments) >= 0.9
+    single = fit_maxent(task.mdp, task.features, demos, l2=1.0 / SCALE**2)
+    assert result.log_likelihood > single.log_likelihood
+
+
+@pytest.mark.slow
+def test_parametric_em_with_the_true_k_matches_the_dp(dp_fits):
+    labels, task, demos, dp = dp_fits[SEEDS[0]]
+    fixed = fit_em(jax.random.key(11), task.mdp, task.features, demos, max_clusters=3,
+                   nonparametric=False, prior_scale=SCALE)
+    assert fixed.num_clusters == 3
+    assert adjusted_rand_index(dp.assignments, fixed.assignments) >= 0.9
+    assert fixed.log_likelihood == pytest.approx(dp.log_likelihood, rel=0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS[:1])
+def test_one_behaviour_gives_one_cluster(seed):
+    # 60 demonstrations of one expert (the shapes of the three-expert data).
+    task, demos, _ = behaviours(seed, num_experts=1, n=3 * PER_EXPERT)
+    result = fit_em(jax.random.key(seed), task.mdp, task.features, demos, max_clusters=10,
+                    prior_scale=SCALE)
+    assert result.num_clusters == 1
+
+
+def test_bad_input_raises_named_errors():
+    task, demos, _ = behaviours(0, n=2)
+    args = (jax.random.key(0), task.mdp, task.features, demos)
+    with pytest.raises(InputError, match="max_clusters"):
+        fit_em(*args, max_clusters=0)
+    with pytest.raises(InputError, match="alpha must be a positive number"):
+        fit_em(*args, alpha=0.0)
+    with pytest.raises(InputError, match="alpha must be a positive number"):
+        fit_em(*args, alpha=-1.0)
+    with pytest.raises(InputError, match="init_clusters"):
+        fit_em(*args, max_clusters=3, init_clusters=5)
+    too_long = block_gridworld(jax.random.key(0), 1, horizon=10)
+    with pytest.raises(InputError, match="horizon"):
+        fit_em(jax.random.key(0), too_long.mdp, too_long.features, demos)
+    bad = Demonstrations(np.full_like(demos.states, 64), demos.actions, demos.lengths)
+    with pytest.raises(InputError, match="state index 64"):
+        fit_em(jax.random.key(0), task.mdp, task.features, bad)
