@@ -1,0 +1,194 @@
+"""Benchmark: behaviour clustering wall time (EM and SVI), and what `vmap` over clusters buys.
+
+Data: the Choi & Kim block gridworld with 3 experts (weights `3 * N(0, 1)` per block),
+horizon 30, 20 demonstrations per expert (N = 60), truncation K = 10; S = 64 (8x8 grid, 2x2
+blocks, D = 16) and S = 4096 (64x64 grid, 8x8 blocks, D = 64).
+
+For each size:
+
+- `fit_em` (non-parametric, CRP) and `fit_svi` (AutoNormal after the annealed MAP phase) end
+  to end: the first call (compilation included) and a second call with another key (compiled
+  code cached); the found number of clusters and the ARI against the experts;
+- one EM iteration's clustering work, the `(N, K)` E-step matrix plus `inner_steps` Adam
+  steps of the responsibility-weighted M-step, done (a) for all K clusters at once with `vmap`
+  (as the fits do) and (b) by a Python loop over the K clusters, each a jitted single-cluster
+  log-likelihood and single-cluster Adam steps (what a loop of single-reward fits does); the
+  ratio is (b) / (a), medians over repeats.
+
+At S = 4096 the fits run one restart and a capped number of iterations / steps (stated in the
+output), so the run stays in minutes.
+
+    python benchmarks/bench_clustering.py            # S = 64 and S = 4096
+    python benchmarks/bench_clustering.py --quick    # tiny sizes (smoke test)
+
+Writes `benchmarks/results/clustering.json` (or `--out`) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from bcirl.inference import adjusted_rand_index, fit_em, fit_svi
+from bcirl.inference._clustering import fit_weights
+from bcirl.models import Demonstrations, log_likelihood
+from bcirl.models.mixture import cluster_log_likelihoods, cluster_responsibilities
+from bcirl.tasks import block_gridworld
+
+TARGET_EM_S64_S = 10.0
+SCALE = 3.0
+
+
+def problem(size: int, block: int, per_expert: int, horizon: int, seed: int = 0):
+    task = block_gridworld(jax.random.key(seed), 3, size=size, block=block,
+                           reward_scale=SCALE, horizon=horizon)
+    parts = [task.demonstrations(jax.random.fold_in(jax.random.key(1000 + seed), e),
+                                 per_expert, expert=e) for e in range(3)]
+    demos = Demonstrations(*(np.concatenate([np.asarray(getattr(p, f)) for p in parts])
+                             for f in ("states", "actions", "lengths")))
+    return task, demos, np.repeat(np.arange(3), per_expert)
+
+
+def _timed(fn, *args, **kwargs):
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - start
+
+
+def time_fits(task, demos, labels, *, truncation, em_kw, svi_kw) -> dict:
+    out = {}
+    for name, fit, kw in (("em", fit_em, em_kw), ("svi", fit_svi, svi_kw)):
+        args = (task.mdp, task.features, demos)
+        _, first = _timed(fit, jax.random.key(0), *args, max_clusters=truncation,
+                          prior_scale=SCALE, **kw)
+        result, second = _timed(fit, jax.random.key(1), *args, max_clusters=truncation,
+                                prior_scale=SCALE, **kw)
+        out[name] = {"first_call_s": first, "seconds": second, "settings": kw,
+                     "num_clusters": result.num_clusters,
+                     "ari": adjusted_rand_index(labels, result.assignments),
+                     "log_likelihood": result.log_likelihood}
+    return out
+
+
+def time_iteration(task, demos, *, truncation: int, inner_steps: int, repeats: int) -> dict:
+    """One E-step matrix + M-step: all clusters with vmap vs a Python loop over clusters."""
+    mdp, features = task.mdp, task.features
+    d, n = features.num_features, demos.num_demos
+    weights = 0.1 * jax.random.normal(jax.random.key(2), (truncation, d))
+    resp = jax.nn.softmax(jax.random.normal(jax.random.key(3), (n, truncation)), axis=1)
+    active = jnp.ones(truncation, bool)
+    opt = optax.adam(0.1)
+
+    @jax.jit
+    def batched(w, r):
+        loglik = cluster_log_likelihoods(mdp, features, demos, w)
+        resp = cluster_responsibilities(jnp.log(r.mean(axis=0)), loglik)
+        w, _ = fit_weights(w, jax.vmap(opt.init)(w), resp, active, mdp, features, demos,
+                           optimizer=opt, steps=inner_steps, prior_mean=0.0,
+                           prior_scale=SCALE, temperature=1.0)
+        return w, resp
+
+    @jax.jit
+    def single_ll(w):
+        return log_likelihood(mdp, features.reward(w), demos)
+
+    @jax.jit
+    def single_fit(w, r_col):
+        def loss(v):
+            return -(jnp.sum(r_col * log_likelihood(mdp, features.reward(v), demos))
+                     - jnp.sum(v**2) / (2 * SCALE**2))
+
+        def body(carry, _):
+            v, s = carry
+            updates, s = opt.update(jax.grad(loss)(v), s, v)
+            return (v + updates, s), None
+
+        (v, _), _ = jax.lax.scan(body, (w, opt.init(w)), None, length=inner_steps)
+        return v
+
+    def looped(w, r):
+        loglik = jnp.stack([single_ll(w[k]) for k in range(truncation)], axis=1)
+        resp = cluster_responsibilities(jnp.log(r.mean(axis=0)), loglik)
+        return jnp.stack([single_fit(w[k], resp[:, k]) for k in range(truncation)]), resp
+
+    results = {}
+    for name, fn in (("vmap", batched), ("python_loop", looped)):
+        jax.block_until_ready(fn(weights, resp))  # compile
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(weights, resp))
+            times.append(time.perf_counter() - start)
+        results[name] = float(np.median(times))
+    wb, _ = batched(weights, resp)
+    wl, _ = looped(weights, resp)
+    results["max_abs_diff"] = float(jnp.max(jnp.abs(wb - wl)))
+    results["ratio"] = results["python_loop"] / results["vmap"]
+    results["inner_steps"] = inner_steps
+    return results
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results"
+                                                / "clustering.json"))
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    if args.quick:
+        # The S = 64 problem with short runs; the EM settings match tests/test_em.py's, so
+        # a test session compiles the EM chunk once.
+        sizes = [dict(size=8, block=2, per_expert=20, horizon=30, truncation=10,
+                      em_kw=dict(restarts=1, max_iterations=10, min_iterations=10,
+                                 settle_iterations=10),
+                      svi_kw=dict(num_steps=40, vi_steps=20, restarts=2, num_samples=5))]
+        args.repeats = min(args.repeats, 2)
+    else:
+        sizes = [dict(size=8, block=2, per_expert=20, horizon=30, truncation=10,
+                      em_kw={}, svi_kw={}),
+                 dict(size=64, block=8, per_expert=20, horizon=30, truncation=10,
+                      em_kw=dict(restarts=1, max_iterations=30, min_iterations=30),
+                      svi_kw=dict(num_steps=600, vi_steps=200, restarts=2,
+                                  num_samples=20))]
+    rows = []
+    for spec in sizes:
+        task, demos, labels = problem(spec["size"], spec["block"], spec["per_expert"],
+                                      spec["horizon"])
+        row = {"states": task.mdp.num_states, "features": task.features.num_features,
+               "demos": demos.num_demos, "horizon": spec["horizon"],
+               "truncation": spec["truncation"]}
+        row["iteration"] = time_iteration(task, demos, truncation=spec["truncation"],
+                                          inner_steps=5, repeats=args.repeats)
+        row.update(time_fits(task, demos, labels, truncation=spec["truncation"],
+                             em_kw=spec["em_kw"], svi_kw=spec["svi_kw"]))
+        rows.append(row)
+        it = row["iteration"]
+        print(f"S={row['states']:5d} D={row['features']:3d} N={row['demos']} "
+              f"K={row['truncation']}: EM {row['em']['seconds']:.1f}s "
+              f"(first {row['em']['first_call_s']:.1f}s, {row['em']['num_clusters']} clusters, "
+              f"ARI {row['em']['ari']:.2f}) | SVI {row['svi']['seconds']:.1f}s "
+              f"(first {row['svi']['first_call_s']:.1f}s, {row['svi']['num_clusters']} "
+              f"clusters, ARI {row['svi']['ari']:.2f}) | iteration vmap {it['vmap'] * 1e3:.1f}"
+              f" ms vs loop {it['python_loop'] * 1e3:.1f} ms = {it['ratio']:.1f}x", flush=True)
+    out = {"quick": args.quick, "rows": rows, "target_em_s64_s": TARGET_EM_S64_S,
+           "command": " ".join(["python", "benchmarks/bench_clustering.py", *(argv or [])]),
+           "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                       "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}}
+    if not args.quick:
+        out["em_s64_under_target"] = rows[0]["em"]["seconds"] < TARGET_EM_S64_S
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()

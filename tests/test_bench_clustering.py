@@ -1,0 +1,27 @@
+"""Smoke test for benchmarks/bench_clustering.py (quick mode)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_clustering.py"
+
+
+def test_quick_benchmark_writes_results(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_clustering", BENCH)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "clustering.json"
+    result = bench.main(["--quick", "--out", str(out)])
+    saved = json.loads(out.read_text())
+    assert saved["quick"] is True and len(saved["rows"]) == len(result["rows"]) == 1
+    row = saved["rows"][0]
+    assert row["states"] == 64 and row["demos"] == 60 and row["truncation"] == 10
+    for method in ("em", "svi"):
+        assert row[method]["seconds"] > 0 and row[method]["num_clusters"] >= 1
+        assert np.isfinite(row[method]["log_likelihood"])
+    it = row["iteration"]
+    # The vmapped and looped iterations compute the same thing.
+    assert it["max_abs_diff"] < 1e-3 and it["vmap"] > 0 and it["python_loop"] > 0
