@@ -15,7 +15,8 @@ For each size:
   log-likelihood and single-cluster Adam steps (what a loop of single-reward fits does); the
   ratio is (b) / (a), medians over repeats.
 
-At S = 4096 the fits run one restart and a capped number of iterations / steps (stated in the
+At S = 4096 the fits run one restart, 30 EM iterations with a merge test every 5 (its Occam
+factors need K * D = 640 forward-mode passes), and shorter SVI phases (all stated in the
 output), so the run stays in minutes.
 
     python benchmarks/bench_clustering.py            # S = 64 and S = 4096
@@ -156,7 +157,8 @@ def main(argv: list[str] | None = None) -> dict:
         sizes = [dict(size=8, block=2, per_expert=20, horizon=30, truncation=10,
                       em_kw={}, svi_kw={}),
                  dict(size=64, block=8, per_expert=20, horizon=30, truncation=10,
-                      em_kw=dict(restarts=1, max_iterations=30, min_iterations=30),
+                      em_kw=dict(restarts=1, max_iterations=30, min_iterations=30,
+                                 merge_every=5),
                       svi_kw=dict(num_steps=600, vi_steps=200, restarts=2,
                                   num_samples=20))]
     rows = []

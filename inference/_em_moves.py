@@ -12,10 +12,14 @@ import optax
 from jax.scipy.special import gammaln
 
 from bcirl.models import log_likelihood
-from bcirl.models.mixture import cluster_responsibilities, mixture_log_likelihood
+from bcirl.models.mixture import (
+    cluster_log_likelihoods,
+    cluster_responsibilities,
+    mixture_log_likelihood,
+)
 
 __all__ = ["log_mixing", "refresh", "crp_log_prior", "demo_gradients", "log_evidence", "refit_one",
-           "propose_cluster", "merge_test"]
+           "propose_cluster", "merge_test", "polish"]
 
 
 def log_mixing(mass: jax.Array, active: jax.Array) -> jax.Array:
@@ -187,3 +191,24 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos
             pick(ll2, ll), merged)
 
 
+def polish(state, mdp, features, demos, config):
+    """Refit every active cluster of an `EMState` by L-BFGS on its responsibilities, then
+    one E-step; the state's mass, log-likelihood and score are refreshed."""
+    loglik = cluster_log_likelihoods(mdp, features, demos, state.weights,
+                                     temperature=config.temperature)
+    resp, _ = refresh(loglik, state.mass, state.active)
+    refit = jax.vmap(lambda w, r: refit_one(w, r, mdp, features, demos, config),
+                     in_axes=(0, 1))(state.weights, resp)
+    weights = jnp.where(state.active[:, None], refit, state.weights)
+    loglik = cluster_log_likelihoods(mdp, features, demos, weights,
+                                     temperature=config.temperature)
+    resp, mass = refresh(loglik, state.mass, state.active)
+    mass = jnp.where(state.active, mass, 0.0)
+    if config.nonparametric:
+        grads = demo_gradients(mdp, features, demos, weights, config.temperature)
+        score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config)
+    else:
+        ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, state.active), loglik))
+        prior = jnp.sum((weights - config.prior_mean) ** 2, axis=1) / (2 * config.prior_scale**2)
+        score = ll - jnp.sum(jnp.where(state.active, prior, 0.0))
+    return state._replace(weights=weights, mass=mass, log_likelihood=ll, score=score)

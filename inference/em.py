@@ -11,28 +11,23 @@ on `sum_nk r_nk log p(demo_n | w_k) + log N(w_k; mean, scale^2)` (the inverse pr
 solved to the end each time); prior update `pi_k = sum_n r_nk / N`.
 
 Non-parametric EM, per iteration:
-1. CRP E-step. Demonstration n joins existing cluster k with prior weight equal to the soft
-   assignment mass of k without n (`m_k - r_nk`), or a new cluster with weight `alpha`; the
-   new cluster's reward is a fresh draw from the base measure `N(mean, scale^2 I)` in a free
-   slot (Neal's algorithm 8 with one auxiliary draw), so there is always a non-zero
-   probability of opening a cluster.
-2. Weighted resampling (as in particle filters): each demonstration draws one cluster from its
-   responsibilities; clusters that no demonstration draws are dropped and their mass goes
-   back to the others.
+1. CRP E-step. Demonstration n joins existing cluster k with prior weight `m_k - r_nk` (the
+   soft assignment mass of k without n) or a new cluster, in a free slot, with weight
+   `alpha`, so there is always a non-zero probability of opening a cluster. The new
+   cluster's reward is a data-driven auxiliary draw (Neal's algorithm 8): a random cluster
+   split along the principal direction of its demonstrations' gradients (`propose_cluster`).
+2. Weighted resampling, as in particle filters: each demonstration draws one cluster from its
+   responsibilities; clusters no demonstration draws are dropped, their mass returns to the
+   others.
 3. M-step as above, all clusters at once.
-4. Merge test (Occam's razor). The score of a configuration is a Laplace approximation of
-   the log evidence: the marginal log-likelihood, plus the Ewens (CRP) log-probability of the
-   soft partition, minus each cluster's Occam factor
-   `|w_k - mean|^2 / (2 scale^2) + 1/2 log det(I + scale^2 F_k)` with `F_k` the
-   responsibility-weighted empirical Fisher information from per-demonstration gradients.
-   One cluster, drawn by how cheaply its demonstrations are explained by the others, is
-   removed tentatively, the others are refitted for a few steps, and the removal is kept iff
-   the score rises. Without this step maximum likelihood keeps splitting a behaviour into
-   sub-clusters that over-fit their few demonstrations.
+4. Merge test (Occam's razor, `merge_test`): pair merges are refitted by L-BFGS and the best
+   is kept iff the Laplace log evidence (`log_evidence`: the Ewens partition probability, the
+   collapsed likelihood and each cluster's Occam factor) rises. Without it maximum
+   likelihood keeps behaviours split into sub-clusters that over-fit a few demonstrations.
 
-The fit starts over-complete by default (every slot seeded by k-means++ on the
-demonstrations' gradient directions, see `_clustering`), so the number of clusters is learned
-by pruning and merging; new clusters from the CRP recover anything pruned by mistake.
+The fit starts over-complete (every slot seeded by k-means++ on the demonstrations' gradient
+directions, see `_clustering`), then settles with no new clusters, and polishes each cluster by
+L-BFGS. EM finds local optima: `fit_em` runs `restarts` seeds and keeps the best evidence.
 """
 
 from __future__ import annotations
@@ -67,12 +62,11 @@ from ._clustering import (
 )
 from ._em_moves import (
     crp_log_prior,
-    demo_gradients,
     log_evidence,
     log_mixing,
     merge_test,
+    polish,
     propose_cluster,
-    refit_one,
     refresh,
 )
 from .results import IRLResult
@@ -290,29 +284,7 @@ def _init_jit(key, mdp, features, demos, *, num_slots, init_clusters, config):
                 config=config)
 
 
-def _polish(state: EMState, mdp, features, demos, config: EMConfig) -> EMState:
-    """Refit every active cluster by L-BFGS on its responsibilities, then one E-step."""
-    loglik = cluster_log_likelihoods(mdp, features, demos, state.weights,
-                                     temperature=config.temperature)
-    resp, _ = refresh(loglik, state.mass, state.active)
-    refit = jax.vmap(lambda w, r: refit_one(w, r, mdp, features, demos, config),
-                     in_axes=(0, 1))(state.weights, resp)
-    weights = jnp.where(state.active[:, None], refit, state.weights)
-    loglik = cluster_log_likelihoods(mdp, features, demos, weights,
-                                     temperature=config.temperature)
-    resp, mass = refresh(loglik, state.mass, state.active)
-    mass = jnp.where(state.active, mass, 0.0)
-    if config.nonparametric:
-        grads = demo_gradients(mdp, features, demos, weights, config.temperature)
-        score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config)
-    else:
-        ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, state.active), loglik))
-        prior = jnp.sum((weights - config.prior_mean) ** 2, axis=1) / (2 * config.prior_scale**2)
-        score = ll - jnp.sum(jnp.where(state.active, prior, 0.0))
-    return state._replace(weights=weights, mass=mass, log_likelihood=ll, score=score)
-
-
-_polish_jit = jax.jit(_polish, static_argnames=("config",))
+_polish_jit = jax.jit(polish, static_argnames=("config",))
 
 
 def _run(key, mdp, features, demos, *, num_slots, init_clusters, config, max_iterations,
@@ -366,6 +338,7 @@ def fit_em(
     learning_rate: float = 0.1,
     inner_steps: int = 5,
     merge_steps: int = 20,
+    merge_every: int = 1,
     max_iterations: int = 200,
     min_iterations: int = 30,
     tol: float = 1e-5,
@@ -389,7 +362,9 @@ def fit_em(
             finds local optima; the score tells them apart.
         prior_mean, prior_scale: Gaussian prior / base measure over each cluster's weights.
         temperature: demonstrator temperature.
-        learning_rate, inner_steps: the M-step's Adam; merge_steps: see `EMConfig`.
+        learning_rate, inner_steps: the M-step's Adam; merge_steps, merge_every: see
+            `EMConfig` (a merge test costs K * D forward-mode passes for the Occam factors;
+            on large problems test every few iterations).
         max_iterations, min_iterations: bounds on EM iterations per run.
         tol: stop when the cluster count is stable over `check_every` iterations and the
             log-likelihood changes by less than `tol * |log-likelihood|` per iteration.
@@ -419,7 +394,8 @@ def fit_em(
     if not 1 <= init_k <= k:
         raise InputError(f"init_clusters must lie in [1, max_clusters={k}], got {init_clusters}")
     for name, value in (("restarts", restarts), ("inner_steps", inner_steps),
-                        ("merge_steps", merge_steps), ("max_iterations", max_iterations),
+                        ("merge_steps", merge_steps), ("merge_every", merge_every),
+                        ("max_iterations", max_iterations),
                         ("check_every", check_every)):
         if int(value) < 1:
             raise InputError(f"{name} must be >= 1, got {value}")
@@ -428,7 +404,8 @@ def fit_em(
     config = EMConfig(nonparametric=bool(nonparametric), alpha=float(alpha),
                       prior_mean=float(prior_mean), prior_scale=float(prior_scale),
                       temperature=float(temperature), learning_rate=float(learning_rate),
-                      inner_steps=int(inner_steps), merge_steps=int(merge_steps))
+                      inner_steps=int(inner_steps), merge_steps=int(merge_steps),
+                      merge_every=int(merge_every))
     if progress is None:
         progress = sys.stderr.isatty()
     bar = None

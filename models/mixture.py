@@ -117,7 +117,7 @@ def log_stick_breaking(beta: jax.Array) -> jax.Array:
         so the proportions sum to one.
     """
     log_rest = jnp.cumsum(jnp.log1p(-beta), axis=-1)
-    zeros = jnp.zeros(beta.shape[:-1] + (1,), beta.dtype)
+    zeros = jnp.zeros_like(beta[..., :1])
     before = jnp.concatenate([zeros, log_rest], axis=-1)  # log prod_{j<k} (1 - beta_j)
     log_beta = jnp.concatenate([jnp.log(beta), zeros], axis=-1)
     return log_beta + before

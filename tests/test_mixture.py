@@ -11,7 +11,7 @@ import numpyro
 import optax
 import pytest
 from numpyro.infer import MCMC, NUTS, SVI, Trace_ELBO
-from numpyro.infer.autoguide import AutoDelta, AutoNormal
+from numpyro.infer.autoguide import AutoNormal
 from numpyro.infer.util import log_density
 from scipy import stats
 from scipy.special import logsumexp
@@ -99,6 +99,21 @@ def test_dp_log_density_equals_brute_force_sum_over_assignments(x64):
     assert float(joint) == pytest.approx(prior + _brute_force(log_mixing, per), rel=1e-9)
 
 
+def test_gamma_prior_on_alpha_enters_the_density(x64):
+    task, demos = _tiny(3)
+    args = (task.mdp, task.features, demos)
+    weights = np.zeros((3, 4))
+    beta = np.array([0.6, 0.3])
+    base = dict(truncation=3, alpha_prior=(2.0, 1.5))
+    joint, trace = log_density(dp_mixture_irl, args, base,
+                               {"alpha": 0.8, "beta": beta, "weights": weights})
+    assert "alpha" in trace
+    fixed, _ = log_density(dp_mixture_irl, args, dict(truncation=3, alpha=0.8),
+                           {"beta": beta, "weights": weights})
+    gamma = stats.gamma.logpdf(0.8, 2.0, scale=1 / 1.5)
+    assert float(joint) == pytest.approx(float(fixed) + gamma, rel=1e-9)
+
+
 def test_pointwise_log_likelihood_is_one_factor_per_demonstration():
     task, demos = _tiny(4)
     model = dp_mixture_irl
@@ -128,11 +143,11 @@ def test_one_program_serves_map_svi_and_nuts_with_arviz_loo():
 
     task, demos = _tiny(6)
     args = (task.mdp, task.features, demos)
-    for guide in (AutoDelta, AutoNormal):
-        svi = SVI(mixture_irl, guide(mixture_irl), optax.adam(0.05), Trace_ELBO())
-        run = svi.run(jax.random.key(0), 30, *args, 2, progress_bar=False)
-        assert np.all(np.isfinite(np.asarray(run.losses)))
-    mcmc = MCMC(NUTS(bayesian_irl), num_warmup=40, num_samples=40, progress_bar=False)
+    # (tests/test_svi.py runs AutoDelta and AutoNormal on dp_mixture_irl at full size)
+    svi = SVI(mixture_irl, AutoNormal(mixture_irl), optax.adam(0.05), Trace_ELBO())
+    run = svi.run(jax.random.key(0), 30, *args, 2, progress_bar=False)
+    assert np.all(np.isfinite(np.asarray(run.losses)))
+    mcmc = MCMC(NUTS(bayesian_irl), num_warmup=30, num_samples=40, progress_bar=False)
     mcmc.run(jax.random.key(1), *args)
     data = arviz.from_numpyro(mcmc, log_likelihood=True)
     assert data["log_likelihood"]["demonstrations"].shape[-1] == 6

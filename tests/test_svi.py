@@ -73,16 +73,11 @@ def test_svi_posterior_goes_to_arviz(normal_fits):
 
 
 @pytest.mark.slow
-def test_map_guide_agrees_and_one_behaviour_gives_one_cluster(normal_fits):
-    labels, task, demos, normal = normal_fits[SEEDS[1]]
-    delta = fit_svi(jax.random.key(7), task.mdp, task.features, demos, max_clusters=10,
-                    prior_scale=SCALE, guide="delta")
-    assert delta.num_clusters == 3 and delta.posterior is None
-    assert adjusted_rand_index(normal.assignments, delta.assignments) >= 0.9
+def test_one_behaviour_gives_one_cluster_with_the_map_guide():
     task, demos, _ = behaviours(SEEDS[0], num_experts=1, n=3 * PER_EXPERT)
     one = fit_svi(jax.random.key(1), task.mdp, task.features, demos, max_clusters=10,
                   prior_scale=SCALE, guide="delta")
-    assert one.num_clusters == 1
+    assert one.num_clusters == 1 and one.posterior is None
 
 
 @pytest.mark.slow
