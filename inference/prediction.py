@@ -4,27 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import logsumexp
 
-from bcirl.models import Demonstrations, Features, InputError, TabularMDP, log_likelihood
+from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models.mixture import cluster_log_likelihoods
 
 __all__ = ["cluster_log_likelihoods", "predict_clusters"]
-
-
-def cluster_log_likelihoods(mdp: TabularMDP, features: Features, demos: Demonstrations,
-                            weights: jax.Array, temperature: float = 1.0) -> jax.Array:
-    """`(N, K)` log-likelihood of each demonstration under each cluster's reward.
-
-    One `vmap`ped soft-Bellman call over the K weight vectors `weights (K, D)`.
-    """
-
-    def per_cluster(w):
-        return log_likelihood(mdp, features.reward(w), demos, temperature=temperature)
-
-    return jax.vmap(per_cluster, out_axes=1)(weights)
 
 
 def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations, weights,
@@ -49,7 +36,7 @@ def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations,
     if mixing.shape != weights.shape[:1] or bool(jnp.any(mixing < 0)):
         raise InputError(f"mixing must be {weights.shape[0]} non-negative probabilities")
     demos.check_mdp(mdp)
-    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature)
+    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature)
     joint = ll + jnp.log(mixing / mixing.sum())[None, :]
     marginal = logsumexp(joint, axis=1)
     resp = jnp.exp(joint - marginal[:, None])
