@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from bcirl.inference import actor_critic as ac
-from bcirl.ltl_command import build_experiment
+from bcirl.tasks.ltl_experiment import build_experiment
 
 TARGET_STEPS_PER_S = 250_000
 

@@ -2,8 +2,8 @@
 
 PureJaxRL-style: `make_train(config, env, env_params)` returns `train(key)`, one `jit`, a
 `lax.scan` over updates and over rollout steps, environments and seeds `vmap`ped. The
-environment is passed in (gymnax-style functions in an `Environment`), so this module knows
-nothing about gridworlds or automata.
+environment is passed in (gymnax-style functions in a `bcirl.models.Environment`, re-exported
+here), so this module knows nothing about gridworlds or automata.
 
 Observations are discrete indices in `[0, P)`. The actor and critic are either tables over
 them (`network="tabular"`) or small MLPs on a feature matrix `features[obs]` (`"mlp"`).
@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bcirl.models import InputError
+from bcirl.models import Environment, InputError
 
 from .learning_curves import rolling_mean_return, rolling_success_rate, steps_to_success
 
@@ -91,25 +91,6 @@ class ActorCriticConfig:
     def steps_per_update(self) -> int:
         """Environment steps per update and run: `num_envs * num_steps`."""
         return self.num_envs * self.num_steps
-
-
-class Environment(NamedTuple):
-    """A gymnax-style environment with discrete observations.
-
-    Attributes:
-        reset: `(key, params) -> (obs, state)`, `obs ()` int.
-        step: auto-resetting `(key, state, action, params) -> (obs, state, reward, done, info)`;
-            `info.success ()` bool.
-        num_observations: P.
-        num_actions: A.
-        features: `(P, D)` observation features for `network="mlp"` (unused by tables).
-    """
-
-    reset: Callable[..., Any]
-    step: Callable[..., Any]
-    num_observations: int
-    num_actions: int
-    features: jax.Array | None = None
 
 
 class AgentParams(NamedTuple):

@@ -1,5 +1,6 @@
 """What is believed: MDPs, features, demonstrations, the soft-Bellman likelihood."""
 
+from .environment import Environment
 from .errors import InputError
 from .io import load_demos, load_mdp, save_demos, save_mdp
 from .mdp import Demonstrations, Features, TabularMDP
@@ -38,6 +39,7 @@ __all__ = [
     "value_iteration",
     "greedy_policy",
     "sample_demonstrations",
+    "Environment",
     "bayesian_irl",
     "mixture_irl",
     "dp_mixture_irl",

@@ -1,6 +1,6 @@
 """Where data comes from: gridworlds, highway-env, temporal-logic specifications."""
 
-from . import ltl
+from . import ltl, ltl_experiment, ltl_gridworld, ltl_layout
 from .gridworld import (
     ACTIONS,
     GridTask,
@@ -13,6 +13,9 @@ from .gridworld import (
 
 __all__ = [
     "ltl",
+    "ltl_gridworld",
+    "ltl_layout",
+    "ltl_experiment",
     "ACTIONS",
     "GridTask",
     "grid_mdp",

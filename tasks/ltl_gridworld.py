@@ -12,8 +12,12 @@ agent indexes a `(Q * S, A)` table and a value prior `V0 (Q, S)` is `V0.reshape(
 `observation_features` gives a `(Q * S, D)` feature matrix for neural agents.
 
 The functions follow gymnax: `reset_env(key, params)`, `step_env(key, state, action, params)`,
-and the auto-resetting `step` for `vmap`ped rollouts. `EnvParams` is a pytree, so parameters
-`vmap` too.
+and the auto-resetting `step` for `vmap`ped rollouts; `environment(params)` bundles them as a
+`bcirl.models.Environment` for RL learners. `EnvParams` is a pytree, so parameters `vmap` too.
+
+For evaluation, `optimal_values`, `policy_values` and `success_probability` solve the task
+exactly on its product MDP (`bcirl.tasks.ltl.product_mdp`) with `bcirl.models`' value
+iteration and expected returns.
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcirl.models import InputError, TabularMDP
+from bcirl.models import Environment, InputError, TabularMDP, expected_return, value_iteration
+
+from .ltl import DFA, product_mdp
 
 __all__ = [
     "EnvParams",
@@ -36,6 +42,7 @@ __all__ = [
     "step",
     "num_observations",
     "observation_features",
+    "environment",
     "dead_states",
     "optimal_values",
     "success_probability",
@@ -136,8 +143,9 @@ def make_params(
         max_steps: episode length limit (>= 1).
 
     Raises:
-        InputError: on shapes that do not fit together, labels outside the DFA's alphabet, a
-            start cell whose automaton state is already accepting or dead, or `max_steps < 1`.
+        InputError: on shapes that do not fit together, an alphabet that is not a power of
+            two, labels outside the DFA's alphabet, a start cell whose automaton state is
+            already accepting or dead, or `max_steps < 1`.
     """
     num_cells = mdp.num_states
     labels = np.asarray(labels)
@@ -148,6 +156,9 @@ def make_params(
     if delta.ndim != 2 or accepting.shape != (delta.shape[0],):
         raise InputError(f"delta (Q, L) {delta.shape} and accepting (Q,) {accepting.shape} "
                          "do not fit together")
+    if delta.shape[1] & (delta.shape[1] - 1):
+        raise InputError(f"delta has {delta.shape[1]} labels per state; it needs 2 ** num_atoms "
+                         "(one per atom valuation)")
     if ((delta < 0) | (delta >= delta.shape[0])).any():
         raise InputError("delta holds automaton states outside [0, Q)")
     if labels.min() < 0 or labels.max() >= delta.shape[1]:
@@ -273,52 +284,105 @@ def observation_features(params: EnvParams) -> jax.Array:
                             jax.nn.one_hot(q, num_q)], axis=1)
 
 
-def _product_successors(params: EnvParams):
-    """Successor product indices `(Q*S, A, K)`, probabilities, rewards and ends, by entry."""
+def environment(params: EnvParams) -> Environment:
+    """The task as a `bcirl.models.Environment` (auto-resetting `step`, observation features),
+    for any learner that takes one, e.g. `bcirl.inference.actor_critic.make_train`."""
+    return Environment(reset_env, step, num_observations(params), params.next_states.shape[1],
+                       observation_features(params))
+
+
+def _automaton(params: EnvParams) -> DFA:
+    """The automaton of `params` as an `ltl.DFA` (placeholder atom names; labels are bits)."""
+    num_atoms = params.delta.shape[1].bit_length() - 1
+    return DFA(tuple(f"a{i}" for i in range(num_atoms)), np.asarray(params.delta),
+               np.asarray(params.accepting), int(params.initial_q))
+
+
+def _product_mdp(params: EnvParams, *, discount: float | None = None) -> TabularMDP:
+    """The task as a `TabularMDP` over the observations `q * S + s`, by `ltl.product_mdp`.
+
+    Accepting and dead product states are terminal; the start distribution is the
+    environment's. Discounted by `discount`, else with the horizon `max_steps`.
+    """
     num_cells = params.labels.shape[0]
-    probs = jnp.diff(params.next_cdf, axis=-1, prepend=0.0)  # (S, A, K)
-    q_next = params.delta[:, params.labels[params.next_states]]  # (Q, S, A, K)
-    obs_next = q_next * num_cells + params.next_states[None]
+    grid = TabularMDP(params.next_states, np.diff(np.asarray(params.next_cdf), prepend=0.0),
+                      np.diff(np.asarray(params.start_cdf), prepend=0.0),
+                      np.zeros(num_cells, bool), discount=discount,
+                      horizon=int(params.max_steps) if discount is None else None)
+    product = product_mdp(grid, params.labels, _automaton(params))
+    return product.replace(terminal=np.asarray(product.terminal)
+                           | np.repeat(np.asarray(params.dead), num_cells))
+
+
+def _product_successors(params: EnvParams, mdp: TabularMDP | None = None):
+    """Successor observations `(Q*S, A, K)` of the product task (`mdp`, default
+    `_product_mdp(params)`), their probabilities, the reward of entering each and whether
+    entering it ends the episode."""
+    mdp = _product_mdp(params) if mdp is None else mdp
+    q_next = mdp.next_states // params.labels.shape[0]
     reward = jnp.where(params.accepting[q_next], params.success_reward,
                        jnp.where(params.dead[q_next], params.sink_penalty, params.step_reward))
-    ends = params.accepting[q_next] | params.dead[q_next]
-    flat = (-1,) + obs_next.shape[2:]
-    return (obs_next.reshape(flat), jnp.broadcast_to(probs, q_next.shape).reshape(flat),
-            reward.reshape(flat), ends.reshape(flat))
+    return mdp.next_states, mdp.next_probs, reward, mdp.terminal[mdp.next_states]
 
 
-def optimal_values(params: EnvParams, discount: float, iterations: int = 500) -> jax.Array:
+def _task(params: EnvParams, *, discount: float | None = None):
+    """`(mdp, reward)`: the product task and its reward `(Q*S, A)`, the expected reward of the
+    step taken (0 in terminal product states: the episode has ended there)."""
+    mdp = _product_mdp(params, discount=discount)
+    _, probs, reward, _ = _product_successors(params, mdp)
+    return mdp, jnp.where(mdp.terminal[:, None], 0.0, jnp.sum(probs * reward, axis=-1))
+
+
+def _check_policy(policy, mdp: TabularMDP, dtype) -> jax.Array:
+    policy = jnp.asarray(policy, dtype)
+    if policy.shape != (mdp.num_states, mdp.num_actions):
+        raise InputError(f"policy must have shape (Q * S, A) = ({mdp.num_states}, "
+                         f"{mdp.num_actions}), got {policy.shape}")
+    return policy
+
+
+def optimal_values(params: EnvParams, discount: float, *, tol: float = 1e-6) -> jax.Array:
     """Optimal discounted values `(Q, S)` of the product task without the time limit.
 
-    Hard value iteration on the product: `V(p) = max_a sum_k P_k (r_k + discount (1 - end_k)
-    V(p'_k))`; values of accepting and dead product states are 0 (the episode has ended).
+    `models.value_iteration` on the product MDP: `V(p) = max_a sum_k P_k (r_k + discount
+    (1 - end_k) V(p'_k))`, where `r_k` is the reward of entering `p'_k`; values of accepting and
+    dead product states are 0 (the episode has ended). Not for `jit` over `params` (the
+    product is built in NumPy).
+
+    Args:
+        params: `EnvParams`.
+        discount: in (0, 1).
+        tol: relative tolerance of value iteration.
     """
-    nxt, probs, reward, ends = _product_successors(params)
-
-    def backup(v, _):
-        q = jnp.sum(probs * (reward + discount * jnp.where(ends, 0.0, v[nxt])), axis=-1)
-        return q.max(axis=-1), None
-
-    v, _ = jax.lax.scan(backup, jnp.zeros(nxt.shape[0]), None, length=iterations)
-    return v.reshape(params.delta.shape[0], -1)
+    mdp, reward = _task(params, discount=discount)
+    return value_iteration(mdp, reward, tol=tol).v.reshape(params.delta.shape[0], -1)
 
 
-def policy_values(params: EnvParams, policy: jax.Array, discount: float,
-                  iterations: int = 1000) -> jax.Array:
+def policy_values(params: EnvParams, policy: jax.Array, discount: float, *,
+                  tol: float = 1e-6) -> jax.Array:
     """Discounted values `(Q, S)` of `policy (Q * S, A)` without the time limit (as
-    `optimal_values`, with the policy's average in place of the max)."""
-    nxt, probs, reward, ends = _product_successors(params)
+    `optimal_values`, with the policy's average in place of the max: value iteration on the
+    one-action MDP the policy induces).
 
-    def backup(v, _):
-        q = jnp.sum(probs * (reward + discount * jnp.where(ends, 0.0, v[nxt])), axis=-1)
-        return jnp.sum(policy * q, axis=-1), None
-
-    v, _ = jax.lax.scan(backup, jnp.zeros(nxt.shape[0]), None, length=iterations)
-    return v.reshape(params.delta.shape[0], -1)
+    Raises:
+        InputError: a `policy` of the wrong shape, or whose rows are not distributions over
+            the actions (reported as the induced MDP's `next_probs`).
+    """
+    mdp, reward = _task(params, discount=discount)
+    policy = _check_policy(policy, mdp, reward.dtype)
+    flat = (mdp.num_states, 1, -1)
+    induced = TabularMDP(mdp.next_states.reshape(flat),
+                         (policy[:, :, None] * mdp.next_probs).reshape(flat), mdp.initial,
+                         mdp.terminal, discount=discount)
+    values = value_iteration(induced, jnp.sum(policy * reward, axis=-1)[:, None], tol=tol).v
+    return values.reshape(params.delta.shape[0], -1)
 
 
 def success_probability(params: EnvParams, policy: jax.Array) -> jax.Array:
     """Exact probability that `policy` satisfies the specification within `max_steps`.
+
+    The expected return (`models.expected_return`) of the product task over the horizon
+    `max_steps` with reward 1 on entering an accepting state and 0 otherwise.
 
     Args:
         params: `EnvParams`.
@@ -326,24 +390,11 @@ def success_probability(params: EnvParams, policy: jax.Array) -> jax.Array:
 
     Returns:
         `()` probability, averaged over the start distribution. Not for `jit` over `params`
-        (`max_steps` sets the loop length).
+        (`max_steps` sets the horizon).
+
+    Raises:
+        InputError: a `policy` of the wrong shape.
     """
-    nxt, probs, _, ends = _product_successors(params)
-    num_obs = nxt.shape[0]
-    acc = params.accepting[nxt // params.labels.shape[0]]
-    weight = policy[:, :, None] * probs  # (P, A, K)
-    start = jnp.diff(params.start_cdf, prepend=0.0)
-    q0 = params.delta[params.initial_q, params.labels]
-    dist = jnp.zeros(num_obs).at[q0 * params.labels.shape[0] + jnp.arange(start.shape[0])].add(
-        start)
-
-    def advance(carry, _):
-        d, won = carry
-        flow = d[:, None, None] * weight
-        won = won + jnp.sum(jnp.where(acc, flow, 0.0))
-        d = jnp.zeros(num_obs).at[nxt.reshape(-1)].add(jnp.where(ends, 0.0, flow).reshape(-1))
-        return (d, won), None
-
-    (_, won), _ = jax.lax.scan(advance, (dist, jnp.zeros(())), None,
-                                 length=int(params.max_steps))
-    return won
+    one, zero = jnp.ones_like(params.success_reward), jnp.zeros_like(params.success_reward)
+    mdp, reward = _task(params._replace(success_reward=one, sink_penalty=zero, step_reward=zero))
+    return expected_return(mdp, reward, _check_policy(policy, mdp, reward.dtype))

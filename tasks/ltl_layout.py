@@ -1,5 +1,4 @@
-"""Layouts for the temporal-logic gridworld: the thesis grid, the `--grid` JSON format, cell
-labels, and a hand-built automaton for sequenced reach-avoid specifications.
+"""Layouts for the temporal-logic gridworld: the thesis grid and the `--grid` JSON format.
 
 The `--grid FILE` JSON format::
 
@@ -22,14 +21,10 @@ import json
 import os
 import re
 from collections.abc import Mapping, Sequence
-from typing import NamedTuple
-
-import numpy as np
 
 from bcirl.models import InputError
 
-__all__ = ["THESIS_SPEC", "GridLayout", "thesis_grid", "load_layout", "layout_labels",
-           "SequenceDFA", "sequence_dfa"]
+__all__ = ["THESIS_SPEC", "GridLayout", "thesis_grid", "load_layout"]
 
 THESIS_SPEC = "F(r1 & F(r2 & F r3)) & G !o"
 _ATOM = re.compile(r"[a-z][a-z0-9_]*$")
@@ -145,46 +140,3 @@ def load_layout(path: str | os.PathLike) -> GridLayout:
         raise InputError("grid regions must map each atom to a list of [row, col] cells")
     return GridLayout(tuple(shape), regions, data["start"], float(data.get("slip", 0.0)),
                       int(data.get("max_steps", 100)))
-
-
-def layout_labels(layout: GridLayout, atoms: Sequence[str]) -> np.ndarray:
-    """`(S,)` int labels: bit i set iff `atoms[i]` holds in the cell (absent atoms never hold)."""
-    labels = np.zeros(layout.num_cells, np.int64)
-    width = layout.shape[1]
-    for i, atom in enumerate(atoms):
-        for r, c in layout.regions.get(atom, ()):
-            labels[r * width + c] |= 1 << i
-    return labels
-
-
-class SequenceDFA(NamedTuple):
-    """A DFA as arrays (same fields as `bcirl.tasks.ltl`'s): `atoms` sorted, `delta (Q, 2**n)`,
-    `accepting (Q,)`, `initial`, `sink`, `num_states`."""
-
-    atoms: tuple[str, ...]
-    delta: np.ndarray
-    accepting: np.ndarray
-    initial: int
-    sink: int
-    num_states: int
-
-
-def sequence_dfa(goals: Sequence[str], avoid: str) -> SequenceDFA:
-    """The minimal DFA of `F(g1 & F(g2 & ... F gn)) & G !avoid`, built by hand.
-
-    State k < n waits for `goals[k]`; state n accepts; state n + 1 is the rejecting sink.
-    A label may advance several goals at once.
-    """
-    atoms = tuple(sorted({*goals, avoid}))
-    bit = {a: 1 << i for i, a in enumerate(atoms)}
-    n = len(goals)
-    delta = np.zeros((n + 2, 1 << len(atoms)), np.int32)
-    for label in range(1 << len(atoms)):
-        for k in range(n + 1):
-            j = k
-            while j < n and label & bit[goals[j]]:
-                j += 1
-            delta[k, label] = n + 1 if label & bit[avoid] else j
-        delta[n + 1, label] = n + 1
-    accepting = np.arange(n + 2) == n
-    return SequenceDFA(atoms, delta, accepting, 0, n + 1, n + 2)

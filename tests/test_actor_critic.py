@@ -7,9 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bcirl import ltl_command
+from bcirl import experiments
 from bcirl.inference import actor_critic as ac
 from bcirl.models import InputError
+from bcirl.tasks import ltl_experiment
 from bcirl.tasks import ltl_gridworld as G
 
 LENGTH, LIMIT = 6, 20
@@ -152,7 +153,7 @@ def test_steps_to_success_and_rolling_rate():
 
 @pytest.fixture(scope="module")
 def thesis():
-    return ltl_command.build_experiment()
+    return ltl_experiment.build_experiment()
 
 
 @pytest.mark.slow
@@ -161,7 +162,7 @@ def test_prior_cuts_median_steps_to_90_percent_by_three(thesis):
     prior at most a third of the median without it (seeds that never get there count as
     infinitely slow)."""
     config = ac.ActorCriticConfig(num_seeds=16, num_updates=1200, discount=thesis.discount)
-    summary = ltl_command.summarise(ltl_command.compare(jax.random.key(0), thesis, config))
+    summary = experiments.summarise(experiments.compare(jax.random.key(0), thesis, config))
     steps = {k: np.array([np.inf if s is None else s for s in v["steps_to_threshold"]])
              for k, v in summary.items()}
     with_prior, without = np.median(steps["prior"]), np.median(steps["no_prior"])
@@ -175,11 +176,11 @@ def test_prior_cuts_median_steps_to_90_percent_by_three(thesis):
 def test_wrong_priors_still_converge_to_the_optimum(thesis):
     """V0 of another specification (goals in reverse order) and random values: the prior only
     shapes; the greedy policy still satisfies the specification, optimally on most seeds."""
-    reversed_spec = ltl_command.build_experiment("F(r3 & F(r2 & F r1)) & G !o")
+    reversed_spec = ltl_experiment.build_experiment("F(r3 & F(r2 & F r1)) & G !o")
     wrong = {"reversed": reversed_spec.prior,
              "random": np.random.default_rng(0).uniform(-5, 10, thesis.prior.shape)}
     config = ac.ActorCriticConfig(num_seeds=8, num_updates=2000, discount=thesis.discount)
-    results = ltl_command.compare(jax.random.key(1), thesis, config, wrong)
+    results = experiments.compare(jax.random.key(1), thesis, config, wrong)
     v_star = np.asarray(G.optimal_values(thesis.params, thesis.discount)).reshape(-1)
     start = int(thesis.dfa.delta[0, thesis.labels[thesis.layout.start_index]]) * 64 + \
         thesis.layout.start_index

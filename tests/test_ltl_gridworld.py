@@ -19,8 +19,37 @@ GOALS = ("r1", "r2", "r3")
 MOVES = {0: (0, 0), 1: (-1, 0), 2: (1, 0), 3: (0, -1), 4: (0, 1)}
 
 
+def layout_labels(layout, atoms):
+    """Plain-Python reference: `(S,)` labels, bit i set iff `atoms[i]` holds in the cell
+    (atoms without a region never hold)."""
+    labels = np.zeros(layout.num_cells, np.int64)
+    width = layout.shape[1]
+    for i, atom in enumerate(atoms):
+        for r, c in layout.regions.get(atom, ()):
+            labels[r * width + c] |= 1 << i
+    return labels
+
+
+def sequence_dfa(goals, avoid):
+    """The minimal DFA of `F(g1 & F(g2 & ... F gn)) & G !avoid`, built by hand (a reference
+    for the library's automaton): state k < n waits for `goals[k]`, state n accepts, state
+    n + 1 is the rejecting sink; a label may advance several goals at once."""
+    atoms = tuple(sorted({*goals, avoid}))
+    bit = {a: 1 << i for i, a in enumerate(atoms)}
+    n = len(goals)
+    delta = np.zeros((n + 2, 1 << len(atoms)), np.int32)
+    for label in range(1 << len(atoms)):
+        for k in range(n + 1):
+            j = k
+            while j < n and label & bit[goals[j]]:
+                j += 1
+            delta[k, label] = n + 1 if label & bit[avoid] else j
+        delta[n + 1, label] = n + 1
+    return ltl.DFA(atoms, delta, np.arange(n + 2) == n, initial=0, sink=n + 1)
+
+
 def _params(layout, dfa, *, slip=0.0, max_steps=None, **kwargs):
-    labels = L.layout_labels(layout, dfa.atoms)
+    labels = layout_labels(layout, dfa.atoms)
     mdp = grid_mdp(*layout.shape, slip=slip, discount=0.99)
     return G.make_params(mdp, labels, dfa.delta, dfa.accepting, dfa.initial,
                          width=layout.shape[1], start=layout.start_index,
@@ -59,7 +88,7 @@ class ReferenceGrid:
 @pytest.mark.parametrize("seed", range(6))
 def test_step_env_matches_plain_python_reference(seed):
     layout = L.thesis_grid()
-    dfa = L.sequence_dfa(GOALS, "o")
+    dfa = sequence_dfa(GOALS, "o")
     params = _params(layout, dfa, max_steps=40)
     ref = ReferenceGrid(layout, 40)
     rng = np.random.default_rng(seed)
@@ -86,7 +115,7 @@ def test_step_env_matches_plain_python_reference(seed):
 
 
 _STEP = jax.jit(G.step_env)
-_THESIS = _params(L.thesis_grid(), L.sequence_dfa(GOALS, "o"), max_steps=30)
+_THESIS = _params(L.thesis_grid(), sequence_dfa(GOALS, "o"), max_steps=30)
 
 
 @settings(max_examples=60, deadline=None)
@@ -139,7 +168,7 @@ def test_random_sequences_hit_every_outcome_and_match_reference():
 
 def test_auto_reset_step_restarts_after_done():
     layout = L.thesis_grid()
-    params = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=3)
+    params = _params(layout, sequence_dfa(GOALS, "o"), max_steps=3)
     _, state = G.reset_env(jax.random.key(0), params)
     for t in range(3):
         obs, state, _, done, info = G.step(jax.random.key(t), state, jnp.int32(4), params)
@@ -150,7 +179,7 @@ def test_auto_reset_step_restarts_after_done():
 
 def test_slip_successors_follow_the_mdp_probabilities():
     layout = L.thesis_grid()
-    params = _params(layout, L.sequence_dfa(GOALS, "o"), slip=0.5)
+    params = _params(layout, sequence_dfa(GOALS, "o"), slip=0.5)
     state = G.EnvState(jnp.int32(3 * 8 + 3), jnp.int32(0), jnp.int32(0))
     keys = jax.random.split(jax.random.key(0), 20000)
     _, nxt, *_ = jax.vmap(G.step_env, in_axes=(0, None, None, None))(keys, state, 4, params)
@@ -163,8 +192,8 @@ def test_slip_successors_follow_the_mdp_probabilities():
 
 def test_params_vmap_over_max_steps():
     layout = L.thesis_grid()
-    p1 = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=1)
-    p5 = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=5)
+    p1 = _params(layout, sequence_dfa(GOALS, "o"), max_steps=1)
+    p5 = _params(layout, sequence_dfa(GOALS, "o"), max_steps=5)
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), p1, p5)
     _, state = G.reset_env(jax.random.key(0), p1)
     out = jax.vmap(G.step_env, in_axes=(None, None, None, 0))(jax.random.key(0), state, 0, both)
@@ -173,7 +202,7 @@ def test_params_vmap_over_max_steps():
 
 def test_optimal_values_and_success_probability():
     layout = L.thesis_grid()
-    params = _params(layout, L.sequence_dfa(GOALS, "o"), max_steps=100)
+    params = _params(layout, sequence_dfa(GOALS, "o"), max_steps=100)
     v = np.asarray(G.optimal_values(params, 0.9))
     # the shortest satisfying path has 14 moves: V = 10 * 0.9 ** 13 at the start
     np.testing.assert_allclose(v[0, layout.start_index], 10 * 0.9 ** 13, rtol=1e-5)
@@ -210,7 +239,7 @@ def _optimal_q(params, gamma):
 
 
 def test_dead_states_and_observation_features():
-    dfa = L.sequence_dfa(GOALS, "o")
+    dfa = sequence_dfa(GOALS, "o")
     np.testing.assert_array_equal(G.dead_states(dfa.delta, dfa.accepting),
                                   [False, False, False, False, True])
     params = _params(L.thesis_grid(), dfa)
@@ -222,8 +251,8 @@ def test_dead_states_and_observation_features():
 
 def test_make_params_rejects_bad_input():
     layout = L.thesis_grid()
-    dfa = L.sequence_dfa(GOALS, "o")
-    labels = L.layout_labels(layout, dfa.atoms)
+    dfa = sequence_dfa(GOALS, "o")
+    labels = layout_labels(layout, dfa.atoms)
     mdp = grid_mdp(8, 8, discount=0.99)
     with pytest.raises(InputError, match="start cell"):
         G.make_params(mdp, labels, dfa.delta, dfa.accepting, 0, width=8, start=2 * 8 + 2)
@@ -233,14 +262,24 @@ def test_make_params_rejects_bad_input():
         G.make_params(mdp, labels + 16, dfa.delta, dfa.accepting, 0, width=8, start=0)
     with pytest.raises(InputError, match="max_steps"):
         G.make_params(mdp, labels, dfa.delta, dfa.accepting, 0, width=8, start=0, max_steps=0)
+    with pytest.raises(InputError, match=r"2 \*\* num_atoms"):
+        G.make_params(mdp, labels, dfa.delta[:, :12], dfa.accepting, 0, width=8, start=0)
+
+
+def test_environment_bundles_the_task():
+    params = _params(L.thesis_grid(), sequence_dfa(GOALS, "o"))
+    env = G.environment(params)
+    assert (env.num_observations, env.num_actions) == (5 * 64, 5)
+    assert env.reset is G.reset_env and env.step is G.step
+    np.testing.assert_array_equal(env.features, G.observation_features(params))
 
 
 def test_thesis_labels_agree_with_the_library():
     layout = L.thesis_grid()
     dfa = ltl.to_dfa(L.THESIS_SPEC)
-    np.testing.assert_array_equal(L.layout_labels(layout, dfa.atoms),
+    np.testing.assert_array_equal(layout_labels(layout, dfa.atoms),
                                   ltl.labels_from_regions(layout.shape, layout.regions, dfa))
-    hand = L.sequence_dfa(GOALS, "o")
+    hand = sequence_dfa(GOALS, "o")
     assert hand.atoms == dfa.atoms and hand.num_states == dfa.num_states
 
 

@@ -10,6 +10,7 @@
 from .decompose import ReachAvoid, distance_to_acceptance, heuristic_values, reach_avoid_tasks
 from .dfa import DFA, MAX_ATOMS, DFAArrays, check_satisfiable, to_dfa
 from .parser import (
+    ATOM_PATTERN,
     Always,
     And,
     Atom,
@@ -26,7 +27,7 @@ from .parser import (
     WeakNext,
     parse,
 )
-from .product import labels_from_regions, product_mdp, product_state
+from .product import check_labels, labels_from_regions, product_mdp, product_state
 from .semantics import evaluate, holds
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "Until",
     "Release",
     "parse",
+    "ATOM_PATTERN",
     "holds",
     "evaluate",
     "DFA",
@@ -55,6 +57,7 @@ __all__ = [
     "product_mdp",
     "product_state",
     "labels_from_regions",
+    "check_labels",
     "ReachAvoid",
     "reach_avoid_tasks",
     "distance_to_acceptance",
