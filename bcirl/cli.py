@@ -7,65 +7,39 @@ stderr; tracebacks are for bugs only.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import shutil
 import sys
 import time
-from collections.abc import Callable
 
 import numpy as np
 
+from bcirl.inference.methods import METHODS
 from bcirl.models import InputError
 
-__all__ = ["main", "build_parser", "FIT_METHODS"]
+__all__ = ["main", "build_parser"]
 
 
-def _fit_maxent(key, mdp, features, demos, args):
-    from bcirl.inference.maxent import fit_maxent
+def _enable_compilation_cache(args) -> None:
+    """Turn on JAX's persistent compilation cache, so a second `bcirl` run on data of similar
+    shapes loads its programs instead of compiling them. Off with `--no-cache` or
+    `BCIRL_NO_CACHE=1`; the folder is `$BCIRL_CACHE_DIR`, else `$XDG_CACHE_HOME/bcirl/jax`,
+    else `~/.cache/bcirl/jax`."""
+    if getattr(args, "no_cache", False) or os.environ.get("BCIRL_NO_CACHE", "") not in ("", "0"):
+        return
+    folder = os.environ.get("BCIRL_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "bcirl", "jax")
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        return  # an unusable cache folder only costs speed
+    import jax
 
-    return fit_maxent(mdp, features, demos, l2=args.l2, max_iterations=args.max_iterations)
-
-
-def _fit_margin(key, mdp, features, demos, args):
-    from bcirl.inference.margin import fit_margin
-
-    return fit_margin(mdp, features, demos)
-
-
-def _fit_em(key, mdp, features, demos, args):
-    from bcirl.inference.em import fit_em
-
-    return fit_em(key, mdp, features, demos, max_clusters=args.max_clusters, alpha=args.alpha)
-
-
-def _fit_svi(key, mdp, features, demos, args):
-    from bcirl.inference.svi import fit_svi
-
-    return fit_svi(key, mdp, features, demos, max_clusters=args.max_clusters, alpha=args.alpha)
-
-
-#: method name -> `(key, mdp, features, demos, args) -> IRLResult`
-FIT_METHODS: dict[str, Callable] = {
-    "maxent": _fit_maxent,
-    "margin": _fit_margin,
-    "em": _fit_em,
-    "svi": _fit_svi,
-}
-
-
-def _available_methods() -> list[str]:
-    """Methods whose implementation module is importable in this installation."""
-    modules = {"maxent": "maxent", "margin": "margin", "em": "em", "svi": "svi"}
-    out = []
-    for name in FIT_METHODS:
-        try:
-            importlib.import_module(f"bcirl.inference.{modules[name]}")
-        except ModuleNotFoundError:
-            continue
-        out.append(name)
-    return out
+    jax.config.update("jax_compilation_cache_dir", folder)
+    # Cache every program: a fit is many small programs that each compile in well under 1 s.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def _cmd_fit(args) -> int:
@@ -80,8 +54,10 @@ def _cmd_fit(args) -> int:
     mdp, features = load_mdp(args.mdp)
     demos, _labels = load_demos(args.demos)  # labels are for evaluation only, never fitted
     demos.check_mdp(mdp)
+    method = METHODS[args.method]
+    options = {name: getattr(args, name) for name in method.options}
     start = time.perf_counter()
-    result = FIT_METHODS[args.method](jax.random.key(args.seed), mdp, features, demos, args)
+    result = method.fit(jax.random.key(args.seed), mdp, features, demos, **options)
     runtime = time.perf_counter() - start
     summary = result.summary()
     summary["runtime_s"] = runtime
@@ -128,12 +104,16 @@ def _cmd_demo(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bcirl", description=__doc__.splitlines()[0])
+    parser.add_argument("--no-cache", action="store_true",
+                        help="do not use the persistent compilation cache (also: "
+                             "BCIRL_NO_CACHE=1; folder: BCIRL_CACHE_DIR)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     fit = sub.add_parser("fit", help="fit a reward model to demonstrations")
     fit.add_argument("--mdp", required=True, help="mdp.npz (see README: file formats)")
     fit.add_argument("--demos", required=True, help="demos.npz")
-    fit.add_argument("--method", required=True, choices=_available_methods())
+    fit.add_argument("--method", required=True, choices=list(METHODS),
+                     help="; ".join(f"{name}: {m.description}" for name, m in METHODS.items()))
     fit.add_argument("--max-clusters", type=int, default=10,
                      help="truncation / number of clusters for mixtures (default 10)")
     fit.add_argument("--alpha", type=float, default=1.0, help="DP concentration (default 1)")
@@ -153,20 +133,18 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="bcirl-demo", help="output directory")
     demo.set_defaults(run=_cmd_demo)
 
-    try:
-        ltl_command = importlib.import_module("bcirl.ltl_command")
-    except ModuleNotFoundError:
-        ltl_command = None
-    if ltl_command is not None:
-        ltl = sub.add_parser("ltl", help="LTL-accelerated actor-critic on a gridworld")
-        ltl_command.add_arguments(ltl)
-        ltl.set_defaults(run=ltl_command.run)
+    from bcirl import ltl_command
+
+    ltl = sub.add_parser("ltl", help="LTL-accelerated actor-critic on a gridworld")
+    ltl_command.add_arguments(ltl)
+    ltl.set_defaults(run=ltl_command.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _enable_compilation_cache(args)
     try:
         return int(args.run(args) or 0)
     except InputError as err:

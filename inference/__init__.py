@@ -1,6 +1,11 @@
 """How it is fitted: MaxEnt, margin, EM, SVI, NUTS, actor-critic; diagnostics; prediction."""
 
-from .em import EMConfig, EMInfo, EMState, fit_em
+from .actor_critic import ActorCriticConfig, make_train
+from .base import Algorithm, IRLProblem, RunOutput, make_problem, run, static_partial
+from .em import EMConfig, EMInfo, EMState, em_algorithm, fit_em
+from .margin import MarginConfig, fit_margin, margin
+from .maxent import MaxEntConfig, fit_maxent, maxent
+from .methods import METHODS, Method
 from .metrics import (
     adjusted_rand_index,
     demos_log_likelihood,
@@ -13,7 +18,24 @@ from .results import IRLResult
 from .svi import fit_svi
 
 __all__: list[str] = [
+    "Algorithm",
+    "IRLProblem",
+    "RunOutput",
+    "make_problem",
+    "run",
+    "static_partial",
+    "METHODS",
+    "Method",
     "IRLResult",
+    "fit_maxent",
+    "maxent",
+    "MaxEntConfig",
+    "fit_margin",
+    "margin",
+    "MarginConfig",
+    "em_algorithm",
+    "ActorCriticConfig",
+    "make_train",
     "fit_em",
     "EMConfig",
     "EMState",

@@ -1,9 +1,11 @@
 """One iteration of behaviour-clustering EM, as a pure function (see `em` for the algorithm).
 
-`init` seeds the cluster slots; `build_step(config)` returns
-`step(key, state, mdp, features, demos) -> (EMState, EMInfo)`, parametric (Babes-Vroman et
-al. 2011) or non-parametric (the CRP E-step, weighted resampling, the vmapped M-step and the
-merge test of `_em_moves`). `em.fit_em` scans it under `jit`.
+Written to the algorithm protocol of `base`: `init(key, problem, *, config)` seeds the
+cluster slots, `step(key, state, problem, *, config) -> (EMState, EMInfo)` is one iteration,
+parametric (Babes-Vroman et al. 2011) or non-parametric (the CRP E-step, weighted resampling,
+the vmapped M-step and the moves of `_em_moves`), and `done(state)` is the convergence test,
+kept in the state so that restarts run side by side under `vmap`. `em_algorithm(config)`
+bundles them; `em.fit_em` runs them with the shared driver.
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from bcirl.models import Demonstrations, Features, TabularMDP
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
@@ -31,8 +32,9 @@ from ._em_moves import (
     reassign_test,
     refresh,
 )
+from .base import Algorithm, IRLProblem, any_run, static_partial
 
-__all__ = ["EMConfig", "EMState", "EMInfo", "init", "build_step"]
+__all__ = ["EMConfig", "EMState", "EMInfo", "init", "step", "done", "em_algorithm"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +54,13 @@ class EMConfig:
         reassign_every: iterations between split-and-merge tests (`reassign_test`; 0: none).
         resample: drop clusters that no demonstration draws (non-parametric only).
         merge: run the merge test (non-parametric only).
+        num_slots: K, the number of cluster slots (the truncation).
+        init_clusters: clusters seeded at the start (<= num_slots; default all).
+        init_steps: Adam steps fitting each seed cluster to its k-means group.
+        check_every, min_iterations, tol: convergence (`done`): at the end of every window of
+            `check_every` iterations, after `min_iterations`, the run has converged when the
+            number of clusters did not change within the window and the log-likelihood
+            changed by at most `tol * |log-likelihood|` per iteration.
     """
 
     nonparametric: bool = True
@@ -67,6 +76,12 @@ class EMConfig:
     reassign_every: int = 5
     resample: bool = True
     merge: bool = True
+    num_slots: int = 10
+    init_clusters: int | None = None
+    init_steps: int = 20
+    check_every: int = 10
+    min_iterations: int = 30
+    tol: float = 1e-5
 
 
 class EMState(NamedTuple):
@@ -79,9 +94,13 @@ class EMState(NamedTuple):
         opt_state: Adam state per slot (leading axis K).
         log_likelihood: scalar, marginal log-likelihood of the demonstrations.
         score: scalar, the Laplace log-evidence (non-parametric) or log-posterior (parametric).
-        iteration: scalar int.
+        iteration: scalar int, the driver's clock (shared by restarts under `vmap`).
         explore: scalar bool; whether the CRP may open new clusters (`fit_em` turns it off
             for its final settling iterations).
+        window_log_likelihood: scalar, log-likelihood at the start of the current window.
+        window_clusters: scalar int, clusters at the start of the window.
+        window_stable: scalar bool, cluster count unchanged so far within the window.
+        converged: scalar bool (see `EMConfig`).
     """
 
     weights: jax.Array
@@ -92,6 +111,10 @@ class EMState(NamedTuple):
     score: jax.Array
     iteration: jax.Array
     explore: jax.Array
+    window_log_likelihood: jax.Array
+    window_clusters: jax.Array
+    window_stable: jax.Array
+    converged: jax.Array
 
 
 class EMInfo(NamedTuple):
@@ -122,22 +145,16 @@ def _reset_rows(opt_state, rows, fresh):
     return jax.tree.map(pick, opt_state, fresh)
 
 
-def init(key: jax.Array, mdp: TabularMDP, features: Features, demos: Demonstrations, *,
-         num_slots: int, init_clusters: int, config: EMConfig = EMConfig(),
-         init_steps: int = 20) -> EMState:
-    """Seed `init_clusters` of `num_slots` slots by k-means++ on gradient directions.
-
-    Args:
-        key: PRNG key (deterministic per key).
-        mdp, features, demos: the problem.
-        num_slots: K, the truncation (static).
-        init_clusters: clusters to start with (<= K); the rest are free slots.
-        config: hyperparameters.
-        init_steps: Adam steps fitting each seed cluster to its k-means group.
+def init(key: jax.Array, problem: IRLProblem, *, config: EMConfig = EMConfig()) -> EMState:
+    """Seed `config.init_clusters` of `config.num_slots` slots by k-means++ on the
+    demonstrations' gradient directions, each fitted by `init_steps` Adam steps.
 
     Returns:
         `EMState` with the seeded clusters active.
     """
+    mdp, features, demos = problem.mdp, problem.features, problem.demos
+    num_slots = config.num_slots
+    init_clusters = num_slots if config.init_clusters is None else config.init_clusters
     opt = make_adam(config.learning_rate)
     d = features.num_features
     directions = demo_directions(mdp, features, demos, temperature=config.temperature)
@@ -148,105 +165,143 @@ def init(key: jax.Array, mdp: TabularMDP, features: Features, demos: Demonstrati
     weights = jnp.full((num_slots, d), config.prior_mean, directions.dtype)
     opt_state = jax.vmap(opt.init)(weights)
     weights, _ = fit_weights(weights, opt_state, resp, active, mdp, features, demos,
-                             optimizer=opt, steps=init_steps, prior_mean=config.prior_mean,
-                             prior_scale=config.prior_scale, temperature=config.temperature)
+                             optimizer=opt, steps=config.init_steps,
+                             prior_mean=config.prior_mean, prior_scale=config.prior_scale,
+                             temperature=config.temperature)
     loglik = cluster_log_likelihoods(mdp, features, demos, weights,
                                      temperature=config.temperature)
     ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, active), loglik))
     return EMState(weights, mass, active, jax.vmap(opt.init)(weights), ll, ll,
-                   jnp.array(0, jnp.int32), jnp.array(config.nonparametric))
+                   jnp.array(0, jnp.int32), jnp.array(config.nonparametric), ll,
+                   jnp.sum(active), jnp.array(True), jnp.array(False))
 
 
-def build_step(config: EMConfig = EMConfig()):
-    """A pure `step(key, state, mdp, features, demos) -> (EMState, EMInfo)` (not jitted)."""
+def _convergence(state: EMState, new: EMState, config: EMConfig) -> EMState:
+    """Update the convergence window of `new` (one iteration after `state`)."""
+    position = state.iteration % config.check_every
+    clusters = jnp.sum(new.active)
+    starts = position == 0
+    ref_ll = jnp.where(starts, new.log_likelihood, state.window_log_likelihood)
+    ref_k = jnp.where(starts, clusters, state.window_clusters)
+    stable = jnp.where(starts, True, state.window_stable & (clusters == ref_k))
+    change = jnp.abs(new.log_likelihood - ref_ll) / max(config.check_every - 1, 1)
+    ends = position == config.check_every - 1
+    converged = ends & (new.iteration >= config.min_iterations) & stable & (
+        change <= config.tol * jnp.abs(new.log_likelihood))
+    return new._replace(window_log_likelihood=ref_ll, window_clusters=ref_k,
+                        window_stable=stable, converged=converged)
+
+
+def done(state: EMState) -> jax.Array:
+    return state.converged
+
+
+def step(key: jax.Array, state: EMState, problem: IRLProblem, *,
+         config: EMConfig = EMConfig()) -> tuple[EMState, EMInfo]:
+    """One EM iteration, parametric or non-parametric per `config` (pure, not jitted)."""
+    iterate = _nonparametric if config.nonparametric else _parametric
+    new, info = iterate(key, state, problem.mdp, problem.features, problem.demos, config)
+    return _convergence(state, new, config), info
+
+
+def em_algorithm(config: EMConfig = EMConfig()) -> Algorithm:
+    """EM as an `Algorithm` (hashable: equal configs share compiled programs)."""
+    return Algorithm(static_partial(init, config=config), static_partial(step, config=config),
+                     done)
+
+
+def _fit_kw(config: EMConfig):
+    return dict(optimizer=make_adam(config.learning_rate), prior_mean=config.prior_mean,
+                prior_scale=config.prior_scale, temperature=config.temperature)
+
+
+def _loglik_of(w, mdp, features, demos, config):
+    return cluster_log_likelihoods(mdp, features, demos, w, temperature=config.temperature)
+
+
+def _parametric(key, state, mdp, features, demos, config):
+    del key
+    loglik = _loglik_of(state.weights, mdp, features, demos, config)
+    resp, mass = refresh(loglik, state.mass, state.active)
+    ll = jnp.sum(mixture_log_likelihood(log_mixing(state.mass, state.active), loglik))
+    weights, opt_state = fit_weights(state.weights, state.opt_state, resp, state.active,
+                                     mdp, features, demos, steps=config.inner_steps,
+                                     **_fit_kw(config))
+    new = state._replace(weights=weights, mass=mass, opt_state=opt_state, log_likelihood=ll,
+                         score=ll, iteration=state.iteration + 1)
+    return new, EMInfo(ll, ll, jnp.sum(state.active), jnp.array(False), jnp.array(False),
+                       jnp.array(False))
+
+
+def _nonparametric(key, state, mdp, features, demos, config):
     opt = make_adam(config.learning_rate)
-    fit_kw = dict(optimizer=opt, prior_mean=config.prior_mean, prior_scale=config.prior_scale,
-                  temperature=config.temperature)
+    fit_kw = _fit_kw(config)
+    k_new, k_res, k_merge = jax.random.split(key, 3)
+    num_slots, d = state.weights.shape
+    slots = jnp.arange(num_slots)
+    active = state.active
+    # 1. CRP E-step with one candidate new cluster in a free slot.
+    can_open = ~jnp.all(active) & state.explore
+    new_slot = (slots == jnp.argmin(active)) & can_open
+    loglik = _loglik_of(state.weights, mdp, features, demos, config)
+    r_old = cluster_responsibilities(log_mixing(state.mass, active), loglik)
+    # A real branch under the driver's vmap: proposed when any restart can open a cluster,
+    # used only by those that can (`new_slot`).
+    w_new, ll_new = jax.lax.cond(
+        any_run(can_open),
+        lambda: propose_cluster(k_new, state.weights, state.mass, active, r_old, mdp,
+                                features, demos, config),
+        lambda: (state.weights[0], loglik[:, 0]))
+    weights = jnp.where(new_slot[:, None], w_new, state.weights)
+    loglik = jnp.where(new_slot[None, :], ll_new[:, None], loglik)
+    log_prior = crp_log_prior(state.mass, active, r_old, new_slot, config.alpha)
+    resp = cluster_responsibilities(log_prior, loglik)
+    # 2. Weighted resampling: keep the clusters that some demonstration draws.
+    alive = active | new_slot
+    if config.resample:
+        draws = jax.random.categorical(k_res, jnp.log(jnp.maximum(resp, 1e-38)), axis=1)
+        alive = alive & jnp.zeros(num_slots, bool).at[draws].set(True)
+    resp = jnp.where(alive[None, :], resp, 0.0)
+    resp = resp / resp.sum(axis=1, keepdims=True)
+    opened = jnp.any(new_slot & alive)
+    opt_state = _reset_rows(state.opt_state, new_slot, jax.vmap(opt.init)(weights))
+    # 3. M-step, all clusters together.
+    weights, opt_state = fit_weights(weights, opt_state, resp, alive, mdp, features, demos,
+                                     steps=config.inner_steps, **fit_kw)
+    loglik = _loglik_of(weights, mdp, features, demos, config)
+    resp, mass = refresh(loglik, resp.sum(axis=0), alive)
+    ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
+    score, merged = state.score, jnp.array(False)
+    if config.merge:
+        # 4. Merge test every `merge_every` iterations (Occam's razor). The clock is shared
+        # by vmapped restarts, so this stays a real branch under `vmap`.
+        def test(args):
+            return merge_test(k_merge, *args, mdp, features, demos, config)
 
-    def loglik_of(w, mdp, features, demos):
-        return cluster_log_likelihoods(mdp, features, demos, w, temperature=config.temperature)
+        def skip(args):
+            return args[0], args[1], args[2], score, ll, jnp.array(False)
 
-    def parametric(key, state, mdp, features, demos):
-        del key
-        loglik = loglik_of(state.weights, mdp, features, demos)
-        resp, mass = refresh(loglik, state.mass, state.active)
-        ll = jnp.sum(mixture_log_likelihood(log_mixing(state.mass, state.active), loglik))
-        weights, opt_state = fit_weights(state.weights, state.opt_state, resp, state.active,
-                                         mdp, features, demos, steps=config.inner_steps,
-                                         **fit_kw)
-        new = EMState(weights, mass, state.active, opt_state, ll, ll, state.iteration + 1,
-                      state.explore)
-        return new, EMInfo(ll, ll, jnp.sum(state.active), jnp.array(False), jnp.array(False),
-                           jnp.array(False))
+        weights, mass, alive, score, ll, merged = jax.lax.cond(
+            state.iteration % config.merge_every == 0, test, skip,
+            (weights, mass, alive, loglik, resp, ll))
+    mass = jnp.where(alive, mass, 0.0)
+    moved = jnp.array(False)
+    if config.merge and config.reassign_every > 0:
+        # 5. Split-and-merge test every `reassign_every` iterations.
+        def move(args):
+            w, m, s, l = args
+            lik = _loglik_of(w, mdp, features, demos, config)
+            r, _ = refresh(lik, m, alive)
+            return reassign_test(jax.random.fold_in(k_merge, 1), w, m, alive, lik, r, l, mdp,
+                                 features, demos, config)
 
-    def nonparametric(key, state, mdp, features, demos):
-        k_new, k_res, k_merge = jax.random.split(key, 3)
-        num_slots, d = state.weights.shape
-        slots = jnp.arange(num_slots)
-        active = state.active
-        # 1. CRP E-step with one candidate new cluster in a free slot.
-        can_open = ~jnp.all(active) & state.explore
-        new_slot = (slots == jnp.argmin(active)) & can_open
-        loglik = loglik_of(state.weights, mdp, features, demos)
-        r_old = cluster_responsibilities(log_mixing(state.mass, active), loglik)
-        w_new, ll_new = jax.lax.cond(
-            can_open,
-            lambda: propose_cluster(k_new, state.weights, state.mass, active, r_old, mdp,
-                                    features, demos, config),
-            lambda: (state.weights[0], loglik[:, 0]))
-        weights = jnp.where(new_slot[:, None], w_new, state.weights)
-        loglik = jnp.where(new_slot[None, :], ll_new[:, None], loglik)
-        log_prior = crp_log_prior(state.mass, active, r_old, new_slot, config.alpha)
-        resp = cluster_responsibilities(log_prior, loglik)
-        # 2. Weighted resampling: keep the clusters that some demonstration draws.
-        alive = active | new_slot
-        if config.resample:
-            draws = jax.random.categorical(k_res, jnp.log(jnp.maximum(resp, 1e-38)), axis=1)
-            alive = alive & jnp.zeros(num_slots, bool).at[draws].set(True)
-        resp = jnp.where(alive[None, :], resp, 0.0)
-        resp = resp / resp.sum(axis=1, keepdims=True)
-        opened = jnp.any(new_slot & alive)
-        opt_state = _reset_rows(state.opt_state, new_slot, jax.vmap(opt.init)(weights))
-        # 3. M-step, all clusters together.
-        weights, opt_state = fit_weights(weights, opt_state, resp, alive, mdp, features, demos,
-                                         steps=config.inner_steps, **fit_kw)
-        loglik = loglik_of(weights, mdp, features, demos)
-        resp, mass = refresh(loglik, resp.sum(axis=0), alive)
-        ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
-        score, merged = state.score, jnp.array(False)
-        if config.merge:
-            # 4. Merge test every `merge_every` iterations (Occam's razor).
-            def test(args):
-                return merge_test(k_merge, *args, mdp, features, demos, config)
+        def stay(args):
+            return (*args, jnp.array(False))
 
-            def skip(args):
-                w, m, a, _, _, _ = args
-                return w, m, a, score, ll, jnp.array(False)
-
-            weights, mass, alive, score, ll, merged = jax.lax.cond(
-                state.iteration % config.merge_every == 0, test, skip,
-                (weights, mass, alive, loglik, resp, ll))
+        weights, mass, score, ll, moved = jax.lax.cond(
+            state.iteration % config.reassign_every == config.reassign_every - 1, move,
+            stay, (weights, mass, score, ll))
         mass = jnp.where(alive, mass, 0.0)
-        moved = jnp.array(False)
-        if config.merge and config.reassign_every > 0:
-            # 5. Split-and-merge test every `reassign_every` iterations.
-            def move(args):
-                w, m, s, l = args
-                lik = loglik_of(w, mdp, features, demos)
-                r, _ = refresh(lik, m, alive)
-                w, m, s, l, moved = reassign_test(jax.random.fold_in(k_merge, 1), w, m, alive,
-                                                  lik, r, l, mdp, features, demos, config)
-                return w, m, s, l, moved
-
-            def stay(args):
-                return (*args, jnp.array(False))
-
-            weights, mass, score, ll, moved = jax.lax.cond(
-                state.iteration % config.reassign_every == config.reassign_every - 1, move,
-                stay, (weights, mass, score, ll))
-            mass = jnp.where(alive, mass, 0.0)
-        new = EMState(weights, mass, alive, opt_state, ll, score, state.iteration + 1,
-                      state.explore)
-        return new, EMInfo(ll, score, jnp.sum(alive), opened, merged, moved)
-
-    return nonparametric if config.nonparametric else parametric
+    new = state._replace(weights=weights, mass=mass, active=alive, opt_state=opt_state,
+                         log_likelihood=ll, score=score, iteration=state.iteration + 1)
+    return new, EMInfo(ll, score, jnp.sum(alive), opened, merged, moved)

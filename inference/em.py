@@ -33,13 +33,14 @@ The fit starts over-complete (every slot seeded by k-means++ on the demonstratio
 directions, see `_clustering`), then settles with no new clusters, and polishes each cluster by
 L-BFGS. EM finds local optima: `fit_em` runs `restarts` seeds and keeps the best evidence.
 
-The iteration itself (`init`, `build_step`) lives in `_em_step`; this module drives it.
+The iteration itself (`init`, `step`, `done`: the algorithm protocol of `base`) lives in
+`_em_step`; this module runs it with the shared driver, all restarts side by side under
+`vmap` (one compiled program per configuration and shape, reused by later fits).
 """
 
 from __future__ import annotations
 
 import functools
-import sys
 import time
 
 import jax
@@ -57,63 +58,49 @@ from ._clustering import (
     keep_clusters,
 )
 from ._em_moves import log_evidence, polish
-from ._em_step import EMConfig, EMInfo, EMState, build_step, init
+from ._em_step import EMConfig, EMInfo, EMState, done, em_algorithm, init, step
+from .base import make_problem, run
 from .results import IRLResult
 
-__all__ = ["EMConfig", "EMState", "EMInfo", "init", "build_step", "log_evidence", "fit_em"]
+__all__ = ["EMConfig", "EMState", "EMInfo", "init", "step", "done", "em_algorithm",
+           "log_evidence", "fit_em"]
 
 
-@functools.partial(jax.jit, static_argnames=("config", "length"))
-def _run_chunk(key, state, mdp, features, demos, *, config: EMConfig, length: int):
-    step = build_step(config)
-
-    def body(s, _):
-        return step(jax.random.fold_in(key, s.iteration), s, mdp, features, demos)
-
-    return jax.lax.scan(body, state, None, length=length)
-
-
-@functools.partial(jax.jit, static_argnames=("num_slots", "init_clusters", "config"))
-def _init_jit(key, mdp, features, demos, *, num_slots, init_clusters, config):
-    return init(key, mdp, features, demos, num_slots=num_slots, init_clusters=init_clusters,
-                config=config)
+@functools.partial(jax.jit, static_argnames=("config",))
+def _polish(state: EMState, problem, *, config: EMConfig) -> EMState:
+    polish_one = functools.partial(polish, mdp=problem.mdp, features=problem.features,
+                                   demos=problem.demos, config=config)
+    if jnp.ndim(state.score) == 0:
+        return polish_one(state)
+    clock = jnp.broadcast_to(state.iteration, state.score.shape)
+    return jax.vmap(polish_one)(state._replace(iteration=clock))
 
 
-_polish_jit = jax.jit(polish, static_argnames=("config",))
+def _runs(keys, problem, config: EMConfig, *, max_iterations: int, settle_iterations: int,
+          progress):
+    """EM from `keys` (one key, or `(R,)` keys side by side), settled and polished.
 
-
-def _run(key, mdp, features, demos, *, num_slots, init_clusters, config, max_iterations,
-         min_iterations, tol, check_every, settle_iterations, bar):
-    """One EM run to convergence; returns `(state, stacked infos, iterations, converged)`."""
-    k_init, k_run = jax.random.split(key)
-    state = _init_jit(k_init, mdp, features, demos, num_slots=num_slots,
-                      init_clusters=init_clusters, config=config)
-    infos, done, converged = [], 0, False
-    while done < max_iterations:
-        length = min(check_every, max_iterations - done)
-        state, info = _run_chunk(k_run, state, mdp, features, demos, config=config,
-                                 length=length)
-        info = jax.tree.map(np.asarray, info)
-        infos.append(info)
-        done += length
-        if bar is not None:
-            bar.update(length)
-            bar.set_postfix(loglik=f"{info.log_likelihood[-1]:.1f}",
-                            clusters=int(info.num_clusters[-1]))
-        ll = info.log_likelihood
-        stable = np.all(info.num_clusters == info.num_clusters[-1])
-        change = abs(ll[-1] - ll[0]) / max(len(ll) - 1, 1)
-        if done >= min_iterations and stable and change <= tol * abs(ll[-1]):
-            converged = True
-            break
+    Returns `(state, infos (steps, ...), active (steps, ...), converged)`; with R keys every
+    leaf has a run axis after the step axis.
+    """
+    algorithm = em_algorithm(config)
+    main = run(algorithm, keys, problem, max_iterations=max_iterations,
+               chunk=config.check_every, progress=progress, description="em",
+               metric=lambda i: float(jnp.max(i.log_likelihood)))
+    state, info, active = main.state, main.info, main.active
+    converged = np.asarray(state.converged)
     if config.nonparametric and settle_iterations > 0:
-        # Settle without new clusters, so that no transient candidate is reported.
-        state, info = _run_chunk(k_run, state._replace(explore=jnp.array(False)), mdp,
-                                 features, demos, config=config, length=settle_iterations)
-        infos.append(jax.tree.map(np.asarray, info))
-        done += settle_iterations
-    state = _polish_jit(state, mdp, features, demos, config=config)
-    return state, jax.tree.map(lambda *xs: np.concatenate(xs), *infos), done, converged
+        # Settle without new clusters, so that no transient candidate is reported; the same
+        # keys continue (steps numbered on from the longest run).
+        settled = state._replace(explore=jnp.zeros_like(state.explore),
+                                 converged=jnp.zeros_like(state.converged))
+        settle = run(algorithm, keys, problem, max_iterations=settle_iterations,
+                     state=settled, first_iteration=len(active), chunk=settle_iterations,
+                     progress=False)
+        state = settle.state
+        info = jax.tree.map(lambda a, b: np.concatenate([a, b]), info, settle.info)
+        active = np.concatenate([active, settle.active])
+    return _polish(state, problem, config=config), info, active, converged
 
 
 def fit_em(
@@ -141,6 +128,7 @@ def fit_em(
     check_every: int = 10,
     settle_iterations: int = 10,
     min_mass: float | None = None,
+    parallel_restarts: bool = False,
     progress: bool | None = None,
 ) -> IRLResult:
     """Fit a mixture of rewards by EM (non-parametric CRP by default).
@@ -171,6 +159,12 @@ def fit_em(
         settle_iterations: final non-parametric iterations with no new clusters opened.
         min_mass: clusters holding fewer demonstrations (soft count) are not reported; their
             demonstrations are re-assigned (default: 5% of N, at least 1).
+        parallel_restarts: run the restarts side by side under `vmap` instead of one after
+            another (the same compiled program serves every restart either way). On this
+            project's 2-core CPU the batched runs are slower (the refits' L-BFGS line searches
+            are while loops, which batch poorly; see benchmarks/bench_fit_overhead.py). The
+            settling steps of a batch are numbered on from its longest run, so their keys
+            differ from the sequential runs'.
         progress: tqdm progress bar (default: when stderr is a terminal).
 
     Returns:
@@ -198,44 +192,52 @@ def fit_em(
     check_counts(minimum=0, min_iterations=min_iterations,
                  settle_iterations=settle_iterations, reassign_every=reassign_every)
     check_positive("learning_rate", learning_rate)
+    if not np.isfinite(float(tol)) or tol < 0:
+        raise InputError(f"tol must be a finite number >= 0, got {tol!r}")
     threshold = default_min_mass(demos.num_demos, min_mass)
     config = EMConfig(nonparametric=bool(nonparametric), alpha=float(alpha),
                       prior_mean=float(prior_mean), prior_scale=float(prior_scale),
                       temperature=float(temperature), learning_rate=float(learning_rate),
                       inner_steps=int(inner_steps), merge_steps=int(merge_steps),
-                      merge_every=int(merge_every), reassign_every=int(reassign_every))
-    if progress is None:
-        progress = sys.stderr.isatty()
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+                      merge_every=int(merge_every), reassign_every=int(reassign_every),
+                      num_slots=k, init_clusters=init_k, check_every=int(check_every),
+                      min_iterations=int(min_iterations), tol=float(tol))
+    # EM weighs every row of the problem, so the demonstration axis is not padded.
+    problem = make_problem(mdp, features, demos, bucket=False)
+    keys = jnp.stack([jax.random.fold_in(key, r) for r in range(int(restarts))])
+    kw = dict(max_iterations=int(max_iterations), settle_iterations=int(settle_iterations),
+              progress=progress)
+    if parallel_restarts:
+        state, info, active, converged = _runs(keys, problem, config, **kw)
+    else:
+        runs = [_runs(k, problem, config, **kw) for k in keys]
+        state = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
+                             *[r[0] for r in runs])
+        steps = max(len(r[2]) for r in runs)
 
-        bar = tqdm(total=int(restarts) * max_iterations, desc="em", leave=False)
-    runs = []
-    try:
-        for r in range(int(restarts)):
-            runs.append(_run(jax.random.fold_in(key, r), mdp, features, demos, num_slots=k,
-                             init_clusters=init_k, config=config,
-                             max_iterations=int(max_iterations),
-                             min_iterations=int(min_iterations), tol=float(tol),
-                             check_every=int(check_every),
-                             settle_iterations=int(settle_iterations), bar=bar))
-    finally:
-        if bar is not None:
-            bar.close()
-    scores = [float(run[0].score) for run in runs]
-    state, info, done, converged = runs[int(np.argmax(scores))]
-    active = np.asarray(state.active)
+        def pad(x):
+            return np.pad(np.asarray(x), ((0, steps - len(x)),) + ((0, 0),) * (x.ndim - 1))
+
+        info = jax.tree.map(lambda *xs: np.stack([pad(x) for x in xs], axis=1),
+                            *[r[1] for r in runs])
+        active = np.stack([pad(r[2]) for r in runs], axis=1)
+        converged = np.stack([r[3] for r in runs])
+    scores = np.asarray(state.score, float)
+    best = int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
+    best_state = jax.tree.map(lambda x: np.asarray(x)[best], state)
+    history = np.asarray(info.log_likelihood)[active[:, best], best]
+    clusters = np.asarray(info.num_clusters)[active[:, best], best]
+    active_slots = np.asarray(best_state.active)
     weights, mixing, resp, per_demo = keep_clusters(
-        mdp, features, demos, np.asarray(state.weights)[active], np.asarray(state.mass)[active],
-        temperature=temperature, min_mass=threshold)
+        mdp, features, demos, np.asarray(best_state.weights)[active_slots],
+        np.asarray(best_state.mass)[active_slots], temperature=temperature, min_mass=threshold)
     return clustering_result(
         "em", features, weights, mixing, resp, per_demo,
-        history=info.log_likelihood, converged=converged,
+        history=history, converged=bool(converged[best]),
         runtime_s=time.perf_counter() - start,
-        extras={"iterations": done, "nonparametric": bool(nonparametric),
-                "alpha": float(alpha), "max_clusters": k, "score": float(state.score),
-                "restart_scores": scores,
-                "num_clusters_history": info.num_clusters.astype(int).tolist(),
+        extras={"iterations": int(active[:, best].sum()), "nonparametric": bool(nonparametric),
+                "alpha": float(alpha), "max_clusters": k, "score": float(scores[best]),
+                "restart_scores": scores.tolist(),
+                "num_clusters_history": clusters.astype(int).tolist(),
                 "min_mass": threshold},
     )

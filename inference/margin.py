@@ -11,6 +11,7 @@ does not model the demonstrator's noise), so the reported log-likelihood uses `w
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import NamedTuple
 
@@ -28,11 +29,11 @@ from bcirl.models import (
     value_iteration,
 )
 
-from .maxent import check_problem
+from .base import Algorithm, IRLProblem, make_problem, run, static_partial
 from .results import IRLResult
 
-__all__ = ["ProjectionState", "ProjectionInfo", "empirical_feature_expectations", "init",
-           "build_step", "fit_margin"]
+__all__ = ["MarginConfig", "ProjectionState", "ProjectionInfo",
+           "empirical_feature_expectations", "init", "step", "margin", "fit_margin"]
 
 
 class ProjectionState(NamedTuple):
@@ -44,6 +45,8 @@ class ProjectionState(NamedTuple):
         margin: scalar `|mu_E - mu_bar|`, the distance still to close.
         best_weights: `(D,)` weights whose policy came closest to the expert so far.
         best_distance: scalar, that policy's `|mu_E - mu(pi)|`.
+        expert_features: `(D,)` the expert's feature expectations `mu_E`.
+        initial: `(S,)` the demonstrations' start distribution.
     """
 
     weights: jax.Array
@@ -51,6 +54,8 @@ class ProjectionState(NamedTuple):
     margin: jax.Array
     best_weights: jax.Array
     best_distance: jax.Array
+    expert_features: jax.Array
+    initial: jax.Array
 
 
 class ProjectionInfo(NamedTuple):
@@ -61,18 +66,23 @@ class ProjectionInfo(NamedTuple):
 
 
 def empirical_feature_expectations(mdp: TabularMDP, features: Features,
-                                   demos: Demonstrations) -> jax.Array:
-    """`(D,)` mean (discounted, if the MDP is) feature counts of the demonstrations."""
+                                   demos: Demonstrations,
+                                   demo_mask: jax.Array | None = None) -> jax.Array:
+    """`(D,)` mean (discounted, if the MDP is) feature counts of the demonstrations
+    (weighted by `demo_mask (N,)` when given: padding gets 0)."""
     phi = features.values[demos.states, demos.actions]  # (N, T, D)
     weights = demos.mask.astype(phi.dtype)
     if mdp.discount is not None:
         weights = weights * mdp.discount ** jnp.arange(demos.max_length)[None, :]
-    return jnp.einsum("nt,ntd->d", weights, phi) / demos.num_demos
+    n = demos.num_demos
+    if demo_mask is not None:
+        weights, n = weights * demo_mask[:, None], jnp.sum(demo_mask)
+    return jnp.einsum("nt,ntd->d", weights, phi) / n
 
 
-def _start_distribution(mdp: TabularMDP, demos: Demonstrations) -> jax.Array:
-    counts = jnp.zeros(mdp.num_states).at[demos.states[:, 0]].add(1.0)
-    return counts / demos.num_demos
+def _start_distribution(mdp: TabularMDP, problem: IRLProblem) -> jax.Array:
+    counts = jnp.zeros(mdp.num_states).at[problem.demos.states[:, 0]].add(problem.demo_mask)
+    return counts / problem.num_demos
 
 
 def _policy_features(mdp, features, weights, initial):
@@ -80,38 +90,64 @@ def _policy_features(mdp, features, weights, initial):
     return feature_expectations(mdp, features.values, policy, initial)
 
 
-def init(mdp: TabularMDP, features: Features, demos: Demonstrations) -> ProjectionState:
-    """Start from the uniform random policy's feature expectations."""
-    mu_e = empirical_feature_expectations(mdp, features, demos)
+@dataclasses.dataclass(frozen=True)
+class MarginConfig:
+    """Hyperparameters of the projection method: stop when the margin is at most `epsilon`."""
+
+    epsilon: float = 1e-3
+
+
+def init(key: jax.Array, problem: IRLProblem) -> ProjectionState:
+    """Start from the uniform random policy's feature expectations (`key` is unused)."""
+    del key
+    mdp, features = problem.mdp, problem.features
+    mu_e = empirical_feature_expectations(mdp, features, problem.demos, problem.demo_mask)
+    initial = _start_distribution(mdp, problem)
     uniform = jnp.full((mdp.num_states, mdp.num_actions), 1.0 / mdp.num_actions)
-    mu0 = feature_expectations(mdp, features.values, uniform, _start_distribution(mdp, demos))
+    mu0 = feature_expectations(mdp, features.values, uniform, initial)
     w = mu_e - mu0
     dist = jnp.linalg.norm(w)
-    return ProjectionState(w, mu0, dist, w, dist)
+    return ProjectionState(w, mu0, dist, w, dist, mu_e, initial)
 
 
-def build_step(mdp: TabularMDP, features: Features, demos: Demonstrations):
-    """A pure `step(state) -> (state, info)` of the projection method."""
-    mu_e = empirical_feature_expectations(mdp, features, demos)
-    initial = _start_distribution(mdp, demos)
+def step(key: jax.Array, state: ProjectionState,
+         problem: IRLProblem) -> tuple[ProjectionState, ProjectionInfo]:
+    """One forward solve and projection (pure; `key` is unused)."""
+    del key
+    mu_e = state.expert_features
+    mu = _policy_features(problem.mdp, problem.features, state.weights, state.initial)
+    distance = jnp.linalg.norm(mu_e - mu)
+    direction = mu - state.mu_bar
+    denom = jnp.maximum(jnp.dot(direction, direction), 1e-12)
+    alpha = jnp.clip(jnp.dot(direction, mu_e - state.mu_bar) / denom, 0.0, 1.0)
+    mu_bar = state.mu_bar + alpha * direction
+    weights = mu_e - mu_bar
+    better = distance < state.best_distance
+    new = state._replace(
+        weights=weights, mu_bar=mu_bar, margin=jnp.linalg.norm(weights),
+        best_weights=jnp.where(better, state.weights, state.best_weights),
+        best_distance=jnp.minimum(distance, state.best_distance))
+    return new, ProjectionInfo(new.margin, distance)
 
-    def step(state: ProjectionState):
-        mu = _policy_features(mdp, features, state.weights, initial)
-        distance = jnp.linalg.norm(mu_e - mu)
-        direction = mu - state.mu_bar
-        denom = jnp.maximum(jnp.dot(direction, direction), 1e-12)
-        alpha = jnp.clip(jnp.dot(direction, mu_e - state.mu_bar) / denom, 0.0, 1.0)
-        mu_bar = state.mu_bar + alpha * direction
-        weights = mu_e - mu_bar
-        better = distance < state.best_distance
-        new = ProjectionState(
-            weights, mu_bar, jnp.linalg.norm(weights),
-            jnp.where(better, state.weights, state.best_weights),
-            jnp.minimum(distance, state.best_distance),
-        )
-        return new, ProjectionInfo(new.margin, distance)
 
-    return step
+def _done(state: ProjectionState, *, config: MarginConfig) -> jax.Array:
+    return state.margin <= config.epsilon
+
+
+def margin(config: MarginConfig = MarginConfig()) -> Algorithm:
+    """The projection method as an `Algorithm`."""
+    return Algorithm(init, step, static_partial(_done, config=config))
+
+
+@jax.jit
+def _finish(state: ProjectionState, problem: IRLProblem):
+    """Unit-norm weights of the closest policy (the last weights are evaluated here) and the
+    distance of its features to the expert's."""
+    final = jnp.linalg.norm(state.expert_features - _policy_features(
+        problem.mdp, problem.features, state.weights, state.initial))
+    better = final <= state.best_distance
+    w = jnp.where(better, state.weights, state.best_weights)
+    return w / jnp.maximum(jnp.linalg.norm(w), 1e-12), jnp.minimum(final, state.best_distance)
 
 
 def fit_margin(
@@ -122,6 +158,7 @@ def fit_margin(
     epsilon: float = 1e-3,
     max_iterations: int = 50,
     temperature: float = 1.0,
+    progress: bool | None = None,
 ) -> IRLResult:
     """Fit the projection method; stops when the margin falls below `epsilon`.
 
@@ -130,32 +167,28 @@ def fit_margin(
         epsilon: stopping margin on `|mu_E - mu_bar|`.
         max_iterations: cap on forward solves.
         temperature: used only to report the soft log-likelihood of the result.
+        progress: tqdm progress bar (default: when stderr is a terminal).
 
     Returns:
         `IRLResult` with K = 1 and unit-norm `weights`: the weights of the policy whose
         feature expectations came closest to the expert's; `extras` holds the margins.
+
+    Raises:
+        InputError: inconsistent inputs, `epsilon <= 0` or `max_iterations < 1`.
     """
-    check_problem(mdp, features, demos)
-    if epsilon <= 0 or max_iterations < 1:
-        raise InputError("epsilon must be > 0 and max_iterations >= 1")
+    if not np.isfinite(float(epsilon)) or epsilon <= 0:
+        raise InputError(f"epsilon must be a finite number > 0, got {epsilon}")
     start = time.perf_counter()
-    step = jax.jit(build_step(mdp, features, demos))
-    state = init(mdp, features, demos)
-    margins, distances = [], []
-    for _ in range(max_iterations):
-        state, info = step(state)
-        margins.append(float(info.margin))
-        distances.append(float(info.distance))
-        if margins[-1] <= epsilon:
-            break
-    # The last weights have not been evaluated yet; compare them with the best so far.
-    final_distance = float(jnp.linalg.norm(
-        empirical_feature_expectations(mdp, features, demos)
-        - _policy_features(mdp, features, state.weights, _start_distribution(mdp, demos))))
-    w = state.weights if final_distance <= float(state.best_distance) else state.best_weights
-    w = np.asarray(w / jnp.maximum(jnp.linalg.norm(w), 1e-12))
-    ll = np.asarray(log_likelihood(mdp, features.reward(jnp.asarray(w)), demos,
-                                   temperature=temperature))
+    problem = make_problem(mdp, features, demos)
+    out = run(margin(MarginConfig(float(epsilon))), jax.random.key(0), problem,
+              max_iterations=max_iterations, progress=progress, description="margin",
+              metric=lambda i: float(i.margin))
+    margins = np.asarray(out.info.margin)[: int(out.iterations)].tolist()
+    distances = np.asarray(out.info.distance)[: int(out.iterations)].tolist()
+    w, feature_distance = _finish(out.state, problem)
+    w = np.asarray(w)
+    ll = np.asarray(log_likelihood(mdp, features.reward(jnp.asarray(w)), problem.demos,
+                                   temperature=temperature))[: demos.num_demos]
     n = demos.num_demos
     return IRLResult(
         method="margin",
@@ -165,8 +198,8 @@ def fit_margin(
         per_demo_log_likelihood=ll,
         feature_names=features.names,
         history=np.array(margins),
-        converged=bool(margins[-1] <= epsilon),
+        converged=bool(out.state.margin <= epsilon),
         runtime_s=time.perf_counter() - start,
         extras={"margins": margins, "distances": distances,
-                "feature_distance": min(final_distance, float(state.best_distance))},
+                "feature_distance": float(feature_distance)},
     )

@@ -6,12 +6,16 @@ weights maximise the demonstrations' log-likelihood, optionally with a Gaussian 
 `w ~ N(0, 1 / l2)` (MAP). The gradient of the mean log-likelihood is (empirical minus expected
 feature counts) / N, which `jax.grad` gives through the soft-Bellman backup.
 
-`init` + pure `step(state, mdp, features, demos)` follow the blackjax pattern; `fit_maxent`
-runs the step under `jit` in `lax.scan` chunks to convergence.
+Written to the algorithm protocol of `base`: `maxent(...)` returns an `Algorithm` whose
+`init(key, problem)` and pure `step(key, state, problem)` the shared driver scans under `jit`;
+`fit_maxent` is the convenience wrapper. A second fit of the same (bucketed) shapes compiles
+nothing: the optimiser is rebuilt inside the trace from the hashable `MaxEntConfig`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import time
 from typing import NamedTuple
 
@@ -22,11 +26,34 @@ import optax
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP, log_likelihood
 
-from ._loop import run_chunked
+from .base import Algorithm, IRLProblem, make_problem, run, static_partial
 from .results import IRLResult
 
-__all__ = ["MaxEntState", "MaxEntInfo", "maxent_objective", "make_optimizer", "init",
-           "build_step", "fit_maxent", "check_problem"]
+__all__ = ["MaxEntConfig", "MaxEntState", "MaxEntInfo", "maxent_objective", "make_optimizer",
+           "init", "step", "maxent", "fit_maxent"]
+
+
+@dataclasses.dataclass(frozen=True)
+class MaxEntConfig:
+    """Hyperparameters of a MaxEnt fit (hashable: static under `jit`).
+
+    Attributes:
+        l2: precision of the Gaussian prior on the weights (0: maximum likelihood).
+        optimizer: `"lbfgs"` (zoom line search) or `"adam"`.
+        learning_rate: Adam's step size.
+        gtol: stop when the gradient's infinity norm is at most this.
+        ftol: or when the objective changes by at most `ftol * max(1, |objective|)`.
+        temperature: demonstrator temperature assumed by the likelihood.
+        causal: maximum causal entropy (True) or trajectory-level MaxEnt.
+    """
+
+    l2: float = 0.0
+    optimizer: str = "lbfgs"
+    learning_rate: float = 0.05
+    gtol: float = 1e-5
+    ftol: float = 1e-7
+    temperature: float = 1.0
+    causal: bool = True
 
 
 class MaxEntState(NamedTuple):
@@ -56,12 +83,6 @@ class MaxEntInfo(NamedTuple):
     grad_norm: jax.Array
 
 
-def check_problem(mdp: TabularMDP, features: Features, demos: Demonstrations) -> None:
-    """Raise `InputError` unless features and demonstrations fit the MDP."""
-    features.check_mdp(mdp)
-    demos.check_mdp(mdp)
-
-
 def maxent_objective(
     weights: jax.Array,
     mdp: TabularMDP,
@@ -71,16 +92,23 @@ def maxent_objective(
     l2: float = 0.0,
     temperature: float = 1.0,
     causal: bool = True,
+    demo_mask: jax.Array | None = None,
 ) -> jax.Array:
     """Mean negative log-likelihood per demonstration plus `l2 / 2 * |w|^2 / N`.
 
     The prior term is divided by N like the likelihood, so it is the MAP objective of
-    `w ~ N(0, I / l2)` scaled by 1 / N.
+    `w ~ N(0, I / l2)` scaled by 1 / N. `demo_mask (N,)` weighs the demonstrations (padding
+    gets 0); N is then its sum.
     """
     ll = log_likelihood(mdp, features.reward(weights), demos, temperature=temperature,
                         causal=causal)
-    n = demos.num_demos
-    return -jnp.sum(ll) / n + 0.5 * l2 * jnp.sum(weights**2) / n
+    if demo_mask is None:
+        n = demos.num_demos
+        total = jnp.sum(ll)
+    else:
+        n = jnp.sum(demo_mask)
+        total = jnp.sum(demo_mask * ll)
+    return -total / n + 0.5 * l2 * jnp.sum(weights**2) / n
 
 
 def make_optimizer(optimizer: str = "lbfgs", learning_rate: float = 0.05):
@@ -99,51 +127,64 @@ def _has_linesearch(opt_state) -> bool:
     return any(isinstance(x, optax.ScaleByZoomLinesearchState) for x in leaves)
 
 
-def init(weights: jax.Array, optimizer: optax.GradientTransformation) -> MaxEntState:
-    """Initial state at `weights (D,)`."""
+def init(key: jax.Array, problem: IRLProblem, *, config: MaxEntConfig = MaxEntConfig(),
+         weights: jax.Array | None = None) -> MaxEntState:
+    """Initial state at `weights (D,)` (zeros by default); `key` is unused (deterministic)."""
+    del key
+    if weights is None:
+        weights = jnp.zeros(problem.features.num_features, jnp.result_type(float))
     weights = jnp.asarray(weights, jnp.result_type(float))
+    optimizer = make_optimizer(config.optimizer, config.learning_rate)
     inf = jnp.array(jnp.inf, weights.dtype)
     return MaxEntState(weights, optimizer.init(weights), inf, inf, jnp.array(0),
                        jnp.array(False))
 
 
-def build_step(
-    optimizer: optax.GradientTransformation,
-    *,
-    l2: float = 0.0,
-    temperature: float = 1.0,
-    gtol: float = 1e-5,
-    ftol: float = 1e-7,
-    causal: bool = True,
-):
-    """A pure `step(state, mdp, features, demos) -> (state, info)`.
+def step(key: jax.Array, state: MaxEntState, problem: IRLProblem, *,
+         config: MaxEntConfig = MaxEntConfig()) -> tuple[MaxEntState, MaxEntInfo]:
+    """One optimiser step; a converged state is returned unchanged.
 
     Convergence: gradient infinity norm `<= gtol`, or relative objective change `<= ftol`.
-    A converged state is returned unchanged.
     """
+    del key
+    optimizer = make_optimizer(config.optimizer, config.learning_rate)
 
-    def step(state: MaxEntState, mdp, features, demos):
-        def fun(w):
-            return maxent_objective(w, mdp, features, demos, l2=l2, temperature=temperature,
-                                    causal=causal)
+    def fun(w):
+        return maxent_objective(w, problem.mdp, problem.features, problem.demos, l2=config.l2,
+                                temperature=config.temperature, causal=config.causal,
+                                demo_mask=problem.demo_mask)
 
-        if _has_linesearch(state.opt_state):
-            # L-BFGS's line search already evaluated the objective at the new point.
-            value, grad = optax.value_and_grad_from_state(fun)(state.weights,
-                                                               state=state.opt_state)
-        else:
-            value, grad = jax.value_and_grad(fun)(state.weights)
-        updates, opt_state = optimizer.update(grad, state.opt_state, state.weights, value=value,
-                                              grad=grad, value_fn=fun)
-        weights = optax.apply_updates(state.weights, updates)
-        grad_norm = jnp.max(jnp.abs(grad))
-        change = jnp.abs(state.objective - value)
-        converged = (grad_norm <= gtol) | (change <= ftol * jnp.maximum(1.0, jnp.abs(value)))
-        new = MaxEntState(weights, opt_state, value, grad_norm, state.iteration + 1, converged)
-        new = jax.tree.map(lambda old, nxt: jnp.where(state.converged, old, nxt), state, new)
-        return new, MaxEntInfo(new.objective, new.grad_norm)
+    if _has_linesearch(state.opt_state):
+        # L-BFGS's line search already evaluated the objective at the new point.
+        value, grad = optax.value_and_grad_from_state(fun)(state.weights, state=state.opt_state)
+    else:
+        value, grad = jax.value_and_grad(fun)(state.weights)
+    updates, opt_state = optimizer.update(grad, state.opt_state, state.weights, value=value,
+                                          grad=grad, value_fn=fun)
+    weights = optax.apply_updates(state.weights, updates)
+    grad_norm = jnp.max(jnp.abs(grad))
+    change = jnp.abs(state.objective - value)
+    converged = (grad_norm <= config.gtol) | (
+        change <= config.ftol * jnp.maximum(1.0, jnp.abs(value)))
+    new = MaxEntState(weights, opt_state, value, grad_norm, state.iteration + 1, converged)
+    new = jax.tree.map(lambda old, nxt: jnp.where(state.converged, old, nxt), state, new)
+    return new, MaxEntInfo(new.objective, new.grad_norm)
 
-    return step
+
+def _done(state: MaxEntState) -> jax.Array:
+    return state.converged
+
+
+def maxent(config: MaxEntConfig = MaxEntConfig()) -> Algorithm:
+    """MaxEnt IRL as an `Algorithm` (hashable: equal configs share compiled programs)."""
+    return Algorithm(static_partial(init, config=config), static_partial(step, config=config),
+                     _done)
+
+
+@functools.partial(jax.jit, static_argnames=("temperature", "causal"))
+def _per_demo_log_likelihood(weights, problem: IRLProblem, *, temperature, causal):
+    return log_likelihood(problem.mdp, problem.features.reward(weights), problem.demos,
+                          temperature=temperature, causal=causal)
 
 
 def fit_maxent(
@@ -186,30 +227,36 @@ def fit_maxent(
     Raises:
         InputError: inconsistent inputs or bad hyperparameters.
     """
-    check_problem(mdp, features, demos)
-    if l2 < 0:
-        raise InputError(f"l2 (prior precision) must be >= 0, got {l2}")
+    if not np.isfinite(float(l2)) or l2 < 0:
+        raise InputError(f"l2 (prior precision) must be a finite number >= 0, got {l2}")
     if model not in ("causal", "trajectory"):
         raise InputError(f"model must be 'causal' or 'trajectory', got {model!r}")
-    causal = model == "causal"
-    if max_iterations < 1:
-        raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
+    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations \
+            or max_iterations < 1:
+        raise InputError(f"max_iterations must be an integer >= 1, got {max_iterations}")
+    make_optimizer(optimizer, learning_rate)  # names a bad optimizer before any work
     start = time.perf_counter()
-    opt = make_optimizer(optimizer, learning_rate)
-    w0 = jnp.zeros(features.num_features) if init_weights is None else jnp.asarray(init_weights)
-    if w0.shape != (features.num_features,):
-        raise InputError(f"init_weights must have shape ({features.num_features},), "
-                         f"got {w0.shape}")
-    step = build_step(opt, l2=l2, temperature=temperature, gtol=gtol, ftol=ftol, causal=causal)
-    state, infos, _ = run_chunked(step, init(w0, opt), (mdp, features, demos),
-                                  max_iterations=max_iterations,
-                                  is_converged=lambda s: s.converged, progress=progress,
-                                  description=f"maxent ({optimizer})",
-                                  metric=lambda i: float(i.objective))
+    problem = make_problem(mdp, features, demos)
+    config = MaxEntConfig(l2=float(l2), optimizer=optimizer, learning_rate=float(learning_rate),
+                          gtol=float(gtol), ftol=float(ftol), temperature=float(temperature),
+                          causal=model == "causal")
+    algorithm = maxent(config)
+    state = None
+    if init_weights is not None:
+        w0 = jnp.asarray(init_weights, jnp.result_type(float))
+        if w0.shape != (features.num_features,):
+            raise InputError(f"init_weights must have shape ({features.num_features},), "
+                             f"got {w0.shape}")
+        state = init(None, problem, config=config, weights=w0)
+    out = run(algorithm, jax.random.key(0), problem, max_iterations=int(max_iterations),
+              state=state, progress=progress, description=f"maxent ({optimizer})",
+              metric=lambda i: float(i.objective))
+    state = out.state
     iterations = int(state.iteration)
-    ll = np.asarray(log_likelihood(mdp, features.reward(state.weights), demos,
-                                   temperature=temperature, causal=causal))
     n = demos.num_demos
+    ll = np.asarray(_per_demo_log_likelihood(state.weights, problem,
+                                             temperature=config.temperature,
+                                             causal=config.causal))[:n]
     return IRLResult(
         method="maxent",
         weights=np.asarray(state.weights)[None, :],
@@ -217,8 +264,9 @@ def fit_maxent(
         responsibilities=np.ones((n, 1)),
         per_demo_log_likelihood=ll,
         feature_names=features.names,
-        history=np.asarray(infos.objective)[:iterations],
+        history=np.asarray(out.info.objective)[:iterations],
         converged=bool(state.converged),
         runtime_s=time.perf_counter() - start,
-        extras={"iterations": iterations, "optimizer": optimizer, "l2": l2, "model": model},
+        extras={"iterations": iterations, "optimizer": optimizer, "l2": float(l2),
+                "model": model},
     )

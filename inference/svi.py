@@ -12,9 +12,10 @@ Two phases, both NumPyro `SVI` on the same program (`bcirl.models.dp_mixture_irl
 2. With `guide="normal"`, `AutoNormal` (mean-field Gaussian in the unconstrained space),
    started at the MAP, refines an approximate posterior at beta = 1.
 
-The MAP phase can instead start at a fitted clustering (`init="em"` runs `fit_em` first, or
-pass an `IRLResult`), unannealed; with several starts each runs both phases and the highest
-AutoNormal ELBO wins. The default uses both the annealed start and EM's fit. Annealing is a
+The MAP phase can instead start at a fitted clustering (an `IRLResult`, e.g. from `fit_em`),
+unannealed; with several starts each runs both phases and the highest AutoNormal ELBO wins.
+`bcirl fit --method svi` (the `METHODS` registry) starts from both the annealed start and an EM
+fit; `fit_svi` itself never runs EM (pass its result). Annealing is a
 greedy divisive search and the MAP objective has no Occam factor: on the block gridworld of
 tests/test_svi.py (horizon 60) the annealed start ends in a wrong partition on seed 1 (ARI
 0.63; its MAP objective beats the true partition's by 3.5 nats thanks to a one-demonstration
@@ -81,18 +82,16 @@ def _check_settings(guide, num_steps, vi_steps, restarts, learning_rate, vi_lear
 
 
 def _check_inits(init, features, guide, vi_steps) -> list:
-    if isinstance(init, str) and init == "auto":
-        init = ("anneal", "em") if guide == "normal" and int(vi_steps) > 0 else "anneal"
     inits = [init] if isinstance(init, (str, IRLResult)) else list(init)
     if not inits:
         raise InputError("init must name at least one start")
     for spec in inits:
         if isinstance(spec, str):
-            if spec not in ("anneal", "em"):
-                raise InputError(f"init must be 'auto', 'anneal', 'em', a fitted IRLResult or "
-                                 f"a sequence of them, got {spec!r}")
+            if spec != "anneal":
+                raise InputError(f"init must be 'anneal', a fitted IRLResult (e.g. from fit_em) "
+                                 f"or a sequence of them, got {spec!r}")
         elif not isinstance(spec, IRLResult):
-            raise InputError(f"init must be 'auto', 'anneal', 'em', a fitted IRLResult or "
+            raise InputError(f"init must be 'anneal', a fitted IRLResult (e.g. from fit_em) or "
                              f"a sequence of them, got {type(spec).__name__}")
         elif np.ndim(spec.weights) != 2 or np.shape(spec.weights)[1] != features.num_features:
             raise InputError(f"init has weights of shape {np.shape(spec.weights)}, but the "
@@ -111,18 +110,11 @@ def _run_candidate(k_map, k_vi, spec, mdp, features, demos, settings: SVISetting
     responsibilities, `history`, `posterior` (or None), `restart_losses` and `score`, the
     mean ELBO over the last tenth of the VI steps (the MAP objective without a VI phase).
     """
-    name = spec if isinstance(spec, str) else "result"
+    name = spec if isinstance(spec, str) else spec.method
     if name == "anneal":
         keys = jax.random.split(k_map, restarts)
         starts = annealed_starts(keys, features.num_features, settings)
     else:
-        if name == "em":  # EM's split and merge moves search the partitions
-            from .em import fit_em
-
-            spec = fit_em(k_map, mdp, features, demos, max_clusters=settings.truncation,
-                          alpha=settings.alpha, prior_mean=settings.prior_mean,
-                          prior_scale=settings.prior_scale, temperature=settings.temperature,
-                          progress=progress)
         keys = k_map[None]
         starts = jax.tree.map(lambda x: x[None],
                               starts_from_clusters(spec.weights, spec.mixing, settings))
@@ -169,7 +161,7 @@ def fit_svi(
     alpha: float = 1.0,
     alpha_prior: tuple[float, float] | None = None,
     guide: str = "normal",
-    init: str | IRLResult | Sequence[str | IRLResult] = "auto",
+    init: str | IRLResult | Sequence[str | IRLResult] = "anneal",
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
@@ -193,11 +185,10 @@ def fit_svi(
         alpha: DP concentration (> 0); ignored with `alpha_prior`.
         alpha_prior: `(shape, rate)` of a Gamma prior on alpha, to learn it.
         guide: `"normal"` (AutoNormal after the MAP phase) or `"delta"` (AutoDelta: MAP).
-        init: where the MAP phase starts. `"auto"` (default): `("anneal", "em")` when the
-            AutoNormal phase runs, else `"anneal"`. `"anneal"`: all slots at the base mean,
-            likelihood annealed, `restarts` runs. `"em"`: at a `fit_em` fit with the same
-            prior (EM's split and merge moves search the partitions; SVI then refines it
-            and gives the posterior). An `IRLResult` (e.g. from `fit_em`): at its clusters.
+        init: where the MAP phase starts. `"anneal"` (default): all slots at the base mean,
+            likelihood annealed, `restarts` runs. An `IRLResult` (e.g. from `fit_em` with the
+            same prior, whose split and merge moves search the partitions; SVI then refines
+            it and gives the posterior): at its clusters.
             From a fitted clustering the MAP phase runs once, unannealed; free slots keep a
             little mass, so SVI can still move demonstrations or empty a cluster. A sequence
             of starts (e.g. `("anneal", em_result)`, with `guide="normal"`) runs each and

@@ -339,7 +339,8 @@ class Demonstrations:
 
     def check_mdp(self, mdp: TabularMDP) -> None:
         """Raise `InputError` unless every counted step indexes a state and action of `mdp`."""
-        mask = np.asarray(self.mask)
+        # NumPy throughout: validation must not compile a program per new data shape.
+        mask = np.arange(self.max_length)[None, :] < np.asarray(self.lengths)[:, None]
         for name, arr, upper, what in (
             ("states", self.states, mdp.num_states, "state"),
             ("actions", self.actions, mdp.num_actions, "action"),

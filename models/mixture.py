@@ -219,7 +219,7 @@ def mixture_irl(
         weights = numpyro.sample("weights", _weights_prior(features.num_features, prior_mean,
                                                           prior_scale))
     return _observe(mdp, features, demos, jnp.log(mixing), weights, temperature,
-                    record_responsibilities)
+                    record_responsibilities, likelihood_scale)
 
 
 def dp_mixture_irl(

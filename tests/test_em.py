@@ -29,7 +29,8 @@ from bcirl.inference._em_moves import (
     refit_one,
     refresh,
 )
-from bcirl.inference.em import EMConfig, build_step, init
+from bcirl.inference.base import make_problem
+from bcirl.inference.em import EMConfig, init, step
 from bcirl.inference.maxent import fit_maxent
 from bcirl.models import Demonstrations, InputError
 from bcirl.models.mixture import (
@@ -96,16 +97,16 @@ def test_log_evidence_matches_numpy():
 def test_parametric_step_is_pure_and_the_same_with_and_without_jit(block_world):
     # (The non-parametric step's purity is covered by the determinism of `fit_em` below.)
     task, demos, _ = block_world.data(0, n=3)
-    config = EMConfig(nonparametric=False, prior_scale=block_world.scale, inner_steps=2)
-    state = init(jax.random.key(0), task.mdp, task.features, demos, num_slots=3,
-                 init_clusters=3, config=config, init_steps=3)
-    step = build_step(config)
-    args = (jax.random.key(1), state, task.mdp, task.features, demos)
-    jitted, info = jax.jit(step)(*args)
-    eager, _ = step(*args)
+    config = EMConfig(nonparametric=False, prior_scale=block_world.scale, inner_steps=2,
+                      num_slots=3, init_steps=3)
+    problem = make_problem(task.mdp, task.features, demos, bucket=False)
+    state = init(jax.random.key(0), problem, config=config)
+    args = (jax.random.key(1), state, problem)
+    jitted, info = jax.jit(lambda *a: step(*a, config=config))(*args)
+    eager, _ = step(*args, config=config)
     for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted), strict=True):
         assert np.asarray(a) == pytest.approx(np.asarray(b), rel=1e-4, abs=1e-4)
-    again, _ = step(*args)
+    again, _ = step(*args, config=config)
     for a, b in zip(jax.tree.leaves(eager), jax.tree.leaves(again), strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b))
     assert int(info.num_clusters) == 3 and np.isfinite(float(info.log_likelihood))

@@ -132,14 +132,29 @@ def test_pointwise_log_likelihood_is_one_factor_per_demonstration():
         logsumexp(log_mixing + per, axis=1), rel=1e-5)
 
 
-def test_tempered_program_scales_only_the_likelihood():
+_TEMPERED = [
+    (bayesian_irl, (), {}, {"weights": np.ones(4)},
+     lambda p: stats.norm.logpdf(p["weights"]).sum()),
+    (mixture_irl, (2,), {}, {"mixing": np.array([0.3, 0.7]), "weights": np.ones((2, 4))},
+     lambda p: stats.dirichlet.logpdf(p["mixing"], [1.0, 1.0])
+     + stats.norm.logpdf(p["weights"]).sum()),
+    (dp_mixture_irl, (), {"truncation": 3, "alpha": 0.7},
+     {"beta": np.array([0.6, 0.3]), "weights": np.ones((3, 4))},
+     lambda p: stats.beta.logpdf(p["beta"], 1.0, 0.7).sum()
+     + stats.norm.logpdf(p["weights"]).sum()),
+]
+
+
+@pytest.mark.parametrize("model, extra, kw, params, log_prior", _TEMPERED,
+                         ids=["bayesian_irl", "mixture_irl", "dp_mixture_irl"])
+def test_tempered_program_scales_only_the_likelihood(x64, model, extra, kw, params, log_prior):
     task, demos = _tiny(3)
-    params = {"weights": jnp.ones(4)}
-    args = (task.mdp, task.features, demos)
-    full, _ = log_density(bayesian_irl, args, {}, params)
-    half, _ = log_density(bayesian_irl, args, {"likelihood_scale": 0.5}, params)
-    prior = stats.norm.logpdf(np.ones(4)).sum()
-    assert float(half - prior) == pytest.approx(0.5 * float(full - prior), rel=1e-5)
+    args = (task.mdp, task.features, demos, *extra)
+    full, _ = log_density(model, args, kw, params)
+    half, _ = log_density(model, args, {**kw, "likelihood_scale": 0.5}, params)
+    prior = log_prior(params)
+    assert float(full) != pytest.approx(float(half), rel=1e-6)
+    assert float(half - prior) == pytest.approx(0.5 * float(full - prior), rel=1e-9)
 
 
 def test_one_program_serves_map_svi_and_nuts_with_arviz_loo():

@@ -2,8 +2,8 @@
 the truncation, the statistical claims on the block gridworld (data and EM fits from the
 `block_world` fixture, as in tests/test_em.py), the ArviZ posterior and bad input.
 
-The default start is `("anneal", "em")`: both run and the higher ELBO wins. The tests pass
-the session's EM fit as the second start, which is what `"em"` computes with another key.
+The tests start SVI from `("anneal", em_fit)`, as `bcirl fit --method svi` does: both run and
+the higher ELBO wins; the EM fit is the session's (`block_world.em`).
 """
 
 import warnings
@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from bcirl.inference import IRLResult, adjusted_rand_index, fit_svi
+from bcirl.inference import IRLResult, adjusted_rand_index, fit_em, fit_svi
 from bcirl.inference._svi_phases import starts_from_clusters
 from bcirl.inference.maxent import fit_maxent
 from bcirl.inference.svi import SVISettings, annealing_schedule
@@ -67,7 +67,7 @@ def test_svi_finds_the_three_behaviours(svi_fits, block_world, block_seed):
     assert np.sum(np.asarray(result.extras["expected_mass"]) >= result.extras["min_mass"]) == 3
     assert adjusted_rand_index(labels, result.assignments) >= 0.9
     candidates = result.extras["candidates"]
-    assert [c["init"] for c in candidates] == ["anneal", "result"]
+    assert [c["init"] for c in candidates] == ["anneal", "em"]  # a start is named by its method
     assert result.extras["init"] == max(candidates, key=lambda c: c["elbo"])["init"]
     if block_seed == 0:  # (tests/test_em.py compares with MaxEnt on every seed)
         single = fit_maxent(task.mdp, task.features, demos, l2=1.0 / block_world.scale**2)
@@ -93,15 +93,17 @@ def test_one_behaviour_gives_one_cluster_with_the_map_guide(block_world):
     one = fit_svi(jax.random.key(1), task.mdp, task.features, demos, max_clusters=10,
                   prior_scale=block_world.scale, guide="delta")
     assert one.num_clusters == 1 and one.posterior is None
-    assert one.extras["init"] == "anneal"  # "auto" without a VI phase
+    assert one.extras["init"] == "anneal"
 
 
-def test_default_starts_are_deterministic_per_key():
-    # A small problem and short phases: the default ("anneal", "em") end to end, twice.
+def test_two_starts_are_deterministic_per_key():
+    # A small problem and short phases: ("anneal", an EM fit) end to end, twice.
     task = block_gridworld(jax.random.key(0), 2, size=4, reward_scale=3.0, horizon=10)
     demos, labels = task.labelled_demonstrations(jax.random.key(7), 8)
+    em = fit_em(jax.random.key(4), task.mdp, task.features, demos, max_clusters=4,
+                prior_scale=3.0, max_iterations=20)
     kw = dict(max_clusters=4, prior_scale=3.0, num_steps=150, vi_steps=60, restarts=2,
-              num_samples=10)
+              num_samples=10, init=("anneal", em))
     first = fit_svi(jax.random.key(3), task.mdp, task.features, demos, **kw)
     again = fit_svi(jax.random.key(3), task.mdp, task.features, demos, **kw)
     assert [c["init"] for c in first.extras["candidates"]] == ["anneal", "em"]
@@ -127,10 +129,11 @@ def test_bad_input_raises_named_errors(block_world):
                         (dict(num_steps=2.5), "num_steps must be an integer >= 1"),
                         (dict(vi_steps=-1), "vi_steps must be an integer >= 0"),
                         (dict(vi_learning_rate=float("nan")), "vi_learning_rate must be positive"),
-                        (dict(init="kmeans"), "init must be 'auto', 'anneal', 'em'"),
+                        (dict(init="kmeans"), "init must be 'anneal', a fitted IRLResult"),
                         (dict(init=[]), "at least one start"),
                         (dict(init=("anneal", 3)), "got int"),
-                        (dict(init=("anneal", "em"), guide="delta"), "ranked by their AutoNormal")):
+                        (dict(init=("anneal", "anneal"), guide="delta"),
+                         "ranked by their AutoNormal")):
         with pytest.raises(InputError, match=message):
             fit_svi(*args, **kw)
     wrong_d = IRLResult("em", np.zeros((2, 3)), np.array([0.5, 0.5]), np.full((4, 2), 0.5),

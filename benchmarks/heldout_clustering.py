@@ -1,0 +1,84 @@
+"""Held-out evaluation of behaviour clustering on the block world (issue 8's acceptance test).
+
+The seeds 100-109 were fixed before any of them was run; development used seeds 0-9. Data as
+in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
+block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
+N(0, 3^2), `fit_em` with its defaults and key = seed. For each seed it records EM's ARI
+against the experts, the oracle ARI (each demonstration classified by the true rewards), the
+number of clusters and the wall time.
+
+    python benchmarks/heldout_clustering.py            # seeds 100-109
+    python benchmarks/heldout_clustering.py --quick    # one small seed (smoke test)
+
+Writes `benchmarks/results/heldout_clustering.json` (or `--out`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcirl.inference import adjusted_rand_index, fit_em
+from bcirl.models.mixture import cluster_log_likelihoods
+from bcirl.tasks import block_gridworld
+
+SEEDS = tuple(range(100, 110))
+SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
+TOLERANCE = 0.05  # EM within this of the oracle ARI ...
+REQUIRED = 9      # ... on at least this many of the ten seeds
+
+
+def evaluate(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: int = PER_EXPERT,
+             **em_kw) -> dict:
+    task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
+                           horizon=horizon)
+    demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
+    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
+                                      jnp.asarray(task.true_weights))
+    oracle = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+    start = time.perf_counter()
+    fit = fit_em(jax.random.key(seed), task.mdp, task.features, demos, max_clusters=10,
+                 alpha=1.0, prior_scale=SCALE, **em_kw)
+    seconds = time.perf_counter() - start
+    ari = adjusted_rand_index(labels, fit.assignments)
+    return {"seed": seed, "oracle_ari": oracle, "em_ari": ari, "gap": oracle - ari,
+            "within_tolerance": bool(ari >= oracle - TOLERANCE),
+            "num_clusters": fit.num_clusters, "seconds": seconds,
+            "restart_scores": fit.extras["restart_scores"]}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="one small seed (smoke test)")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
+                                             "heldout_clustering.json"))
+    args = parser.parse_args(argv)
+    if args.quick:
+        rows = [evaluate(100, size=4, horizon=10, per_expert=4, max_iterations=10,
+                         min_iterations=5, settle_iterations=2)]
+    else:
+        rows = []
+        for seed in SEEDS:
+            rows.append(evaluate(seed))
+            r = rows[-1]
+            print(f"seed {seed}: oracle ARI {r['oracle_ari']:.3f}  EM ARI {r['em_ari']:.3f}  "
+                  f"clusters {r['num_clusters']}  {r['seconds']:.1f}s", flush=True)
+    passed = sum(r["within_tolerance"] for r in rows)
+    out = {"seeds": [r["seed"] for r in rows], "tolerance": TOLERANCE, "required": REQUIRED,
+           "within_tolerance": passed, "met": (not args.quick) and passed >= REQUIRED,
+           "quick": args.quick, "rows": rows}
+    print(f"EM within {TOLERANCE} of the oracle ARI on {passed} of {len(rows)} seeds")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1, allow_nan=False))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

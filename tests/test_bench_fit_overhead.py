@@ -1,0 +1,28 @@
+"""Smoke test for benchmarks/bench_fit_overhead.py (quick mode, tiny sizes)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_fit_overhead.py"
+
+
+@pytest.mark.slow
+def test_quick_benchmark_splits_compile_from_execute(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_fit_overhead", BENCH)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "fit_overhead.json"
+    assert bench.main(["--quick", "--out", str(out)]) == 0
+    saved = json.loads(out.read_text())
+    methods = {r["method"]: r for r in saved["methods"]}
+    assert set(methods) == {"maxent", "margin", "em"}
+    for row in methods.values():
+        assert 0 <= row["second_compile_s"] <= row["second_wall_s"]
+        assert row["first_compiles"] > 0
+    # A second fit of the same shapes compiles nothing.
+    for name in methods:
+        assert methods[name]["second_compiles"] == 0, name
+    assert saved["cli"][0]["cold_s"] > 0 and saved["cli"][0]["warm_s"] > 0
