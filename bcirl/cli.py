@@ -90,7 +90,7 @@ def _cmd_predict(args) -> int:
                                   np.asarray(summary["mixing"]))
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "prediction.json"), "w") as f:
-        json.dump(prediction, f, indent=1)
+        json.dump({name: value.tolist() for name, value in prediction.items()}, f, indent=1)
     print(f"predicted {len(prediction['assignments'])} demonstration(s) -> "
           f"{args.out}/prediction.json")
     return 0

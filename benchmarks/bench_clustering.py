@@ -20,7 +20,8 @@ For each size:
 
 At S = 4096 the fits run one restart, 30 EM iterations with a merge test every 5 (its Occam
 factors need K * D = 640 forward-mode passes), and shorter SVI phases (all stated in the
-output), so the run stays in minutes.
+output), so the run stays in minutes. A second large world (S = 1024: 32x32 with 4x4 blocks,
+D = 64, four behaviours, horizon 40) runs with the same budget.
 
     python benchmarks/bench_clustering.py            # S = 64 and S = 4096
     python benchmarks/bench_clustering.py --quick    # tiny sizes (smoke test)
@@ -48,12 +49,14 @@ from bcirl.models import log_likelihood
 from bcirl.models.mixture import cluster_log_likelihoods, cluster_responsibilities
 from bcirl.tasks import block_gridworld
 
-TARGET_EM_S64_S = 10.0
+TARGET_EM_S64_S = 3.0   # issue 8: the S = 64 DP fit, second call
+TARGET_LARGE_S = 60.0   # issue 8: the large worlds, within 0.05 of the oracle ARI
 SCALE = 3.0
 
 
-def problem(size: int, block: int, per_expert: int, horizon: int, seed: int = 0):
-    task = block_gridworld(jax.random.key(seed), 3, size=size, block=block,
+def problem(size: int, block: int, per_expert: int, horizon: int, seed: int = 0,
+            experts: int = 3):
+    task = block_gridworld(jax.random.key(seed), experts, size=size, block=block,
                            reward_scale=SCALE, horizon=horizon)
     demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
     return task, demos, labels
@@ -160,12 +163,19 @@ def main(argv: list[str] | None = None) -> dict:
                       em_kw=dict(restarts=1, max_iterations=30, min_iterations=30,
                                  merge_every=5),
                       svi_kw=dict(init="anneal", num_steps=600, vi_steps=200,
+                                  restarts=2, num_samples=20)),
+                 # A second large world: 32x32, 4x4 blocks (D = 64), four behaviours.
+                 dict(size=32, block=4, per_expert=20, horizon=40, truncation=10, experts=4,
+                      em_kw=dict(restarts=1, max_iterations=30, min_iterations=30,
+                                 merge_every=5),
+                      svi_kw=dict(init="anneal", num_steps=600, vi_steps=200,
                                   restarts=2, num_samples=20))]
     rows = []
     for spec in sizes:
         task, demos, labels = problem(spec["size"], spec["block"], spec["per_expert"],
-                                      spec["horizon"])
+                                      spec["horizon"], experts=spec.get("experts", 3))
         row = {"states": task.mdp.num_states, "features": task.features.num_features,
+               "experts": spec.get("experts", 3),
                "demos": demos.num_demos, "horizon": spec["horizon"],
                "truncation": spec["truncation"]}
         # How separable the behaviours are at all: the ARI of classifying each demonstration
@@ -193,6 +203,9 @@ def main(argv: list[str] | None = None) -> dict:
                        "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}}
     if not args.quick:
         out["em_s64_under_target"] = rows[0]["em"]["seconds"] < TARGET_EM_S64_S
+        out["large_worlds_met"] = [
+            bool(r["em"]["seconds"] < TARGET_LARGE_S and r["em"]["ari"] >= r["oracle_ari"] - 0.05)
+            for r in rows[1:]]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
     return out

@@ -166,7 +166,7 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, de
     demonstrations, fitted where it is, has no reason to move on its own. Each of
     `merge_candidates` proposals draws k proportional to mass, j uniform among the other
     clusters and one side of k's split (`split_side`); k and j are refitted by L-BFGS on their
-    new responsibilities, all proposals together with `vmap`.
+    new responsibilities, one proposal after another (`lax.map`).
 
     Returns:
         `(weights, mass, score, log_likelihood, moved)`.
@@ -197,7 +197,10 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, de
         s2, ll2 = log_evidence(w2, m2, alive, l2, g2, r2, config)
         return w2, m2, s2, ll2
 
-    w2, m2, s2, ll2 = jax.vmap(propose)(first, second, flip)
+    # lax.map, not vmap: each refit is an L-BFGS whose zoom line search is a while loop, and
+    # batched while loops run every candidate to the slowest one's count, with selects
+    # (measured 3x slower for 4 candidates on CPU). The results are the same.
+    w2, m2, s2, ll2 = jax.lax.map(lambda args: propose(*args), (first, second, flip))
     best = jnp.argmax(s2)
     moved = (s2[best] > score) & (jnp.sum(alive) > 1)
 
@@ -215,8 +218,8 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos
     the likely over-fits) and j uniform among the other clusters. Cluster j takes k's
     responsibilities, starts at the mass-weighted mean of both rewards and is refitted by
     `merge_steps` L-BFGS iterations (a merged reward can lie far from both parts); the
-    candidates are refitted together with `vmap`. The best merge is kept iff the Laplace log
-    evidence (`log_evidence`) of the merged clustering beats the current one.
+    candidates are refitted one after another (`lax.map`). The best merge is kept iff the
+    Laplace log evidence (`log_evidence`) of the merged clustering beats the current one.
 
     Returns:
         `(weights, mass, alive, score, log_likelihood, merged)`.
@@ -245,7 +248,8 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos
         s2, ll2 = log_evidence(w2, m2, keep, l2, g2, r2, config)
         return w2, m2, keep, s2, ll2
 
-    w2, m2, keep, s2, ll2 = jax.vmap(propose)(first, second)
+    # lax.map, not vmap (see reassign_test).
+    w2, m2, keep, s2, ll2 = jax.lax.map(lambda args: propose(*args), (first, second))
     best = jnp.argmax(s2)
     merged = (s2[best] > score) & (jnp.sum(alive) > 1)
 
@@ -262,8 +266,8 @@ def polish(state, mdp, features, demos, config):
     loglik = cluster_log_likelihoods(mdp, features, demos, state.weights,
                                      temperature=config.temperature)
     resp, _ = refresh(loglik, state.mass, state.active)
-    refit = jax.vmap(lambda w, r: refit_one(w, r, mdp, features, demos, config),
-                     in_axes=(0, 1))(state.weights, resp)
+    refit = jax.lax.map(lambda args: refit_one(*args, mdp, features, demos, config),
+                        (state.weights, resp.T))
     weights = jnp.where(state.active[:, None], refit, state.weights)
     loglik = cluster_log_likelihoods(mdp, features, demos, weights,
                                      temperature=config.temperature)

@@ -264,7 +264,8 @@ def run(
         max_iterations: cap on steps per run (traced).
         state: a start (from `algorithm.init`, batched for R runs); default: `init`.
         first_iteration: index of the first step (to continue a run with the same keys).
-        chunk: steps per compiled `lax.scan` (static), and between convergence checks.
+        chunk: steps per compiled `lax.scan` (static), and between convergence checks; a
+            last chunk that passes `max_iterations` computes and discards the extra steps.
         progress: tqdm bar (default: when stderr is a terminal).
         description: bar label.
         metric: `info -> float` shown on the bar (the last step's info of a chunk).
@@ -293,7 +294,9 @@ def run(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=int(max_iterations), desc=description, leave=False)
-    chunk = int(min(chunk, max_iterations))
+    # Not clipped to max_iterations: the chunk length is static, the cap is traced, so runs
+    # of any cap share one program (steps past the cap are computed and discarded).
+    chunk = int(chunk)
     stop = jnp.asarray(int(first_iteration) + int(max_iterations))
     infos, actives, done = [], [], 0
     try:

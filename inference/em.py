@@ -94,8 +94,10 @@ def _runs(keys, problem, config: EMConfig, *, max_iterations: int, settle_iterat
         # keys continue (steps numbered on from the longest run).
         settled = state._replace(explore=jnp.zeros_like(state.explore),
                                  converged=jnp.zeros_like(state.converged))
+        # The main run's chunk length, so the same compiled program serves (the traced cap
+        # masks the steps past `settle_iterations`).
         settle = run(algorithm, keys, problem, max_iterations=settle_iterations,
-                     state=settled, first_iteration=len(active), chunk=settle_iterations,
+                     state=settled, first_iteration=len(active), chunk=config.check_every,
                      progress=False)
         state = settle.state
         info = jax.tree.map(lambda a, b: np.concatenate([a, b]), info, settle.info)
@@ -113,7 +115,7 @@ def fit_em(
     alpha: float = 1.0,
     nonparametric: bool = True,
     init_clusters: int | None = None,
-    restarts: int = 3,
+    restarts: int = 4,
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
@@ -143,7 +145,8 @@ def fit_em(
         init_clusters: clusters seeded at the start (default: `max_clusters`; over-complete).
         restarts: independent runs (different seeds); the one with the highest score (the
             Laplace log evidence, or the log-posterior for parametric EM) is returned. EM
-            finds local optima; the score tells them apart.
+            finds local optima; the score tells them apart. (Default 4: on the block world's
+            seed 1 only the fourth of these keys reaches the true partition.)
         prior_mean, prior_scale: Gaussian prior / base measure over each cluster's weights.
         temperature: demonstrator temperature.
         learning_rate, inner_steps: the M-step's Adam; merge_steps, merge_every: see

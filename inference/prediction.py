@@ -2,20 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import logsumexp
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
-from bcirl.models.mixture import cluster_log_likelihoods
+from bcirl.models.mixture import (
+    cluster_log_likelihoods,
+    cluster_responsibilities,
+    mixture_log_likelihood,
+)
 
 __all__ = ["cluster_log_likelihoods", "predict_clusters"]
 
 
 def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations, weights,
-                     mixing, temperature: float = 1.0) -> dict[str, Any]:
+                     mixing, temperature: float = 1.0) -> dict[str, np.ndarray]:
     """Posterior cluster probabilities of new demonstrations under fitted weights and mixing.
 
     Args:
@@ -25,7 +26,7 @@ def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations,
         mixing: `(K,)` fitted cluster probabilities.
 
     Returns:
-        JSON-ready dict: `responsibilities (N, K)`, `assignments (N)`, `log_likelihood (N)`
+        NumPy arrays: `responsibilities (N, K)`, `assignments (N,)`, `log_likelihood (N,)`
         (marginal over clusters), `cluster_log_likelihood (N, K)`.
     """
     weights = jnp.asarray(weights, jnp.result_type(float))
@@ -37,12 +38,11 @@ def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations,
         raise InputError(f"mixing must be {weights.shape[0]} non-negative probabilities")
     demos.check_mdp(mdp)
     ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature)
-    joint = ll + jnp.log(mixing / mixing.sum())[None, :]
-    marginal = logsumexp(joint, axis=1)
-    resp = jnp.exp(joint - marginal[:, None])
+    log_mixing = jnp.log(mixing / mixing.sum())
+    resp = np.asarray(cluster_responsibilities(log_mixing, ll))
     return {
-        "responsibilities": np.asarray(resp).tolist(),
-        "assignments": np.asarray(jnp.argmax(resp, axis=1)).astype(int).tolist(),
-        "log_likelihood": np.asarray(marginal).tolist(),
-        "cluster_log_likelihood": np.asarray(ll).tolist(),
+        "responsibilities": resp,
+        "assignments": np.argmax(resp, axis=1),
+        "log_likelihood": np.asarray(mixture_log_likelihood(log_mixing, ll)),
+        "cluster_log_likelihood": np.asarray(ll),
     }

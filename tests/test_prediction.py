@@ -23,7 +23,8 @@ def test_prediction_matches_numpy_bayes_rule():
     np.testing.assert_allclose(pred["log_likelihood"], logsumexp(joint, axis=1), rtol=1e-5)
     np.testing.assert_allclose(pred["responsibilities"],
                                np.exp(joint - logsumexp(joint, axis=1, keepdims=True)), atol=1e-5)
-    assert pred["assignments"] == [1, 1, 1, 1]
+    assert pred["assignments"].tolist() == [1, 1, 1, 1]
+    assert all(isinstance(v, np.ndarray) for v in pred.values())
 
 
 def test_prediction_rejects_bad_shapes():

@@ -1,0 +1,20 @@
+"""Smoke test for benchmarks/heldout_clustering.py (quick mode: one small seed)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "heldout_clustering.py"
+
+
+def test_quick_run_records_oracle_and_em_ari(tmp_path):
+    spec = importlib.util.spec_from_file_location("heldout_clustering", SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "heldout.json"
+    assert script.main(["--quick", "--out", str(out)]) == 0
+    saved = json.loads(out.read_text())
+    (row,) = saved["rows"]
+    assert row["seed"] == 100 and -1 <= row["em_ari"] <= 1 and -1 <= row["oracle_ari"] <= 1
+    assert row["within_tolerance"] == (row["em_ari"] >= row["oracle_ari"] - 0.05)
+    assert saved["met"] is False  # quick runs never claim the held-out result
