@@ -8,6 +8,24 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 
 @pytest.fixture
+def load_benchmark():
+    """`load_benchmark("bench_dfa")`: a script of benchmarks/ imported as a module (the
+    benchmarks are scripts, not a package)."""
+    import importlib.util
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent.parent / "benchmarks"
+
+    def load(name):
+        spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
+
+
+@pytest.fixture
 def x64():
     """Run the test with 64-bit JAX types (arrays must be built inside the test)."""
     with jax.enable_x64(True):

@@ -1,18 +1,12 @@
 """Smoke test for benchmarks/bench_clustering.py (quick mode)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_clustering.py"
 
-
-def test_quick_benchmark_writes_results(tmp_path):
-    spec = importlib.util.spec_from_file_location("bench_clustering", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
+    bench = load_benchmark("bench_clustering")
     out = tmp_path / "clustering.json"
     result = bench.main(["--quick", "--out", str(out)])
     saved = json.loads(out.read_text())

@@ -1,16 +1,10 @@
 """Smoke test for benchmarks/bench_dfa.py (quick mode)."""
 
-import importlib.util
 import json
-from pathlib import Path
-
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_dfa.py"
 
 
-def test_quick_benchmark_writes_results(tmp_path):
-    spec = importlib.util.spec_from_file_location("bench_dfa", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
+    bench = load_benchmark("bench_dfa")
     out = tmp_path / "dfa.json"
     result = bench.main(["--quick", "--out", str(out)])
     saved = json.loads(out.read_text())

@@ -1,19 +1,13 @@
 """Smoke test for benchmarks/bench_fit_overhead.py (quick mode, tiny sizes)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_fit_overhead.py"
-
 
 @pytest.mark.slow
-def test_quick_benchmark_splits_compile_from_execute(tmp_path):
-    spec = importlib.util.spec_from_file_location("bench_fit_overhead", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+def test_quick_benchmark_splits_compile_from_execute(tmp_path, load_benchmark):
+    bench = load_benchmark("bench_fit_overhead")
     out = tmp_path / "fit_overhead.json"
     assert bench.main(["--quick", "--out", str(out)]) == 0
     saved = json.loads(out.read_text())

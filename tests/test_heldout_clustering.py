@@ -1,16 +1,10 @@
 """Smoke test for benchmarks/heldout_clustering.py (quick mode: one small seed)."""
 
-import importlib.util
 import json
-from pathlib import Path
-
-SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "heldout_clustering.py"
 
 
-def test_quick_run_records_oracle_and_em_ari(tmp_path):
-    spec = importlib.util.spec_from_file_location("heldout_clustering", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+def test_quick_run_records_oracle_and_em_ari(tmp_path, load_benchmark):
+    script = load_benchmark("heldout_clustering")
     out = tmp_path / "heldout.json"
     assert script.main(["--quick", "--out", str(out)]) == 0
     saved = json.loads(out.read_text())
