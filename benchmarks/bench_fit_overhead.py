@@ -177,6 +177,7 @@ def versus_irl_maxent(quick: bool) -> dict:
 
 def _cli(args, cache_dir) -> float:
     env = dict(os.environ, BCIRL_CACHE_DIR=cache_dir, JAX_PLATFORMS="cpu")
+    env.pop("BCIRL_NO_CACHE", None)  # the test suite turns the cache off; this measures it
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "bcirl.cli", *args], check=True, env=env,
                    stdout=subprocess.DEVNULL)

@@ -199,7 +199,8 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, de
 
     # lax.map, not vmap: each refit is an L-BFGS whose zoom line search is a while loop, and
     # batched while loops run every candidate to the slowest one's count, with selects
-    # (measured 3x slower for 4 candidates on CPU). The results are the same.
+    # (measured 3x slower for 4 candidates on CPU). The arithmetic is the same; the rounding
+    # may differ.
     w2, m2, s2, ll2 = jax.lax.map(lambda args: propose(*args), (first, second, flip))
     best = jnp.argmax(s2)
     moved = (s2[best] > score) & (jnp.sum(alive) > 1)

@@ -207,7 +207,7 @@ def step(key: jax.Array, state: EMState, problem: IRLProblem, *,
 def em_algorithm(config: EMConfig = EMConfig()) -> Algorithm:
     """EM as an `Algorithm` (hashable: equal configs share compiled programs)."""
     return Algorithm(static_partial(init, config=config), static_partial(step, config=config),
-                     done)
+                     done, clock="iteration")
 
 
 def _fit_kw(config: EMConfig):

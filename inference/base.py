@@ -14,16 +14,17 @@ functions over frozen configs) and on the array shapes, so a second fit of the s
 one process compiles nothing, and `max_iterations` is traced (changing it reuses the program).
 A batch of keys `(R,)` runs R independent restarts side by side under `vmap`.
 
-States may carry an `iteration` field: the driver treats it as a clock shared by all runs
-(kept un-batched under `vmap`), so a step can branch on it with `lax.cond` without the branch
+An algorithm may name a state field as its `clock` (`Algorithm(..., clock="iteration")`): the
+driver keeps that field as one clock shared by all runs (un-batched under `vmap`, advanced
+while any run is active), so a step can branch on it with `lax.cond` without the branch
 turning into a `select` that evaluates both sides for every run. For a branch on a per-run
 condition, `any_run(predicate)` is un-batched: take the branch when any run needs it, and
 let each run use its result only where its own predicate holds.
 
 `make_problem` validates the data once and pads the demonstrations to bucketed shapes (N and
 T rounded up to 2^k or 3 * 2^(k-1)), so a new data set of a similar size reuses the compiled
-programs. Padded demonstrations have length 0 and `demo_mask` 0; every algorithm weighs
-demonstrations by the mask.
+programs. Padded demonstrations have length 0 and `demo_mask` 0; MaxEnt and margin weigh
+demonstrations by the mask. EM does not (yet): give it `make_problem(..., bucket=False)`.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import sys
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -51,6 +53,7 @@ __all__ = [
     "make_problem",
     "run",
     "any_run",
+    "as_typed_key",
     "RUNS_AXIS",
 ]
 
@@ -91,11 +94,13 @@ class IRLProblem(NamedTuple):
 class Algorithm(NamedTuple):
     """`init(key, problem) -> state`, `step(key, state, problem) -> (state, info)` and
     `done(state) -> bool`, all pure. Hashable when built from `static_partial`s, which lets
-    the driver cache its compiled programs across fits."""
+    the driver cache its compiled programs across fits. `clock` optionally names a scalar
+    int field of the state that the step advances by one: batched runs share it."""
 
     init: Callable[..., Any]
     step: Callable[..., tuple[Any, Any]]
     done: Callable[[Any], jax.Array]
+    clock: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,17 +183,17 @@ class RunOutput(NamedTuple):
     iterations: np.ndarray
 
 
-def _clock_axes(state, axis):
-    """vmap axes for a state: `axis` everywhere except an `iteration` clock (None)."""
+def _clock_axes(state, axis, clock: str | None):
+    """vmap axes for a state: `axis` everywhere except the shared clock field (None)."""
     axes = jax.tree.map(lambda _: axis, state)
-    if hasattr(state, "_fields") and "iteration" in state._fields:
-        axes = axes._replace(iteration=None)
+    if clock is not None:
+        axes = axes._replace(**{clock: None})
     return axes
 
 
-def _share_clock(state):
-    if hasattr(state, "_fields") and "iteration" in state._fields:
-        return state._replace(iteration=state.iteration[0])
+def _share_clock(state, clock: str | None):
+    if clock is not None:
+        state = state._replace(**{clock: getattr(state, clock)[0]})
     return state
 
 
@@ -197,7 +202,7 @@ def _init(algorithm: Algorithm, keys, problem, *, batched: bool):
     if not batched:
         return algorithm.init(keys, problem)
     return _share_clock(jax.vmap(algorithm.init, in_axes=(0, None),
-                                     axis_name=RUNS_AXIS)(keys, problem))
+                                 axis_name=RUNS_AXIS)(keys, problem), algorithm.clock)
 
 
 @functools.partial(jax.jit, static_argnames=("algorithm", "chunk", "batched"))
@@ -206,7 +211,7 @@ def _run_chunk(algorithm: Algorithm, keys, state, problem, start, stop, *, chunk
     step, done = algorithm.step, algorithm.done
     fold = jax.random.fold_in
     if batched:
-        axes = _clock_axes(state, 0)
+        axes = _clock_axes(state, 0, algorithm.clock)
         step = jax.vmap(step, in_axes=(0, axes, None), out_axes=(axes, 0),
                         axis_name=RUNS_AXIS)
         done = jax.vmap(done, in_axes=(axes,))
@@ -222,9 +227,11 @@ def _run_chunk(algorithm: Algorithm, keys, state, problem, start, stop, *, chunk
             return jnp.where(mask, nxt, old)
 
         if batched:
-            axes = _clock_axes(current, 0)
-            kept = jax.tree.map(lambda a, o, n: n if a is None else keep(o, n), axes, current,
-                                new, is_leaf=lambda x: x is None)
+            # The shared clock advances while any run is active, like a single run's would.
+            axes = _clock_axes(current, 0, algorithm.clock)
+            kept = jax.tree.map(lambda a, o, n: jnp.where(jnp.any(active), n, o) if a is None
+                                else keep(o, n), axes, current, new,
+                                is_leaf=lambda x: x is None)
         else:
             kept = jax.tree.map(keep, current, new)
         return kept, (info, active)
@@ -235,8 +242,21 @@ def _run_chunk(algorithm: Algorithm, keys, state, problem, start, stop, *, chunk
 @functools.partial(jax.jit, static_argnames=("algorithm", "batched"))
 def _all_done(algorithm: Algorithm, state, *, batched: bool):
     if batched:
-        return jnp.all(jax.vmap(algorithm.done, in_axes=(_clock_axes(state, 0),))(state))
+        axes = _clock_axes(state, 0, algorithm.clock)
+        return jnp.all(jax.vmap(algorithm.done, in_axes=(axes,))(state))
     return algorithm.done(state)
+
+
+def as_typed_key(key) -> jax.Array:
+    """A typed PRNG key (array): `jax.random.key(...)` keys pass through; raw `uint32` keys
+    of the old `jax.random.PRNGKey` kind, `(2,)` or `(R, 2)`, are wrapped."""
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    if key.dtype == jnp.uint32 and key.ndim >= 1 and key.shape[-1] == 2:
+        return jax.random.wrap_key_data(key)
+    raise InputError(f"key must be a PRNG key from jax.random.key (or jax.random.PRNGKey), "
+                     f"got an array of dtype {key.dtype} and shape {key.shape}")
 
 
 def run(
@@ -276,9 +296,11 @@ def run(
     Raises:
         InputError: `max_iterations < 1`, `chunk < 1`, or a key batch of more than one axis.
     """
-    for name, value, low in (("max_iterations", max_iterations, 1), ("chunk", chunk, 1)):
-        if isinstance(value, bool) or int(value) != value or int(value) < low:
+    for name, value, low in (("max_iterations", max_iterations, 1), ("chunk", chunk, 1),
+                             ("first_iteration", first_iteration, 0)):
+        if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < low:
             raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
+    key = as_typed_key(key)
     batched = jnp.ndim(key) == 1
     if jnp.ndim(key) > 1:
         raise InputError(f"key must be one PRNG key or a (R,) batch of keys, got shape "

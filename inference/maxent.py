@@ -213,7 +213,7 @@ def fit_maxent(
         optimizer: 'lbfgs' (default) or 'adam'.
         learning_rate: Adam's step size.
         max_iterations: cap on optimiser steps.
-        gtol, ftol: convergence tolerances (see `build_step`).
+        gtol, ftol: convergence tolerances (see `step`).
         temperature: demonstrator temperature assumed by the likelihood.
         model: 'causal' (maximum causal entropy; any horizon) or 'trajectory' (MaxEnt over
             whole trajectories, finite horizon only; the same for deterministic dynamics).

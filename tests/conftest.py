@@ -5,6 +5,9 @@ import pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The CLI's persistent compilation cache stays off in tests (in-process `cli.main` calls and
+# CLI subprocesses alike), so no test writes to the user's cache folder.
+os.environ.setdefault("BCIRL_NO_CACHE", "1")
 
 
 @pytest.fixture

@@ -129,6 +129,60 @@ def test_driver_rejects_bad_arguments():
         static_partial(_toy_step, rate=[0.5])
 
 
+class _Clocked(NamedTuple):
+    x: jax.Array
+    tick: jax.Array
+
+
+def _clocked_init(key, target):
+    return _Clocked(jax.random.normal(key, ()), jnp.array(0))
+
+
+def _clocked_step(key, state, target):
+    # Branches on the shared clock: every third step pulls harder.
+    rate = jax.lax.cond(state.tick % 3 == 0, lambda: 0.5, lambda: 0.1)
+    return _Clocked(state.x + rate * (target - state.x), state.tick + 1), state.tick
+
+
+def _clocked_done(state):
+    return state.x > 1e9
+
+
+def test_a_shared_clock_advances_like_a_single_runs_clock():
+    clocked = Algorithm(_clocked_init, _clocked_step, _clocked_done, clock="tick")
+    keys = jax.random.split(jax.random.key(1), 3)
+    target = jnp.array(1.0)
+    batched = run(clocked, keys, target, max_iterations=7, chunk=5)
+    assert int(batched.state.tick) == 7 and np.asarray(batched.state.x).shape == (3,)
+    more = run(clocked, keys, target, max_iterations=4, state=batched.state,
+               first_iteration=7, chunk=5)
+    for r in range(3):
+        single = run(clocked, keys[r], target, max_iterations=7, chunk=5)
+        assert int(single.state.tick) == 7
+        cont = run(clocked, keys[r], target, max_iterations=4, state=single.state,
+                   first_iteration=7, chunk=5)
+        assert float(cont.state.x) == pytest.approx(float(more.state.x[r]), rel=1e-6)
+        assert np.asarray(cont.info).tolist() == np.asarray(more.info[:, r]).tolist()
+
+
+def test_batched_maxent_equals_single_fits_and_old_style_keys_work():
+    from bcirl.inference.maxent import maxent
+
+    task = colour_gridworld(4, 4, horizon=6)
+    demos = task.demonstrations(jax.random.key(0), 10)
+    problem = make_problem(task.mdp, task.features, demos)
+    batched = run(maxent(), jax.random.split(jax.random.key(0), 2), problem, max_iterations=5)
+    single = run(maxent(), jax.random.key(0), problem, max_iterations=5)
+    assert np.asarray(batched.state.weights[1]) == pytest.approx(
+        np.asarray(single.state.weights), rel=1e-5)
+    old = run(maxent(), jax.random.PRNGKey(0), problem, max_iterations=5)
+    assert np.asarray(old.state.weights) == pytest.approx(np.asarray(single.state.weights))
+    with pytest.raises(InputError, match="PRNG key"):
+        run(maxent(), jnp.zeros(3), problem, max_iterations=5)
+    with pytest.raises(InputError, match="max_iterations"):
+        fit_margin(task.mdp, task.features, demos, max_iterations=None)
+
+
 def test_equal_hyperparameters_give_equal_algorithms():
     assert _toy(0.5) == _toy(0.5) and hash(_toy(0.5)) == hash(_toy(0.5))
     assert _toy(0.5) != _toy(0.25)
