@@ -171,7 +171,7 @@ class RunOutput(NamedTuple):
     """What `run` returns.
 
     Attributes:
-        state: the final state (leading axis R for `num_runs`).
+        state: the final state (leading axis R for a batch of R keys).
         info: infos stacked over the steps run, `(steps, ...)` or `(steps, R, ...)`.
         active: `(steps,)` or `(steps, R)` bool, whether each run was still stepping.
         iterations: `(R,)` (or scalar) int, steps each run took before it was done.
@@ -210,8 +210,8 @@ def _run_chunk(algorithm: Algorithm, keys, state, problem, start, stop, *, chunk
                batched: bool):
     step, done = algorithm.step, algorithm.done
     fold = jax.random.fold_in
+    axes = _clock_axes(state, 0, algorithm.clock)
     if batched:
-        axes = _clock_axes(state, 0, algorithm.clock)
         step = jax.vmap(step, in_axes=(0, axes, None), out_axes=(axes, 0),
                         axis_name=RUNS_AXIS)
         done = jax.vmap(done, in_axes=(axes,))
@@ -228,7 +228,6 @@ def _run_chunk(algorithm: Algorithm, keys, state, problem, start, stop, *, chunk
 
         if batched:
             # The shared clock advances while any run is active, like a single run's would.
-            axes = _clock_axes(current, 0, algorithm.clock)
             kept = jax.tree.map(lambda a, o, n: jnp.where(jnp.any(active), n, o) if a is None
                                 else keep(o, n), axes, current, new,
                                 is_leaf=lambda x: x is None)

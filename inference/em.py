@@ -34,8 +34,9 @@ directions, see `_clustering`), then settles with no new clusters, and polishes 
 L-BFGS. EM finds local optima: `fit_em` runs `restarts` seeds and keeps the best evidence.
 
 The iteration itself (`init`, `step`, `done`: the algorithm protocol of `base`) lives in
-`_em_step`; this module runs it with the shared driver, all restarts side by side under
-`vmap` (one compiled program per configuration and shape, reused by later fits).
+`_em_step`; this module runs it with the shared driver, restarts one after another (or side
+by side under `vmap`), one compiled program per configuration and shape, reused by later
+fits.
 """
 
 from __future__ import annotations
@@ -211,34 +212,30 @@ def fit_em(
     kw = dict(max_iterations=int(max_iterations), settle_iterations=int(settle_iterations),
               progress=progress)
     if parallel_restarts:
-        state, info, active, converged = _runs(keys, problem, config, **kw)
+        batch = _runs(keys, problem, config, **kw)  # every leaf has a run axis
+
+        def one(r):
+            return (jax.tree.map(lambda x: np.asarray(x)[r], batch[0]),
+                    jax.tree.map(lambda x: np.asarray(x)[:, r], batch[1]),
+                    batch[2][:, r], batch[3][r])
+
+        runs = [one(r) for r in range(int(restarts))]
     else:
         runs = [_runs(k, problem, config, **kw) for k in keys]
-        state = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]),
-                             *[r[0] for r in runs])
-        steps = max(len(r[2]) for r in runs)
-
-        def pad(x):
-            return np.pad(np.asarray(x), ((0, steps - len(x)),) + ((0, 0),) * (x.ndim - 1))
-
-        info = jax.tree.map(lambda *xs: np.stack([pad(x) for x in xs], axis=1),
-                            *[r[1] for r in runs])
-        active = np.stack([pad(r[2]) for r in runs], axis=1)
-        converged = np.stack([r[3] for r in runs])
-    scores = np.asarray(state.score, float)
+    scores = np.array([float(r[0].score) for r in runs])
     best = int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
-    best_state = jax.tree.map(lambda x: np.asarray(x)[best], state)
-    history = np.asarray(info.log_likelihood)[active[:, best], best]
-    clusters = np.asarray(info.num_clusters)[active[:, best], best]
+    best_state, info, active, converged = runs[best]
+    history = np.asarray(info.log_likelihood)[active]
+    clusters = np.asarray(info.num_clusters)[active]
     active_slots = np.asarray(best_state.active)
     weights, mixing, resp, per_demo = keep_clusters(
         mdp, features, demos, np.asarray(best_state.weights)[active_slots],
         np.asarray(best_state.mass)[active_slots], temperature=temperature, min_mass=threshold)
     return clustering_result(
         "em", features, weights, mixing, resp, per_demo,
-        history=history, converged=bool(converged[best]),
+        history=history, converged=bool(converged),
         runtime_s=time.perf_counter() - start,
-        extras={"iterations": int(active[:, best].sum()), "nonparametric": bool(nonparametric),
+        extras={"iterations": int(active.sum()), "nonparametric": bool(nonparametric),
                 "alpha": float(alpha), "max_clusters": k, "score": float(scores[best]),
                 "restart_scores": scores.tolist(),
                 "num_clusters_history": clusters.astype(int).tolist(),

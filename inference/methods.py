@@ -11,7 +11,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
+import jax
+
+from .em import fit_em
+from .margin import fit_margin
+from .maxent import fit_maxent
 from .results import IRLResult
+from .svi import fit_svi
 
 __all__ = ["Method", "METHODS"]
 
@@ -31,33 +37,22 @@ class Method(NamedTuple):
 
 
 def _maxent(key, mdp, features, demos, *, l2: float = 0.0, max_iterations: int = 200):
-    from .maxent import fit_maxent
-
     del key  # deterministic
     return fit_maxent(mdp, features, demos, l2=l2, max_iterations=max_iterations)
 
 
 def _margin(key, mdp, features, demos):
-    from .margin import fit_margin
-
     del key
     return fit_margin(mdp, features, demos)
 
 
 def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0):
-    from .em import fit_em
-
     return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha)
 
 
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0):
     """SVI from two starts, the annealed one and an EM fit with the same prior; the higher
     AutoNormal ELBO wins (the annealed start alone over-splits on the block worlds)."""
-    import jax
-
-    from .em import fit_em
-    from .svi import fit_svi
-
     em = fit_em(jax.random.fold_in(jax.random.split(key)[0], 1), mdp, features, demos,
                 max_clusters=max_clusters, alpha=alpha)
     return fit_svi(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,

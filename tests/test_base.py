@@ -219,3 +219,17 @@ def test_second_em_fit_of_the_same_shapes_compiles_nothing():
         fit_em(jax.random.key(7), task.mdp, task.features, other, **kw)
     assert counter.compiles == 0, f"{counter.compiles} programs compiled ({counter.seconds:.2f} s)"
     assert np.array_equal(first.weights, again.weights)
+
+
+@pytest.mark.slow
+def test_parallel_restarts_report_every_restart_and_pick_the_best():
+    task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0, horizon=8)
+    demos, _ = task.labelled_demonstrations(jax.random.key(1), 6)
+    kw = dict(max_clusters=4, prior_scale=3.0, restarts=2, max_iterations=10,
+              min_iterations=10, settle_iterations=5)
+    fit = fit_em(jax.random.key(0), task.mdp, task.features, demos, parallel_restarts=True,
+                 **kw)
+    scores = fit.extras["restart_scores"]
+    assert len(scores) == 2 and fit.extras["score"] == max(scores)
+    assert len(fit.history) == fit.extras["iterations"] == 15
+    assert np.asarray(fit.responsibilities).sum(axis=1) == pytest.approx(np.ones(12), rel=1e-5)
