@@ -2,12 +2,23 @@ import os
 
 import jax
 import pytest
+from hypothesis import HealthCheck, settings
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # The CLI's persistent compilation cache stays off in tests (in-process `cli.main` calls and
 # CLI subprocesses alike), so no test writes to the user's cache folder.
 os.environ.setdefault("BCIRL_NO_CACHE", "1")
+
+# Hypothesis profiles for the fuzz tests (tests/test_fuzz_*.py), which read their example
+# counts from the active profile: "ci" (the default, fixed and short, derandomised so a CI
+# run is reproducible) and "long" for local hunts: HYPOTHESIS_PROFILE=long pytest -k fuzz.
+# Tests with their own @settings keep their example counts.
+settings.register_profile("ci", max_examples=40, deadline=None, derandomize=True,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("long", max_examples=2000, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture
