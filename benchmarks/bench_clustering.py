@@ -149,9 +149,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
     if args.quick:
-        # A 4x4 world with short runs: every code path, little compilation.
-        sizes = [dict(size=4, block=2, per_expert=6, horizon=8, truncation=4,
-                      em_kw=dict(restarts=1, max_iterations=10, min_iterations=10,
+        # A 4x4 world with short runs: every code path, little compilation (the small EM
+        # problem of the other smoke tests, tests/conftest.py SMALL_EM).
+        sizes = [dict(size=4, block=2, per_expert=4, horizon=8, truncation=4,
+                      em_kw=dict(restarts=2, max_iterations=10, min_iterations=10,
                                  settle_iterations=5),
                       svi_kw=dict(init="anneal", num_steps=40, vi_steps=20, restarts=2,
                                   num_samples=5))]

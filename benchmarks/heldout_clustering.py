@@ -44,8 +44,9 @@ def evaluate(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: in
                                       jnp.asarray(task.true_weights))
     oracle = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
     start = time.perf_counter()
-    fit = fit_em(jax.random.key(seed), task.mdp, task.features, demos, max_clusters=10,
-                 alpha=1.0, prior_scale=SCALE, **em_kw)
+    em_kw = {"max_clusters": 10, **em_kw}
+    fit = fit_em(jax.random.key(seed), task.mdp, task.features, demos, alpha=1.0,
+                 prior_scale=SCALE, **em_kw)
     seconds = time.perf_counter() - start
     ari = adjusted_rand_index(labels, fit.assignments)
     return {"seed": seed, "oracle_ari": oracle, "em_ari": ari, "gap": oracle - ari,
@@ -61,8 +62,10 @@ def main(argv=None) -> int:
                                              "heldout_clustering.json"))
     args = parser.parse_args(argv)
     if args.quick:
-        rows = [evaluate(100, size=4, horizon=10, per_expert=4, max_iterations=10,
-                         min_iterations=5, settle_iterations=2)]
+        # The small EM problem of the other smoke tests (tests/conftest.py SMALL_EM: 4x4,
+        # horizon 8, 12 demonstrations, K = 4), so one compiled program serves them all.
+        rows = [evaluate(100, size=4, horizon=8, per_expert=4, max_clusters=4,
+                         max_iterations=10, min_iterations=10, settle_iterations=5)]
     else:
         rows = []
         for seed in SEEDS:

@@ -78,6 +78,35 @@ class BlockWorld:
         return self._em[seed]
 
 
+class SmallEM:
+    """The small clustering problem of the quick EM tests and the benchmark smoke tests (4x4
+    block world, 2x2 blocks, horizon 8, 12 demonstrations, K = 4, short runs).
+
+    Every test that uses it runs the same EM configuration on the same shapes, so one compiled
+    program per process serves them all; they share the xdist group "small_em" so that the
+    process is one (an EM program costs about 12 s to compile, its runs well under 1 s).
+    `benchmarks/bench_clustering.py --quick` and `heldout_clustering.py --quick` use it too.
+    """
+
+    em_kw = dict(max_clusters=4, prior_scale=3.0, restarts=2, max_iterations=10,
+                 min_iterations=10, settle_iterations=5)
+
+    @staticmethod
+    def data(seed=1, num_experts=2):
+        """`(task, demos, labels)`: 12 demonstrations (equal shares of the experts)."""
+        from bcirl.tasks import block_gridworld
+
+        task = block_gridworld(jax.random.key(0), num_experts, size=4, block=2,
+                               reward_scale=3.0, horizon=8)
+        demos, labels = task.labelled_demonstrations(jax.random.key(seed), 12 // num_experts)
+        return task, demos, labels
+
+
+@pytest.fixture(scope="session")
+def small_em():
+    return SmallEM()
+
+
 @pytest.fixture(scope="session")
 def block_world():
     return BlockWorld()

@@ -23,7 +23,7 @@ from bcirl.inference.margin import fit_margin
 from bcirl.inference.maxent import fit_maxent, maxent_objective
 from bcirl.models import InputError, log_likelihood
 from bcirl.profiling import CompileCounter
-from bcirl.tasks import block_gridworld, colour_gridworld
+from bcirl.tasks import colour_gridworld
 
 
 class _Toy(NamedTuple):
@@ -207,28 +207,24 @@ def test_second_fits_of_the_same_shapes_compile_nothing():
 
 
 @pytest.mark.slow
-def test_second_em_fit_of_the_same_shapes_compiles_nothing():
-    task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0, horizon=8)
-    demos, _ = task.labelled_demonstrations(jax.random.key(1), 6)
-    other, _ = task.labelled_demonstrations(jax.random.key(2), 6)
-    kw = dict(max_clusters=4, prior_scale=3.0, restarts=2, max_iterations=10,
-              min_iterations=10, settle_iterations=5)
-    first = fit_em(jax.random.key(0), task.mdp, task.features, demos, **kw)
+@pytest.mark.xdist_group("small_em")
+def test_second_em_fit_of_the_same_shapes_compiles_nothing(small_em):
+    task, demos, _ = small_em.data(1)
+    _, other, _ = small_em.data(2)
+    first = fit_em(jax.random.key(0), task.mdp, task.features, demos, **small_em.em_kw)
     with CompileCounter() as counter:
-        again = fit_em(jax.random.key(0), task.mdp, task.features, demos, **kw)
-        fit_em(jax.random.key(7), task.mdp, task.features, other, **kw)
+        again = fit_em(jax.random.key(0), task.mdp, task.features, demos, **small_em.em_kw)
+        fit_em(jax.random.key(7), task.mdp, task.features, other, **small_em.em_kw)
     assert counter.compiles == 0, f"{counter.compiles} programs compiled ({counter.seconds:.2f} s)"
     assert np.array_equal(first.weights, again.weights)
 
 
 @pytest.mark.slow
-def test_parallel_restarts_report_every_restart_and_pick_the_best():
-    task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0, horizon=8)
-    demos, _ = task.labelled_demonstrations(jax.random.key(1), 6)
-    kw = dict(max_clusters=4, prior_scale=3.0, restarts=2, max_iterations=10,
-              min_iterations=10, settle_iterations=5)
+@pytest.mark.xdist_group("small_em")
+def test_parallel_restarts_report_every_restart_and_pick_the_best(small_em):
+    task, demos, _ = small_em.data(1)
     fit = fit_em(jax.random.key(0), task.mdp, task.features, demos, parallel_restarts=True,
-                 **kw)
+                 **small_em.em_kw)
     scores = fit.extras["restart_scores"]
     assert len(scores) == 2 and fit.extras["score"] == max(scores)
     assert len(fit.history) == fit.extras["iterations"] == 15

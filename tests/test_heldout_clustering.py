@@ -2,6 +2,11 @@
 
 import json
 
+import pytest
+
+# Shares the small EM problem's compiled programs (tests/conftest.py SMALL_EM).
+pytestmark = pytest.mark.xdist_group("small_em")
+
 
 def test_quick_run_records_oracle_and_em_ari(tmp_path, load_benchmark):
     script = load_benchmark("heldout_clustering")

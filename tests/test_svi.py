@@ -18,7 +18,6 @@ from bcirl.inference.maxent import fit_maxent
 from bcirl.inference.svi import SVISettings, annealing_schedule
 from bcirl.models import Demonstrations, InputError
 from bcirl.models.mixture import log_stick_breaking
-from bcirl.tasks import block_gridworld
 
 # The session fixture `block_world` caches EM fits: keep these tests on one xdist worker.
 pytestmark = pytest.mark.xdist_group("block_world")
@@ -96,21 +95,21 @@ def test_one_behaviour_gives_one_cluster_with_the_map_guide(block_world):
     assert one.extras["init"] == "anneal"
 
 
-def test_two_starts_are_deterministic_per_key():
-    # A small problem and short phases: ("anneal", an EM fit) end to end, twice.
-    task = block_gridworld(jax.random.key(0), 2, size=4, reward_scale=3.0, horizon=10)
-    demos, labels = task.labelled_demonstrations(jax.random.key(7), 8)
-    em = fit_em(jax.random.key(4), task.mdp, task.features, demos, max_clusters=4,
-                prior_scale=3.0, max_iterations=20)
-    kw = dict(max_clusters=4, prior_scale=3.0, num_steps=150, vi_steps=60, restarts=2,
-              num_samples=10, init=("anneal", em))
+@pytest.mark.xdist_group("small_em")
+def test_two_starts_are_deterministic_per_key(small_em):
+    # The small EM problem and short phases (as in bench_clustering --quick): ("anneal", an EM
+    # fit) end to end, twice.
+    task, demos, _ = small_em.data(7)
+    em = fit_em(jax.random.key(4), task.mdp, task.features, demos, **small_em.em_kw)
+    kw = dict(max_clusters=4, prior_scale=3.0, num_steps=40, vi_steps=20, restarts=2,
+              num_samples=5, init=("anneal", em))
     first = fit_svi(jax.random.key(3), task.mdp, task.features, demos, **kw)
     again = fit_svi(jax.random.key(3), task.mdp, task.features, demos, **kw)
     assert [c["init"] for c in first.extras["candidates"]] == ["anneal", "em"]
     assert np.array_equal(first.weights, again.weights)
     assert np.array_equal(first.history, again.history)
     assert first.summary()["method"] == "svi"
-    assert np.asarray(first.responsibilities).sum(axis=1) == pytest.approx(np.ones(16),
+    assert np.asarray(first.responsibilities).sum(axis=1) == pytest.approx(np.ones(12),
                                                                             rel=1e-5)
 
 
