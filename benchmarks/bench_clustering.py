@@ -44,7 +44,8 @@ import numpy as np
 import optax
 
 from bcirl.inference import adjusted_rand_index, fit_em, fit_svi
-from bcirl.inference._clustering import fit_weights
+from bcirl.inference._em_seed import fit_weights
+from bcirl.inference.base import make_problem
 from bcirl.models import log_likelihood
 from bcirl.models.mixture import cluster_log_likelihoods, cluster_responsibilities
 from bcirl.tasks import block_gridworld
@@ -91,12 +92,13 @@ def time_iteration(task, demos, *, truncation: int, inner_steps: int, repeats: i
     resp = jax.nn.softmax(jax.random.normal(jax.random.key(3), (n, truncation)), axis=1)
     active = jnp.ones(truncation, bool)
     opt = optax.adam(0.1)
+    unpadded = make_problem(mdp, features, demos, bucket=False)
 
     @jax.jit
     def batched(w, r):
         loglik = cluster_log_likelihoods(mdp, features, demos, w)
         resp = cluster_responsibilities(jnp.log(r.mean(axis=0)), loglik)
-        w, _ = fit_weights(w, jax.vmap(opt.init)(w), resp, active, mdp, features, demos,
+        w, _ = fit_weights(w, jax.vmap(opt.init)(w), resp, active, unpadded,
                            optimizer=opt, steps=inner_steps, prior_mean=0.0,
                            prior_scale=SCALE, temperature=1.0)
         return w, resp

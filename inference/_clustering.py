@@ -1,35 +1,23 @@
-"""Pieces shared by the clustering fits (EM, SVI): validation, seeding, the M-step, results.
-
-Seeding: each demonstration's log-likelihood gradient at `w = 0` (its "direction": empirical
-minus expected feature counts under the uniform policy, in the causal sense) is normalised,
-and k-means++ with a few Lloyd iterations groups the directions. It gives a data-driven,
-deterministic-per-key start, the way Gaussian mixtures start from k-means.
-"""
+"""Pieces shared by the clustering fits (EM, SVI): validation and result building. (EM's
+seeding and M-step are in `_em_seed`.)"""
 
 from __future__ import annotations
 
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
+import scipy.special
 
-from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models import Features, InputError
 from bcirl.models.mixture import check_problem, cluster_log_likelihoods
 
-from ._em_moves import demo_log_likelihood
 from .results import IRLResult
 
 __all__ = [
     "check_clustering_inputs",
     "check_counts",
     "check_positive",
-    "demo_directions",
-    "kmeans_assign",
-    "weighted_objective",
-    "fit_weights",
-    "make_adam",
     "default_min_mass",
     "keep_clusters",
     "clustering_result",
@@ -72,97 +60,6 @@ def check_positive(name: str, value) -> float:
     return float(value)
 
 
-def demo_directions(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
-                    temperature: float = 1.0) -> jax.Array:
-    """`(N, D)` unit vectors: each demonstration's log-likelihood gradient at `w = 0`.
-
-    One forward-mode Jacobian (D tangents) of the `(N,)` log-likelihood.
-    """
-
-    ll = demo_log_likelihood(mdp, features, demos, temperature)
-    g = jax.jacfwd(ll)(jnp.zeros(features.num_features))
-    return g / jnp.maximum(jnp.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-
-
-def kmeans_assign(key: jax.Array, points: jax.Array, num_clusters: int,
-                  iterations: int = 10) -> jax.Array:
-    """k-means++ seeding then Lloyd iterations; `(N,)` cluster index of each point.
-
-    Args:
-        key: PRNG key (the result is deterministic per key).
-        points: `(N, D)`.
-        num_clusters: K (static); with K > N some clusters stay empty.
-        iterations: Lloyd iterations (static).
-    """
-    n = points.shape[0]
-    keys = jax.random.split(key, num_clusters)
-
-    def sq_dist(centres):  # (N, K)
-        return jnp.sum((points[:, None, :] - centres[None]) ** 2, axis=-1)
-
-    first = points[jax.random.randint(keys[0], (), 0, n)]
-    centres = jnp.zeros((num_clusters, points.shape[1]), points.dtype).at[0].set(first)
-
-    def seed(i, c):
-        d = jnp.where(jnp.arange(num_clusters) < i, sq_dist(c), jnp.inf).min(axis=1)
-        idx = jax.random.categorical(keys[i], jnp.log(d + 1e-12))
-        return c.at[i].set(points[idx])
-
-    centres = jax.lax.fori_loop(1, num_clusters, seed, centres)
-
-    def lloyd(c, _):
-        z = jnp.argmin(sq_dist(c), axis=1)
-        onehot = jax.nn.one_hot(z, num_clusters, dtype=points.dtype)
-        counts = onehot.sum(axis=0)
-        means = (onehot.T @ points) / jnp.maximum(counts, 1.0)[:, None]
-        return jnp.where(counts[:, None] > 0, means, c), None
-
-    centres, _ = jax.lax.scan(lloyd, centres, None, length=iterations)
-    return jnp.argmin(sq_dist(centres), axis=1)
-
-
-def weighted_objective(weights, resp, active, mdp, features, demos, *, prior_mean,
-                       prior_scale, temperature) -> jax.Array:
-    """Responsibility-weighted log-posterior of all clusters (to be maximised).
-
-    `sum_nk resp_nk log p(demo_n | w_k) - sum_{k active} |w_k - mean|^2 / (2 scale^2)`;
-    `weights (K, D)`, `resp (N, K)`, `active (K,)`.
-    """
-    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature)
-    prior = jnp.sum((weights - prior_mean) ** 2, axis=1) / (2.0 * prior_scale**2)
-    return jnp.sum(resp * ll) - jnp.sum(jnp.where(active, prior, 0.0))
-
-
-def fit_weights(weights, opt_state, resp, active, mdp, features, demos, *, optimizer,
-                steps: int, prior_mean, prior_scale, temperature):
-    """A few optimiser steps on `weighted_objective`, all clusters at once.
-
-    `opt_state` is per cluster (leading axis K, from `jax.vmap(optimizer.init)`), so each
-    cluster has its own Adam moments; inactive clusters do not move.
-
-    Returns:
-        `(weights (K, D), opt_state)`.
-    """
-
-    def loss(w):
-        return -weighted_objective(w, resp, active, mdp, features, demos,
-                                   prior_mean=prior_mean, prior_scale=prior_scale,
-                                   temperature=temperature)
-
-    def body(carry, _):
-        w, s = carry
-        g = jax.grad(loss)(w)
-        updates, s = jax.vmap(optimizer.update)(g, s, w)
-        return (w + jnp.where(active[:, None], updates, 0.0), s), None
-
-    (weights, opt_state), _ = jax.lax.scan(body, (weights, opt_state), None, length=steps)
-    return weights, opt_state
-
-
-def make_adam(learning_rate: float) -> optax.GradientTransformation:
-    return optax.adam(check_positive("learning_rate", learning_rate))
-
-
 def default_min_mass(num_demos: int, min_mass: float | None) -> float:
     """The reporting threshold on a cluster's mass: 5% of the demonstrations, at least 1."""
     if min_mass is None:
@@ -173,11 +70,18 @@ def default_min_mass(num_demos: int, min_mass: float | None) -> float:
 
 
 def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float,
-                  min_mass: float):
+                  min_mass: float, slots=None, num_demos: int | None = None):
     """Drop clusters whose mass is below `min_mass` and re-evaluate the rest.
+
+    The log-likelihoods are computed for all K rows of `weights` on `demos` as given (which
+    may be a fit's padded, bucketed demonstrations), so the program is the one of every fit of
+    those shapes; the selection and the E-step are NumPy, so a new number of kept clusters or
+    of demonstrations compiles nothing.
 
     Args:
         weights: `(K, D)`; mass: `(K,)` expected number of demonstrations per cluster.
+        slots: `(K,)` bool, the rows that hold clusters at all (default all).
+        num_demos: the real demonstrations, the first rows of `demos` (default all).
 
     Returns:
         `(weights (K', D), mixing (K',), responsibilities (N, K'), per-demo log-likelihood
@@ -186,17 +90,19 @@ def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float,
         kept.
     """
     weights, mass = np.asarray(weights, float), np.asarray(mass, float)
-    keep = mass >= min_mass
+    slots = np.ones(len(mass), bool) if slots is None else np.asarray(slots, bool)
+    mass = np.where(slots, mass, 0.0)
+    keep = slots & (mass >= min_mass)
     keep[np.argmax(mass)] = True
-    weights, mass = weights[keep], mass[keep]
-    loglik = cluster_log_likelihoods(mdp, features, demos, jnp.asarray(weights),
-                                     temperature=temperature)
-    log_mix = jnp.log(jnp.asarray(mass / mass.sum()))
-    joint = log_mix + loglik
-    per_demo = jax.scipy.special.logsumexp(joint, axis=1)
-    resp = jnp.exp(joint - per_demo[:, None])
-    return weights, mass / mass.sum(), np.asarray(resp), np.asarray(per_demo)
-
+    loglik = np.asarray(cluster_log_likelihoods(
+        mdp, features, demos, jnp.asarray(weights, jnp.result_type(float)),
+        temperature=temperature), float)
+    n = demos.num_demos if num_demos is None else int(num_demos)
+    loglik, weights, mass = loglik[:n, keep], weights[keep], mass[keep]
+    joint = np.log(mass / mass.sum()) + loglik
+    per_demo = scipy.special.logsumexp(joint, axis=1)
+    resp = np.exp(joint - per_demo[:, None])
+    return weights, mass / mass.sum(), resp, per_demo
 
 def clustering_result(method: str, features: Features, weights, mixing, resp, per_demo, *,
                       history, converged, runtime_s, extras: dict[str, Any],

@@ -1,6 +1,8 @@
 """The moves of the non-parametric EM (see `em`): evidence, proposals, merge tests.
 
-Everything here is pure and works on K cluster slots with an `active (K,)` mask. `config` is an
+Everything here is pure and works on K cluster slots with an `active (K,)` mask, on an
+`IRLProblem` whose padded rows (`demo_mask == 0`, added by `make_problem` to reach a bucketed
+shape) weigh nothing: every `(N, K)` responsibility matrix has zero rows there. `config` is an
 `em.EMConfig` (any object with its attributes).
 """
 
@@ -18,14 +20,27 @@ from bcirl.models.mixture import (
     mixture_log_likelihood,
 )
 
-__all__ = ["demo_log_likelihood", "log_mixing", "refresh", "crp_log_prior", "demo_gradients",
-           "log_evidence", "refit_one", "propose_cluster", "split_side", "merge_test",
-           "reassign_test", "polish"]
+__all__ = ["demo_log_likelihood", "cluster_loglik", "total_log_likelihood", "log_mixing",
+           "refresh", "crp_log_prior", "demo_gradients", "log_evidence", "refit_one",
+           "propose_cluster", "split_side", "merge_test", "reassign_test", "polish"]
 
 
-def demo_log_likelihood(mdp, features, demos, temperature):
-    """`w (D,) -> (N,)`: every demonstration's log-likelihood under the reward `features . w`."""
-    return lambda w: log_likelihood(mdp, features.reward(w), demos, temperature=temperature)
+def demo_log_likelihood(problem, temperature):
+    """`w (D,) -> (N,)`: every demonstration's log-likelihood under the reward `features . w`
+    (0 for padding, whose length is 0)."""
+    return lambda w: log_likelihood(problem.mdp, problem.features.reward(w), problem.demos,
+                                    temperature=temperature)
+
+
+def cluster_loglik(problem, weights, temperature) -> jax.Array:
+    """`(N, K)` log-likelihood of every demonstration under every cluster's weights."""
+    return cluster_log_likelihoods(problem.mdp, problem.features, problem.demos, weights,
+                                   temperature=temperature)
+
+
+def total_log_likelihood(problem, log_mix, loglik) -> jax.Array:
+    """`sum_n mask_n log sum_k pi_k p_nk`, the marginal log-likelihood of the real rows."""
+    return jnp.sum(problem.demo_mask * mixture_log_likelihood(log_mix, loglik))
 
 
 def log_mixing(mass: jax.Array, active: jax.Array) -> jax.Array:
@@ -48,22 +63,23 @@ def crp_log_prior(mass, active, resp, new_slot, alpha) -> jax.Array:
     return jnp.where(new_slot[None, :], jnp.log(alpha), log_prior)
 
 
-def demo_gradients(mdp, features, demos, weights, temperature) -> jax.Array:
+def demo_gradients(problem, weights, temperature) -> jax.Array:
     """`(K, N, D)`: gradient of each demonstration's log-likelihood at each cluster's weights."""
 
     def one(w):
-        return jax.jacfwd(demo_log_likelihood(mdp, features, demos, temperature))(w)
+        return jax.jacfwd(demo_log_likelihood(problem, temperature))(w)
 
     return jax.vmap(one)(weights)
 
 
-def log_evidence(weights, mass, active, loglik, grads, resp, config):
+def log_evidence(weights, mass, active, loglik, grads, resp, config, mask):
     """Laplace-approximated log evidence of a soft clustering (the merge-test score).
 
     Args:
         weights: `(K, D)`; mass, active: `(K,)`; loglik, resp: `(N, K)`;
         grads: `(K, N, D)` per-demonstration gradients at each cluster's weights.
         config: supplies alpha and the base measure.
+        mask: `(N,)`, 1 for a demonstration, 0 for padding.
 
     Returns:
         `(score, log_likelihood)`: `sum_nk r_nk log(p_nk / r_nk) + log Ewens(mass; alpha) -
@@ -71,7 +87,7 @@ def log_evidence(weights, mass, active, loglik, grads, resp, config):
         `sum_n log sum_k pi_k p_nk` with `pi = mass / N`.
     """
     log_mix = log_mixing(mass, active)
-    ll = jnp.sum(mixture_log_likelihood(log_mix, loglik))
+    ll = jnp.sum(mask * mixture_log_likelihood(log_mix, loglik))
     # Collapsed over the mixing proportions: replace the plug-in `sum_k m_k log pi_k` inside
     # `ll` by the Ewens log-probability `sum_k (log alpha + log Gamma(m_k))` (soft counts,
     # clamped at one so that a nearly empty cluster earns nothing).
@@ -86,17 +102,18 @@ def log_evidence(weights, mass, active, loglik, grads, resp, config):
     return ll - plug_in + ewens - jnp.sum(jnp.where(active, occam, 0.0)), ll
 
 
-def refresh(loglik, mass, active):
-    """Plain E-step: responsibilities and mass under `pi = mass / N`."""
-    resp = cluster_responsibilities(log_mixing(mass, active), loglik)
+def refresh(loglik, mass, active, mask):
+    """Plain E-step: responsibilities (zero rows where `mask` is 0) and mass under
+    `pi = mass / N`."""
+    resp = cluster_responsibilities(log_mixing(mass, active), loglik) * mask[:, None]
     return resp, resp.sum(axis=0)
 
 
-def refit_one(w0, resp_col, mdp, features, demos, config):
+def refit_one(w0, resp_col, problem, config):
     """L-BFGS on one cluster's responsibility-weighted log-posterior; returns `(D,)`."""
     opt = optax.lbfgs()
 
-    ll_of = demo_log_likelihood(mdp, features, demos, config.temperature)
+    ll_of = demo_log_likelihood(problem, config.temperature)
 
     def loss(w):
         ll = ll_of(w)
@@ -115,7 +132,7 @@ def refit_one(w0, resp_col, mdp, features, demos, config):
     return w
 
 
-def propose_cluster(key, weights, mass, active, resp, mdp, features, demos, config):
+def propose_cluster(key, weights, mass, active, resp, problem, config):
     """A data-driven candidate for the CRP's new cluster (the auxiliary parameter of Neal's
     algorithm 8, drawn from the data rather than from the base measure).
 
@@ -133,22 +150,22 @@ def propose_cluster(key, weights, mass, active, resp, mdp, features, demos, conf
         `(weights (D,), log-likelihood of every demonstration (N,))`.
     """
 
-    ll_of = demo_log_likelihood(mdp, features, demos, config.temperature)
+    ll_of = demo_log_likelihood(problem, config.temperature)
 
     k = jax.random.categorical(key, jnp.where(active, jnp.log(jnp.maximum(mass, 1e-30)),
                                               -jnp.inf))
     r = resp[:, k]
-    side = split_side(weights[k], r, mdp, features, demos, config)
-    w = refit_one(weights[k], jnp.where(side, r, 0.0), mdp, features, demos, config)
+    side = split_side(weights[k], r, problem, config)
+    w = refit_one(weights[k], jnp.where(side, r, 0.0), problem, config)
     return w, ll_of(w)
 
 
-def split_side(w, r, mdp, features, demos, config) -> jax.Array:
+def split_side(w, r, problem, config) -> jax.Array:
     """`(N,)` bool: the demonstrations on the positive side of the principal direction of the
     log-likelihood gradients at `w`, weighted by the responsibilities `r (N,)` (the top
     eigenvector of the cluster's centred empirical Fisher information)."""
 
-    ll_of = demo_log_likelihood(mdp, features, demos, config.temperature)
+    ll_of = demo_log_likelihood(problem, config.temperature)
 
     g = jax.jacfwd(ll_of)(w)  # (N, D)
     g = g - (r @ g / jnp.maximum(r.sum(), 1e-12))[None, :]
@@ -156,7 +173,7 @@ def split_side(w, r, mdp, features, demos, config) -> jax.Array:
     return (g @ vecs[:, -1]) > 0
 
 
-def reassign_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos, config):
+def reassign_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
     """Move one side of a cluster's split to another cluster; keep the best iff the evidence
     rises (a split-and-merge in one move).
 
@@ -174,27 +191,29 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, de
     k_first, k_second, k_side = jax.random.split(key, 3)
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
-    grads = demo_gradients(mdp, features, demos, weights, config.temperature)
-    score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config)
+    grads = demo_gradients(problem, weights, config.temperature)
+    score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
+                            problem.demo_mask)
     first = jax.random.categorical(
         k_first, jnp.where(alive, jnp.log(jnp.maximum(mass, 1e-30)), -jnp.inf), shape=(num,))
     others = alive[None, :] & (slots[None, :] != first[:, None])
     second = jax.random.categorical(k_second, jnp.where(others, 0.0, -jnp.inf), axis=1)
     flip = jax.random.bernoulli(k_side, 0.5, (num,))
 
-    ll_of = demo_log_likelihood(mdp, features, demos, config.temperature)
+    ll_of = demo_log_likelihood(problem, config.temperature)
 
     def propose(k, j, f):
-        side = split_side(weights[k], resp[:, k], mdp, features, demos, config) ^ f
+        side = split_side(weights[k], resp[:, k], problem, config) ^ f
         r_k = jnp.where(side, 0.0, resp[:, k])
         r_j = resp[:, j] + jnp.where(side, resp[:, k], 0.0)
-        w_k = refit_one(weights[k], r_k, mdp, features, demos, config)
-        w_j = refit_one(weights[j], r_j, mdp, features, demos, config)
+        w_k = refit_one(weights[k], r_k, problem, config)
+        w_j = refit_one(weights[j], r_j, problem, config)
         w2 = weights.at[k].set(w_k).at[j].set(w_j)
         l2 = loglik.at[:, k].set(ll_of(w_k)).at[:, j].set(ll_of(w_j))
         g2 = grads.at[k].set(jax.jacfwd(ll_of)(w_k)).at[j].set(jax.jacfwd(ll_of)(w_j))
-        r2, m2 = refresh(l2, mass.at[k].set(r_k.sum()).at[j].set(r_j.sum()), alive)
-        s2, ll2 = log_evidence(w2, m2, alive, l2, g2, r2, config)
+        r2, m2 = refresh(l2, mass.at[k].set(r_k.sum()).at[j].set(r_j.sum()), alive,
+                         problem.demo_mask)
+        s2, ll2 = log_evidence(w2, m2, alive, l2, g2, r2, config, problem.demo_mask)
         return w2, m2, s2, ll2
 
     # lax.map, not vmap: each refit is an L-BFGS whose zoom line search is a while loop, and
@@ -211,8 +230,7 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, de
     return pick(w2, weights), pick(m2, mass), pick(s2, score), pick(ll2, ll), moved
 
 
-def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos,
-                config):
+def merge_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
     """Propose `merge_candidates` pair merges at once; keep the best iff the evidence rises.
 
     Each candidate pair (k, j) is drawn with k proportional to 1 / mass (small clusters are
@@ -228,8 +246,9 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos
     k_first, k_second = jax.random.split(key)
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
-    grads = demo_gradients(mdp, features, demos, weights, config.temperature)
-    score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config)
+    grads = demo_gradients(problem, weights, config.temperature)
+    score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
+                            problem.demo_mask)
     first = jax.random.categorical(
         k_first, jnp.where(alive, -jnp.log(jnp.maximum(mass, 1e-6)), -jnp.inf), shape=(num,))
     others = alive[None, :] & (slots[None, :] != first[:, None])
@@ -238,15 +257,15 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos
     def propose(k, j):
         w0 = (mass[j] * weights[j] + mass[k] * weights[k]) / jnp.maximum(mass[j] + mass[k],
                                                                           1e-12)
-        w = refit_one(w0, resp[:, j] + resp[:, k], mdp, features, demos, config)
+        w = refit_one(w0, resp[:, j] + resp[:, k], problem, config)
 
-        ll_of = demo_log_likelihood(mdp, features, demos, config.temperature)
+        ll_of = demo_log_likelihood(problem, config.temperature)
 
         keep = alive & (slots != k)
         w2, l2 = weights.at[j].set(w), loglik.at[:, j].set(ll_of(w))
         g2 = grads.at[j].set(jax.jacfwd(ll_of)(w))
-        r2, m2 = refresh(l2, mass.at[j].add(mass[k]).at[k].set(0.0), keep)
-        s2, ll2 = log_evidence(w2, m2, keep, l2, g2, r2, config)
+        r2, m2 = refresh(l2, mass.at[j].add(mass[k]).at[k].set(0.0), keep, problem.demo_mask)
+        s2, ll2 = log_evidence(w2, m2, keep, l2, g2, r2, config, problem.demo_mask)
         return w2, m2, keep, s2, ll2
 
     # lax.map, not vmap (see reassign_test).
@@ -261,24 +280,22 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, mdp, features, demos
             pick(ll2, ll), merged)
 
 
-def polish(state, mdp, features, demos, config):
+def polish(state, problem, config):
     """Refit every active cluster of an `EMState` by L-BFGS on its responsibilities, then
     one E-step; the state's mass, log-likelihood and score are refreshed."""
-    loglik = cluster_log_likelihoods(mdp, features, demos, state.weights,
-                                     temperature=config.temperature)
-    resp, _ = refresh(loglik, state.mass, state.active)
-    refit = jax.lax.map(lambda args: refit_one(*args, mdp, features, demos, config),
-                        (state.weights, resp.T))
+    mask = problem.demo_mask
+    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    resp, _ = refresh(loglik, state.mass, state.active, mask)
+    refit = jax.lax.map(lambda args: refit_one(*args, problem, config), (state.weights, resp.T))
     weights = jnp.where(state.active[:, None], refit, state.weights)
-    loglik = cluster_log_likelihoods(mdp, features, demos, weights,
-                                     temperature=config.temperature)
-    resp, mass = refresh(loglik, state.mass, state.active)
+    loglik = cluster_loglik(problem, weights, config.temperature)
+    resp, mass = refresh(loglik, state.mass, state.active, mask)
     mass = jnp.where(state.active, mass, 0.0)
     if config.nonparametric:
-        grads = demo_gradients(mdp, features, demos, weights, config.temperature)
-        score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config)
+        grads = demo_gradients(problem, weights, config.temperature)
+        score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config, mask)
     else:
-        ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, state.active), loglik))
+        ll = total_log_likelihood(problem, log_mixing(mass, state.active), loglik)
         prior = jnp.sum((weights - config.prior_mean) ** 2, axis=1) / (2 * config.prior_scale**2)
         score = ll - jnp.sum(jnp.where(state.active, prior, 0.0))
     return state._replace(weights=weights, mass=mass, log_likelihood=ll, score=score)

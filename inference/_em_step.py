@@ -17,21 +17,19 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from bcirl.models.mixture import (
-    cluster_log_likelihoods,
-    cluster_responsibilities,
-    mixture_log_likelihood,
-)
+from bcirl.models.mixture import cluster_responsibilities
 
-from ._clustering import demo_directions, fit_weights, kmeans_assign, make_adam
 from ._em_moves import (
+    cluster_loglik,
     crp_log_prior,
     log_mixing,
     merge_test,
     propose_cluster,
     reassign_test,
     refresh,
+    total_log_likelihood,
 )
+from ._em_seed import demo_directions, fit_weights, kmeans_assign, make_adam
 from .base import Algorithm, IRLProblem, any_run, static_partial
 
 __all__ = ["EMConfig", "EMState", "EMInfo", "init", "step", "done", "em_algorithm"]
@@ -152,25 +150,24 @@ def init(key: jax.Array, problem: IRLProblem, *, config: EMConfig = EMConfig()) 
     Returns:
         `EMState` with the seeded clusters active.
     """
-    mdp, features, demos = problem.mdp, problem.features, problem.demos
     num_slots = config.num_slots
     init_clusters = num_slots if config.init_clusters is None else config.init_clusters
     opt = make_adam(config.learning_rate)
-    d = features.num_features
-    directions = demo_directions(mdp, features, demos, temperature=config.temperature)
-    z = kmeans_assign(key, directions, init_clusters)
-    resp = jax.nn.one_hot(z, num_slots, dtype=directions.dtype)
+    d = problem.features.num_features
+    mask = problem.demo_mask
+    directions = demo_directions(problem, temperature=config.temperature)
+    z = kmeans_assign(key, directions, init_clusters, weight=mask)
+    resp = jax.nn.one_hot(z, num_slots, dtype=directions.dtype) * mask[:, None]
     mass = resp.sum(axis=0)
     active = mass > 0
     weights = jnp.full((num_slots, d), config.prior_mean, directions.dtype)
     opt_state = jax.vmap(opt.init)(weights)
-    weights, _ = fit_weights(weights, opt_state, resp, active, mdp, features, demos,
+    weights, _ = fit_weights(weights, opt_state, resp, active, problem,
                              optimizer=opt, steps=config.init_steps,
                              prior_mean=config.prior_mean, prior_scale=config.prior_scale,
                              temperature=config.temperature)
-    loglik = cluster_log_likelihoods(mdp, features, demos, weights,
-                                     temperature=config.temperature)
-    ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, active), loglik))
+    loglik = cluster_loglik(problem, weights, config.temperature)
+    ll = total_log_likelihood(problem, log_mixing(mass, active), loglik)
     return EMState(weights, mass, active, jax.vmap(opt.init)(weights), ll, ll,
                    jnp.array(0, jnp.int32), jnp.array(config.nonparametric), ll,
                    jnp.sum(active), jnp.array(True), jnp.array(False))
@@ -200,7 +197,7 @@ def step(key: jax.Array, state: EMState, problem: IRLProblem, *,
          config: EMConfig = EMConfig()) -> tuple[EMState, EMInfo]:
     """One EM iteration, parametric or non-parametric per `config` (pure, not jitted)."""
     iterate = _nonparametric if config.nonparametric else _parametric
-    new, info = iterate(key, state, problem.mdp, problem.features, problem.demos, config)
+    new, info = iterate(key, state, problem, config)
     return _convergence(state, new, config), info
 
 
@@ -215,26 +212,22 @@ def _fit_kw(config: EMConfig):
                 prior_scale=config.prior_scale, temperature=config.temperature)
 
 
-def _loglik_of(w, mdp, features, demos, config):
-    return cluster_log_likelihoods(mdp, features, demos, w, temperature=config.temperature)
-
-
-def _parametric(key, state, mdp, features, demos, config):
+def _parametric(key, state, problem, config):
     del key
-    loglik = _loglik_of(state.weights, mdp, features, demos, config)
-    resp, mass = refresh(loglik, state.mass, state.active)
-    ll = jnp.sum(mixture_log_likelihood(log_mixing(state.mass, state.active), loglik))
+    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    resp, mass = refresh(loglik, state.mass, state.active, problem.demo_mask)
+    ll = total_log_likelihood(problem, log_mixing(state.mass, state.active), loglik)
     weights, opt_state = fit_weights(state.weights, state.opt_state, resp, state.active,
-                                     mdp, features, demos, steps=config.inner_steps,
-                                     **_fit_kw(config))
+                                     problem, steps=config.inner_steps, **_fit_kw(config))
     new = state._replace(weights=weights, mass=mass, opt_state=opt_state, log_likelihood=ll,
                          score=ll, iteration=state.iteration + 1)
     return new, EMInfo(ll, ll, jnp.sum(state.active), jnp.array(False), jnp.array(False),
                        jnp.array(False))
 
 
-def _nonparametric(key, state, mdp, features, demos, config):
+def _nonparametric(key, state, problem, config):
     opt = make_adam(config.learning_rate)
+    mask = problem.demo_mask
     fit_kw = _fit_kw(config)
     k_new, k_res, k_merge = jax.random.split(key, 3)
     num_slots, d = state.weights.shape
@@ -243,40 +236,41 @@ def _nonparametric(key, state, mdp, features, demos, config):
     # 1. CRP E-step with one candidate new cluster in a free slot.
     can_open = ~jnp.all(active) & state.explore
     new_slot = (slots == jnp.argmin(active)) & can_open
-    loglik = _loglik_of(state.weights, mdp, features, demos, config)
-    r_old = cluster_responsibilities(log_mixing(state.mass, active), loglik)
+    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    r_old = cluster_responsibilities(log_mixing(state.mass, active), loglik) * mask[:, None]
     # A real branch under the driver's vmap: proposed when any restart can open a cluster,
     # used only by those that can (`new_slot`).
     w_new, ll_new = jax.lax.cond(
         any_run(can_open),
-        lambda: propose_cluster(k_new, state.weights, state.mass, active, r_old, mdp,
-                                features, demos, config),
+        lambda: propose_cluster(k_new, state.weights, state.mass, active, r_old, problem,
+                                config),
         lambda: (state.weights[0], loglik[:, 0]))
     weights = jnp.where(new_slot[:, None], w_new, state.weights)
     loglik = jnp.where(new_slot[None, :], ll_new[:, None], loglik)
     log_prior = crp_log_prior(state.mass, active, r_old, new_slot, config.alpha)
     resp = cluster_responsibilities(log_prior, loglik)
-    # 2. Weighted resampling: keep the clusters that some demonstration draws.
+    # 2. Weighted resampling: keep the clusters that some demonstration draws (padding draws
+    # nothing).
     alive = active | new_slot
     if config.resample:
         draws = jax.random.categorical(k_res, jnp.log(jnp.maximum(resp, 1e-38)), axis=1)
-        alive = alive & jnp.zeros(num_slots, bool).at[draws].set(True)
+        alive = alive & (jnp.zeros(num_slots, mask.dtype).at[draws].add(mask) > 0)
     resp = jnp.where(alive[None, :], resp, 0.0)
-    resp = resp / resp.sum(axis=1, keepdims=True)
+    resp = resp / jnp.maximum(resp.sum(axis=1, keepdims=True), 1e-30) * mask[:, None]
     opened = jnp.any(new_slot & alive)
     opt_state = _reset_rows(state.opt_state, new_slot, jax.vmap(opt.init)(weights))
     # 3. M-step, all clusters together.
-    weights, opt_state = fit_weights(weights, opt_state, resp, alive, mdp, features, demos,
+    weights, opt_state = fit_weights(weights, opt_state, resp, alive, problem,
                                      steps=config.inner_steps, **fit_kw)
-    loglik = _loglik_of(weights, mdp, features, demos, config)
-    resp, mass = refresh(loglik, resp.sum(axis=0), alive)
-    ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
+    loglik = cluster_loglik(problem, weights, config.temperature)
+    resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
+    ll = total_log_likelihood(problem, log_mixing(mass, alive), loglik)
     score, merged = state.score, jnp.array(False)
     if config.merge:
         # 4. Merge test every `merge_every` iterations (Occam's razor). The clock is shared
         # by vmapped restarts, so this stays a real branch under `vmap`.
         def test(args):
-            return merge_test(k_merge, *args, mdp, features, demos, config)
+            return merge_test(k_merge, *args, problem, config)
 
         def skip(args):
             return args[0], args[1], args[2], score, ll, jnp.array(False)
@@ -290,10 +284,10 @@ def _nonparametric(key, state, mdp, features, demos, config):
         # 5. Split-and-merge test every `reassign_every` iterations.
         def move(args):
             w, m, s, l = args
-            lik = _loglik_of(w, mdp, features, demos, config)
-            r, _ = refresh(lik, m, alive)
-            return reassign_test(jax.random.fold_in(k_merge, 1), w, m, alive, lik, r, l, mdp,
-                                 features, demos, config)
+            lik = cluster_loglik(problem, w, config.temperature)
+            r, _ = refresh(lik, m, alive, mask)
+            return reassign_test(jax.random.fold_in(k_merge, 1), w, m, alive, lik, r, l,
+                                 problem, config)
 
         def stay(args):
             return (*args, jnp.array(False))

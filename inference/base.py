@@ -23,8 +23,8 @@ let each run use its result only where its own predicate holds.
 
 `make_problem` validates the data once and pads the demonstrations to bucketed shapes (N and
 T rounded up to 2^k or 3 * 2^(k-1)), so a new data set of a similar size reuses the compiled
-programs. Padded demonstrations have length 0 and `demo_mask` 0; MaxEnt and margin weigh
-demonstrations by the mask. EM does not (yet): give it `make_problem(..., bucket=False)`.
+programs. Padded demonstrations have length 0 and `demo_mask` 0; every fit (MaxEnt, margin,
+EM) weighs demonstrations by the mask.
 """
 
 from __future__ import annotations
@@ -159,12 +159,14 @@ def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
     if (n_b, t_b) != (n, t):
         pad = ((0, n_b - n), (0, t_b - t))
         # NumPy, not jnp: padding a new input shape eagerly would compile a program.
-        leaves = [jnp.asarray(np.pad(np.asarray(demos.states), pad)),
-                  jnp.asarray(np.pad(np.asarray(demos.actions), pad)),
-                  jnp.asarray(np.pad(np.asarray(demos.lengths), pad[0]))]
+        # `device_put`, not `jnp.asarray`, which compiles a small program per new shape.
+        leaves = [jax.device_put(np.pad(np.asarray(demos.states), pad).astype(np.int32)),
+                  jax.device_put(np.pad(np.asarray(demos.actions), pad).astype(np.int32)),
+                  jax.device_put(np.pad(np.asarray(demos.lengths), pad[0]).astype(np.int32))]
         # Rebuilt through the pytree so the zero lengths of the padding skip validation.
         demos = jax.tree.unflatten(jax.tree.structure(demos), leaves)
-    return IRLProblem(mdp, features, demos, jnp.asarray(mask, jnp.result_type(float)))
+    return IRLProblem(mdp, features, demos,
+                      jax.device_put(mask.astype(jnp.result_type(float))))
 
 
 class RunOutput(NamedTuple):

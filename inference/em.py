@@ -30,7 +30,7 @@ Non-parametric EM, per iteration:
    split nor a merge alone improves.
 
 The fit starts over-complete (every slot seeded by k-means++ on the demonstrations' gradient
-directions, see `_clustering`), then settles with no new clusters, and polishes each cluster by
+directions, see `_em_seed`), then settles with no new clusters, and polishes each cluster by
 L-BFGS. EM finds local optima: `fit_em` runs `restarts` seeds and keeps the best evidence.
 
 The iteration itself (`init`, `step`, `done`: the algorithm protocol of `base`) lives in
@@ -69,8 +69,7 @@ __all__ = ["EMConfig", "EMState", "EMInfo", "init", "step", "done", "em_algorith
 
 @functools.partial(jax.jit, static_argnames=("config",))
 def _polish(state: EMState, problem, *, config: EMConfig) -> EMState:
-    polish_one = functools.partial(polish, mdp=problem.mdp, features=problem.features,
-                                   demos=problem.demos, config=config)
+    polish_one = functools.partial(polish, problem=problem, config=config)
     if jnp.ndim(state.score) == 0:
         return polish_one(state)
     clock = jnp.broadcast_to(state.iteration, state.score.shape)
@@ -206,8 +205,9 @@ def fit_em(
                       merge_every=int(merge_every), reassign_every=int(reassign_every),
                       num_slots=k, init_clusters=init_k, check_every=int(check_every),
                       min_iterations=int(min_iterations), tol=float(tol))
-    # EM weighs every row of the problem, so the demonstration axis is not padded.
-    problem = make_problem(mdp, features, demos, bucket=False)
+    # Padded to bucketed N and T (the padding weighs nothing), so data sets of similar sizes
+    # share compiled programs.
+    problem = make_problem(mdp, features, demos)
     keys = jnp.stack([jax.random.fold_in(key, r) for r in range(int(restarts))])
     kw = dict(max_iterations=int(max_iterations), settle_iterations=int(settle_iterations),
               progress=progress)
@@ -227,10 +227,10 @@ def fit_em(
     best_state, info, active, converged = runs[best]
     history = np.asarray(info.log_likelihood)[active]
     clusters = np.asarray(info.num_clusters)[active]
-    active_slots = np.asarray(best_state.active)
     weights, mixing, resp, per_demo = keep_clusters(
-        mdp, features, demos, np.asarray(best_state.weights)[active_slots],
-        np.asarray(best_state.mass)[active_slots], temperature=temperature, min_mass=threshold)
+        mdp, features, problem.demos, best_state.weights, best_state.mass,
+        temperature=temperature, min_mass=threshold, slots=best_state.active,
+        num_demos=demos.num_demos)
     return clustering_result(
         "em", features, weights, mixing, resp, per_demo,
         history=history, converged=bool(converged),

@@ -211,12 +211,20 @@ def test_second_fits_of_the_same_shapes_compile_nothing():
 def test_second_em_fit_of_the_same_shapes_compiles_nothing(small_em):
     task, demos, _ = small_em.data(1)
     _, other, _ = small_em.data(2)
+    ten = other.take(slice(0, 10))
     first = fit_em(jax.random.key(0), task.mdp, task.features, demos, **small_em.em_kw)
     with CompileCounter() as counter:
         again = fit_em(jax.random.key(0), task.mdp, task.features, demos, **small_em.em_kw)
         fit_em(jax.random.key(7), task.mdp, task.features, other, **small_em.em_kw)
+        # 10 demonstrations are padded to the bucket of 12: the same programs serve.
+        fewer = fit_em(jax.random.key(7), task.mdp, task.features, ten, **small_em.em_kw)
     assert counter.compiles == 0, f"{counter.compiles} programs compiled ({counter.seconds:.2f} s)"
     assert np.array_equal(first.weights, again.weights)
+    # The padding weighs nothing: every real demonstration's responsibilities sum to one,
+    # and the mixing proportions are the real demonstrations' shares.
+    resp = np.asarray(fewer.responsibilities)
+    assert resp.shape[0] == 10 and resp.sum(axis=1) == pytest.approx(np.ones(10), rel=1e-5)
+    assert np.isfinite(fewer.log_likelihood) and fewer.num_clusters >= 1
 
 
 @pytest.mark.slow

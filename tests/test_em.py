@@ -62,7 +62,8 @@ def test_crp_e_step_matches_numpy():
     assert np.asarray(got) == pytest.approx(unnorm / unnorm.sum(axis=1, keepdims=True),
                                             rel=1e-5, abs=1e-9)
     # The plain E-step: pi = mass / N.
-    resp, m = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active))
+    resp, m = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active),
+                      jnp.ones(n))
     joint = np.log(mass[:2] / mass[:2].sum()) + loglik[:, :2]
     ref = np.exp(joint - logsumexp(joint, axis=1, keepdims=True))
     assert np.asarray(resp)[:, :2] == pytest.approx(ref, rel=1e-5)
@@ -78,9 +79,23 @@ def test_log_evidence_matches_numpy():
     active = np.array([True, True, False])
     mass = np.array([3.2, 1.8, 0.0])
     config = EMConfig(alpha=0.5, prior_scale=1.5)
-    resp, mass = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active))
+    resp, mass = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active),
+                         jnp.ones(n))
     score, ll = log_evidence(jnp.asarray(w), mass, jnp.asarray(active), jnp.asarray(loglik),
-                             jnp.asarray(grads), resp, config)
+                             jnp.asarray(grads), resp, config, jnp.ones(n))
+    # A padded row (mask 0) weighs nothing, whatever its likelihood and gradients.
+    pad_ll = np.concatenate([loglik, rng.normal(-3, 1, (1, k))])
+    pad_grads = np.concatenate([grads, rng.normal(size=(k, 1, d))], axis=1)
+    mask = jnp.asarray([1.0] * n + [0.0])
+    pad_resp, pad_mass = refresh(jnp.asarray(pad_ll), jnp.asarray(np.array([3.2, 1.8, 0.0])),
+                                 jnp.asarray(active), mask)
+    assert np.asarray(pad_resp)[n] == pytest.approx(np.zeros(k))
+    assert np.asarray(pad_mass) == pytest.approx(np.asarray(mass), rel=1e-6)
+    pad_score, pad_total = log_evidence(jnp.asarray(w), pad_mass, jnp.asarray(active),
+                                        jnp.asarray(pad_ll), jnp.asarray(pad_grads), pad_resp,
+                                        config, mask)
+    assert float(pad_score) == pytest.approx(float(score), rel=1e-6)
+    assert float(pad_total) == pytest.approx(float(ll), rel=1e-6)
     resp, mass = np.asarray(resp), np.asarray(mass)
     pi = mass[:2] / mass[:2].sum()
     ref_ll = logsumexp(np.log(pi) + loglik[:, :2], axis=1).sum()
@@ -196,22 +211,22 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     wrong = np.where(labels == 1, np.arange(20) % 2, 0)  # E1's odd demonstrations apart
     resp = jax.nn.one_hot(jnp.asarray(wrong), 3)
     alive = jnp.array([True, True, False])
-    weights = jax.vmap(lambda r: refit_one(jnp.zeros(4), r, task.mdp, task.features, demos,
-                                           config), in_axes=1)(resp)
+    problem = make_problem(task.mdp, task.features, demos, bucket=False)
+    mask = problem.demo_mask
+    weights = jax.vmap(lambda r: refit_one(jnp.zeros(4), r, problem, config), in_axes=1)(resp)
     loglik = cluster_log_likelihoods(task.mdp, task.features, demos, weights)
-    resp, mass = refresh(loglik, resp.sum(axis=0), alive)
+    resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
     ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
-    grads = demo_gradients(task.mdp, task.features, demos, weights, 1.0)
-    before, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config)
+    grads = demo_gradients(problem, weights, 1.0)
+    before, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config, mask)
     w2, m2, score, ll2, moved = jax.jit(reassign_test, static_argnames="config")(
-        jax.random.key(0), weights, mass, alive, loglik, resp, ll, task.mdp, task.features,
-        demos, config=config)
+        jax.random.key(0), weights, mass, alive, loglik, resp, ll, problem, config=config)
     assert bool(moved) and float(score) > float(before)
     l2 = cluster_log_likelihoods(task.mdp, task.features, demos, w2)
-    r2, _ = refresh(l2, m2, alive)
+    r2, _ = refresh(l2, m2, alive, mask)
     assert adjusted_rand_index(labels, np.argmax(np.asarray(r2)[:, :2], axis=1)) == 1.0
     # The reported score is the evidence of the returned clustering (up to the one further
     # E-step taken here, which moves the soft masses a little).
-    again, _ = log_evidence(w2, m2, alive, l2,
-                            demo_gradients(task.mdp, task.features, demos, w2, 1.0), r2, config)
+    again, _ = log_evidence(w2, m2, alive, l2, demo_gradients(problem, w2, 1.0), r2, config,
+                            mask)
     assert float(again) == pytest.approx(float(score), abs=0.1)
