@@ -34,3 +34,14 @@ def test_prediction_rejects_bad_shapes():
         predict_clusters(task.mdp, task.features, demos, np.zeros((2, 3)), np.ones(2) / 2)
     with pytest.raises(InputError, match="mixing"):
         predict_clusters(task.mdp, task.features, demos, task.true_weights, np.ones(3) / 3)
+
+
+def test_non_finite_weights_and_improper_mixing_are_refused():
+    from bcirl.inference.prediction import check_mixture
+
+    for weights, mixing, message in (([[np.nan, 1.0]], [1.0], "weights must be finite"),
+                                     ([[1.0, 1.0]], [np.inf], "mixing must be finite"),
+                                     ([[1.0, 1.0]], [0.0], "summing to 1"),
+                                     ([[1.0, 1.0]], ["a"], "arrays of numbers")):
+        with pytest.raises(InputError, match=message):
+            check_mixture(weights, mixing, 2)
