@@ -8,6 +8,7 @@ deterministic-per-key start, the way Gaussian mixtures start from k-means.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import jax
@@ -22,6 +23,7 @@ from ._em_moves import demo_log_likelihood
 from .results import IRLResult
 
 __all__ = [
+    "cap_clusters",
     "check_clustering_inputs",
     "check_counts",
     "check_positive",
@@ -38,7 +40,8 @@ __all__ = [
 
 def check_clustering_inputs(mdp, features, demos, *, max_clusters, alpha=None,
                             prior_scale=1.0, temperature=1.0) -> int:
-    """Validate a clustering problem; returns `max_clusters` as an int.
+    """Validate a clustering problem; returns `max_clusters` as an int, capped at the
+    number of demonstrations (see `cap_clusters`).
 
     Raises:
         InputError: `max_clusters < 1`, `alpha <= 0`, a non-positive `prior_scale` or
@@ -55,7 +58,18 @@ def check_clustering_inputs(mdp, features, demos, *, max_clusters, alpha=None,
             hint = " (the DP/CRP concentration; try alpha=1.0)" if name == "alpha" else ""
             raise InputError(f"{name} must be a positive number, got {value!r}{hint}")
     check_problem(mdp, features, demos)
-    return int(max_clusters)
+    return cap_clusters(int(max_clusters), demos.num_demos)
+
+
+def cap_clusters(max_clusters: int, num_demos: int) -> int:
+    """`max_clusters` capped at N, the number of demonstrations, with a `UserWarning` saying
+    so when it is: a cluster needs at least one demonstration, so more than N slots cannot
+    be filled and only cost time (100000 slots for 6 demonstrations ran for minutes)."""
+    if max_clusters <= num_demos:
+        return max_clusters
+    warnings.warn(f"max_clusters={max_clusters} capped to {num_demos}, the number of "
+                  f"demonstrations", UserWarning, stacklevel=4)
+    return num_demos
 
 
 def check_counts(minimum: int = 1, **counts) -> None:
