@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from importlib import resources
 
@@ -11,6 +10,8 @@ import numpy as np
 from bcirl.inference.margin import fit_margin
 from bcirl.inference.maxent import fit_maxent
 from bcirl.models import expected_return, load_demos, load_mdp, value_iteration
+from bcirl.models.jsonio import read_json
+from bcirl.outputs import check_output, staged_output
 
 
 def _data_path(name: str) -> str:
@@ -20,13 +21,17 @@ def _data_path(name: str) -> str:
 def run_demo(out: str) -> int:
     """Fit MaxEnt and margin IRL to the embedded colour-gridworld demonstrations.
 
-    Writes `out/maxent/summary.json`, `out/margin/summary.json` and prints a comparison with
-    the true weights: weights (normalised), reward correlation and expected value difference.
+    Writes `out/maxent/summary.json`, `out/margin/summary.json` (atomically, see
+    `bcirl.outputs`) and prints a comparison with the true weights: weights (normalised),
+    reward correlation and expected value difference.
+
+    Raises:
+        InputError: `out` cannot take the outputs (checked before fitting), or a fit diverged.
     """
+    check_output(out, "demo")
     mdp, features = load_mdp(_data_path("colour_gridworld_mdp.npz"))
     demos, _ = load_demos(_data_path("colour_gridworld_demos.npz"))
-    with open(_data_path("colour_gridworld.json")) as f:
-        truth = json.load(f)
+    truth = read_json(_data_path("colour_gridworld.json"))
     w_true = np.array([truth["true_weights"][n] for n in features.names])
     r_true = np.asarray(features.reward(w_true))
     best = float(expected_return(mdp, r_true, value_iteration(mdp, r_true).policy))
@@ -35,9 +40,12 @@ def run_demo(out: str) -> int:
           f"{dict(zip(features.names, w_true.tolist(), strict=True))}")
     print(f"{'method':8s} {'weights (unit norm)':28s} {'corr':>6s} {'EVD':>8s} {'loglik':>10s} "
           f"{'time':>7s}")
-    for name, fit in (("maxent", fit_maxent), ("margin", fit_margin)):
-        result = fit(mdp, features, demos)
-        result.save(os.path.join(out, name))
+    results = {name: fit(mdp, features, demos)
+               for name, fit in (("maxent", fit_maxent), ("margin", fit_margin))}
+    with staged_output(out, "demo") as folder:
+        for name, result in results.items():
+            result.save(os.path.join(folder, name))  # refuses non-finite weights
+    for name, result in results.items():
         w = result.weights[0]
         r = np.asarray(features.reward(w))
         corr = float(np.corrcoef(r.ravel(), r_true.ravel())[0, 1])

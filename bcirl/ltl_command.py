@@ -13,13 +13,13 @@ serialises.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import jax
 
 from bcirl import experiments
 from bcirl.models import InputError
+from bcirl.outputs import check_output, staged_output, write_json
 from bcirl.plots import plot_curves
 from bcirl.tasks.ltl_experiment import build_experiment
 from bcirl.tasks.ltl_layout import THESIS_SPEC, load_layout, thesis_grid
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     config = experiments.actor_critic_config(experiment, steps=args.steps, seeds=args.seeds,
                                              envs=args.envs, network=args.network,
                                              prior=args.prior_mode)
-    os.makedirs(args.out, exist_ok=True)
+    check_output(args.out, "ltl")  # before the runs, which take minutes
     results = experiments.compare(jax.random.key(args.seed), experiment, config)
     summary = experiments.summarise(results)
     ratio = experiments.speedup(summary)
@@ -71,9 +71,9 @@ def run(args: argparse.Namespace) -> int:
               "automaton_states": experiment.dfa.num_states,
               "config": {k: getattr(config, k) for k in config.__dataclass_fields__},
               "threshold": 0.9, "variants": summary, "speedup_median": ratio}
-    with open(os.path.join(args.out, "curves.json"), "w") as f:
-        json.dump(record, f, indent=1)
-    plot_curves(summary, os.path.join(args.out, "curves.png"), title=args.spec)
+    with staged_output(args.out, "ltl") as folder:  # strict JSON, written atomically
+        write_json(os.path.join(folder, "curves.json"), record)
+        plot_curves(summary, os.path.join(folder, "curves.png"), title=args.spec)
     for name in experiments.VARIANTS:
         s = summary[name]
         median = s["median_steps_to_threshold"]
