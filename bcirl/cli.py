@@ -1,13 +1,14 @@
 """The `bcirl` command line: fit, predict, demo, ltl.
 
-User errors (bad files, bad arguments, inconsistent data) exit with status 2 and one line on
-stderr; tracebacks are for bugs only.
+Exit status 0: done. 2: a user error (bad arguments or files, inconsistent data, an unusable
+`--out`, a fit that diverged), reported in one line on stderr. 1: a bug, with a traceback.
+Outputs are written atomically (`bcirl.outputs`) as strict JSON (no NaN).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import os
 import shutil
 import sys
@@ -17,8 +18,39 @@ import numpy as np
 
 from bcirl.inference.methods import METHODS
 from bcirl.models import InputError
+from bcirl.outputs import check_output, staged_output, write_json
 
 __all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line, `bcirl fit: error: ... (see bcirl
+    fit --help)`, exit 2; `add_subparsers` makes the sub-commands' parsers of this class."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} "
+                     f"(see {self.prog} --help)\n")
+
+
+def _number(integer: bool, low: float, high: float, *, open_low: bool = False):
+    """An argparse `type=`: a finite int or float in `[low, high]` (`(low, high]` with
+    `open_low`), so NaN, infinity and out-of-range values are refused at parse time."""
+    kind = "an integer" if integer else "a finite number"
+    interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
+
+    def parse(text: str):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            value = None
+        # ints are compared exactly (math.isfinite(10**400) would overflow)
+        if value is None or (not integer and not math.isfinite(value)) or not (
+                low < value <= high if open_low else low <= value <= high):
+            raise argparse.ArgumentTypeError(f"must be {kind} in {interval}, got {text!r:.40}")
+        return value + 0  # -0.0 -> 0.0
+
+    parse.__name__ = "integer" if integer else "number"  # argparse names it in messages
+    return parse
 
 
 def _enable_compilation_cache(args) -> None:
@@ -47,28 +79,29 @@ def _cmd_fit(args) -> int:
 
     from bcirl.models import load_demos, load_mdp
 
-    if args.max_clusters < 1:
-        raise InputError(f"--max-clusters must be >= 1, got {args.max_clusters}")
-    if args.alpha <= 0:
-        raise InputError(f"--alpha must be > 0, got {args.alpha}")
+    check_output(args.out, "fit")  # before the data is read and the fit run
     mdp, features = load_mdp(args.mdp)
     demos, _labels = load_demos(args.demos)  # labels are for evaluation only, never fitted
     demos.check_mdp(mdp)
     method = METHODS[args.method]
     options = {name: getattr(args, name) for name in method.options}
+    notes = {}
+    if options.get("max_clusters", 0) > demos.num_demos:  # the library caps it too, warning
+        notes["max_clusters_requested"] = options["max_clusters"]
+        options["max_clusters"] = demos.num_demos
+        print(f"bcirl fit: note: --max-clusters {args.max_clusters} capped to "
+              f"{demos.num_demos}, the number of demonstrations", file=sys.stderr)
     start = time.perf_counter()
     result = method.fit(jax.random.key(args.seed), mdp, features, demos, **options)
     runtime = time.perf_counter() - start
-    summary = result.summary()
-    summary["runtime_s"] = runtime
-    summary["seed"] = args.seed
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1)
-    # predict needs the model the fit was made on
-    shutil.copyfile(args.mdp, os.path.join(args.out, "mdp.npz"))
-    if result.posterior is not None:
-        result.to_arviz().to_netcdf(os.path.join(args.out, "posterior.nc"))
+    result.check_finite()
+    summary = {**result.summary(), **notes, "runtime_s": runtime, "seed": args.seed}
+    with staged_output(args.out, "fit") as folder:
+        write_json(os.path.join(folder, "summary.json"), summary)
+        # predict needs the model the fit was made on
+        shutil.copyfile(args.mdp, os.path.join(folder, "mdp.npz"))
+        if result.posterior is not None:
+            result.to_arviz().to_netcdf(os.path.join(folder, "posterior.nc"))
     print(f"{args.method}: {summary['num_clusters']} cluster(s), log-likelihood "
           f"{summary['log_likelihood']:.3f}, {runtime:.2f} s -> {args.out}/summary.json")
     return 0
@@ -76,21 +109,25 @@ def _cmd_fit(args) -> int:
 
 def _cmd_predict(args) -> int:
     from bcirl.inference.prediction import predict_clusters
+    from bcirl.inference.results import load_summary
     from bcirl.models import load_demos, load_mdp
 
+    check_output(args.out, "predict")
     summary_path = os.path.join(args.fit, "summary.json")
-    if not os.path.exists(summary_path):
+    if not os.path.isfile(summary_path):
         raise InputError(f"no fit found: {summary_path} does not exist (run `bcirl fit` first)")
-    with open(summary_path) as f:
-        summary = json.load(f)
     mdp, features = load_mdp(os.path.join(args.fit, "mdp.npz"))
+    summary = load_summary(summary_path, features)
     demos, _ = load_demos(args.demos)
     demos.check_mdp(mdp)
-    prediction = predict_clusters(mdp, features, demos, np.asarray(summary["weights"]),
-                                  np.asarray(summary["mixing"]))
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "prediction.json"), "w") as f:
-        json.dump({name: value.tolist() for name, value in prediction.items()}, f, indent=1)
+    prediction = predict_clusters(mdp, features, demos, summary["weights"], summary["mixing"])
+    for name, value in prediction.items():
+        if not np.all(np.isfinite(value)):
+            raise InputError(f"the prediction produced non-finite {name}: the fit's weights "
+                             f"(largest |w| {np.max(np.abs(summary['weights'])):.3g}) are too "
+                             f"large for this MDP; nothing was written")
+    with staged_output(args.out, "predict") as folder:
+        write_json(os.path.join(folder, "prediction.json"), prediction)
     print(f"predicted {len(prediction['assignments'])} demonstration(s) -> "
           f"{args.out}/prediction.json")
     return 0
@@ -103,7 +140,7 @@ def _cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="bcirl", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="bcirl", description=__doc__.splitlines()[0])
     parser.add_argument("--no-cache", action="store_true",
                         help="do not use the persistent compilation cache (also: "
                              "BCIRL_NO_CACHE=1; folder: BCIRL_CACHE_DIR)")
@@ -114,11 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--demos", required=True, help="demos.npz")
     fit.add_argument("--method", required=True, choices=list(METHODS),
                      help="; ".join(f"{name}: {m.description}" for name, m in METHODS.items()))
-    fit.add_argument("--max-clusters", type=int, default=10,
-                     help="truncation / number of clusters for mixtures (default 10)")
-    fit.add_argument("--alpha", type=float, default=1.0, help="DP concentration (default 1)")
-    fit.add_argument("--l2", type=float, default=0.0, help="Gaussian prior precision (maxent)")
-    fit.add_argument("--max-iterations", type=int, default=200)
+    fit.add_argument("--max-clusters", type=_number(True, 1, 10**6), default=10,
+                     help="truncation / number of clusters for mixtures, in [1, 1e6], capped "
+                          "at the number of demonstrations (default 10)")
+    fit.add_argument("--alpha", type=_number(False, 0, 1e6, open_low=True), default=1.0,
+                     help="DP concentration, in (0, 1e6] (default 1)")
+    fit.add_argument("--l2", type=_number(False, 0, 1e6), default=0.0,
+                     help="Gaussian prior precision (maxent), in [0, 1e6] (default 0)")
+    fit.add_argument("--max-iterations", type=_number(True, 1, 10**5), default=200,
+                     help="optimiser steps (maxent), in [1, 100000] (default 200)")
     fit.add_argument("--seed", type=int, default=0)
     fit.add_argument("--out", required=True, help="output directory")
     fit.set_defaults(run=_cmd_fit)
@@ -142,16 +183,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `bcirl` with `argv` (default: the process arguments); returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help (0) or a usage error, already printed in one line
+        return done.code if isinstance(done.code, int) else 2
     _enable_compilation_cache(args)
     try:
         return int(args.run(args) or 0)
-    except InputError as err:
-        print(f"bcirl {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except OSError as err:  # unwritable output directory and the like
-        print(f"bcirl {args.command}: error: {err}", file=sys.stderr)
+    except (InputError, OSError) as err:  # OSError: an output folder that cannot be written
+        message = " ".join(str(err).split())  # one line, whatever the message holds
+        print(f"bcirl {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 
