@@ -1,7 +1,8 @@
-"""Fuzz the output side of the command line: option values, `summary.json` contents and
-`--out` situations. Every run must either exit 0 with strict-JSON, finite outputs and
-exactly the command's files (nothing stale, no temporary folder left), or exit 2 with one
-line on stderr, no traceback, and the scratch folder unchanged.
+"""Fuzz the output side of the command line: option values, `summary.json` contents,
+`--out` situations, and the JSON writer every output goes through. Every run must either
+exit 0 with strict-JSON, finite outputs and exactly the command's files (nothing stale, no
+temporary folder left), or exit 2 with one line on stderr, no traceback, and the scratch
+folder unchanged.
 
 The CLI runs in-process (`bcirl.cli.main`) on the embedded data, one data shape, so XLA
 compiles a handful of programs once. Example counts come from the hypothesis profile
@@ -19,11 +20,13 @@ import tempfile
 from importlib import resources
 from unittest import mock
 
+import numpy as np
 import pytest
 from hypothesis import event, given
 from hypothesis import strategies as st
 
 from bcirl import cli, outputs
+from bcirl.models.jsonio import NonFiniteError, find_non_finite, write_json
 
 DATA = resources.files("bcirl.data")
 MDP, DEMOS = str(DATA / "colour_gridworld_mdp.npz"), str(DATA / "colour_gridworld_demos.npz")
@@ -118,25 +121,31 @@ VALID = {
     "--max-clusters": st.integers(1, 10**6).map(str),
     "--max-iterations": st.sampled_from(["1", "2", "3", " 2", "+3"]),
 }
+# near misses first (finite numbers just out of range), then junk and wild numbers
 INVALID = {
-    "--l2": st.one_of(JUNK, OUT_OF_RANGE, st.sampled_from(["1000001", "-1e-9"])),
-    "--alpha": st.one_of(JUNK, OUT_OF_RANGE, st.sampled_from(["0", "-0", "1e6000"])),
-    "--max-clusters": st.one_of(JUNK, st.integers(-3, 0).map(str),
-                                st.integers(10**6 + 1, 10**30).map(str)),
-    "--max-iterations": st.one_of(JUNK, st.sampled_from(["0", "100001", "-1", "2.0", "1e1"])),
+    "--l2": st.one_of(st.sampled_from(["1000001", "1e7", "1e38", "1e300", "-1e-9", "-1"]),
+                      JUNK, OUT_OF_RANGE),
+    "--alpha": st.one_of(st.sampled_from(["0", "-0", "-1e-300", "1000001", "1e300"]), JUNK,
+                         OUT_OF_RANGE),
+    "--max-clusters": st.one_of(st.sampled_from(["0", "-1", "1000001"]), JUNK,
+                                st.integers(10**6 + 1, 10**400).map(str)),
+    "--max-iterations": st.one_of(st.sampled_from(["0", "-1", "100001", "2.0", "1e1"]), JUNK),
 }
 
 
 @st.composite
 def fit_options(draw):
-    """Option -> text; --max-iterations always (a short fit), the others now and then. Each
-    is valid three times in four, so that a fair share of the runs fit and write."""
+    """Option -> text; --max-iterations always (a short fit), the others now and then. Most
+    runs break at most one option, so that each check is seen alone (a skipped check shows
+    as a run that should have been refused), and a fair share of the runs fit and write."""
+    broken = draw(st.sampled_from([None, None, *VALID, "several"]))
     options = {}
     for name in VALID:
-        if name == "--max-iterations" or draw(st.booleans()):
-            kind = draw(st.sampled_from([VALID, VALID, VALID, INVALID]))
-            options[name] = draw(kind[name])
+        if name in ("--max-iterations", broken) or draw(st.booleans()):
+            bad = name == broken or (broken == "several" and draw(st.booleans()))
+            options[name] = draw((INVALID if bad else VALID)[name])
     return options
+
 
 # the documented ranges (README, bcirl fit --help), an oracle independent of the parser
 RANGES = {"--l2": (float, lambda v: 0 <= v <= 1e6), "--alpha": (float, lambda v: 0 < v <= 1e6),
@@ -170,16 +179,30 @@ JSON_VALUES = st.recursive(st.none() | NUMBERS | st.text(max_size=4),
                            max_leaves=8)
 
 
+# numbers a hand-edited or half-written summary.json may hold where a probability or a
+# weight belongs (NaN and inf are written as the bare tokens json.dumps emits)
+ODD = st.sampled_from([0.0, -0.0, 1e-300, -0.5, 2.0, 1e38, 1e39, math.nan, math.inf])
+
+
 @st.composite
 def summaries(draw):
-    """The text of a summary.json: a valid one of K = 1 or 2 clusters, then broken by
-    dropped, replaced or extra fields, NaN tokens, truncation or random bytes."""
+    """The text of a summary.json: a valid one of K = 1 or 2 clusters, then broken: near
+    misses (right shape, odd numbers: mixing [0], unnormalised, negative, NaN tokens),
+    dropped, replaced or extra fields, truncation or random bytes."""
     k = draw(st.sampled_from([1, 2]))
     weights = [[draw(st.floats(-5, 5)) for _ in range(2)] for _ in range(k)]
     p = draw(st.floats(0, 1))
     summary = {"method": "maxent", "num_clusters": k, "feature_names": ["red", "yellow"],
                "weights": weights, "mixing": [1.0] if k == 1 else [p, 1 - p]}
-    for key in draw(st.sets(st.sampled_from(sorted(summary)))):
+    miss = draw(st.sampled_from(["none", "weight", "probability", "scale"]))
+    if miss in ("weight", "probability"):  # one odd number where predict reads one
+        row = summary["weights"][draw(st.integers(0, k - 1))] if miss == "weight" \
+            else summary["mixing"]
+        row[draw(st.integers(0, len(row) - 1))] = draw(ODD)
+    elif miss == "scale":  # mixing all zero, unnormalised or negative
+        factor = draw(st.sampled_from([0.0, 0.0, 0.5, 2.0, -1.0]))
+        summary["mixing"] = [factor * x for x in summary["mixing"]]
+    for key in draw(st.sets(st.sampled_from(sorted(summary)), max_size=2)):
         if draw(st.booleans()):
             del summary[key]
         else:
@@ -187,7 +210,7 @@ def summaries(draw):
     summary.update(draw(st.dictionaries(st.text(max_size=6), JSON_VALUES, max_size=2)))
     root = draw(st.sampled_from(["object", "object", "object", "any"]))
     text = json.dumps(summary if root == "object" else draw(JSON_VALUES))
-    damage = draw(st.sampled_from(["none", "none", "truncate", "bytes"]))
+    damage = draw(st.sampled_from(["none", "none", "none", "truncate", "bytes"]))
     if damage == "truncate":
         return text[:draw(st.integers(0, len(text)))].encode()
     if damage == "bytes":
@@ -276,3 +299,25 @@ def test_out_situations(fitted, scratch_root, situation, command):
         status = check_run(argv, scratch, out, command)
     expected = expected[command] if isinstance(expected, dict) else expected
     assert status == expected, (situation, command)
+
+
+NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
+ARRAYS = st.builds(lambda values, float32: np.array(values, np.float32 if float32 else float),
+                   st.lists(st.one_of(NON_FINITE, st.floats(width=32)), max_size=4),
+                   st.booleans())
+
+
+@given(st.recursive(st.none() | NON_FINITE | NUMBERS | st.text(max_size=4) | ARRAYS,
+                    lambda inner: st.lists(inner, max_size=3)
+                    | st.dictionaries(st.text(max_size=4), inner, max_size=3), max_leaves=12))
+def test_json_writer(scratch_root, value):
+    # Every JSON file goes through write_json: strict JSON, or a NonFiniteError and no file.
+    path = os.path.join(tempfile.mkdtemp(dir=scratch_root), "out.json")
+    try:
+        write_json(path, value)
+    except NonFiniteError as err:
+        assert find_non_finite(value) is not None and "\n" not in str(err)
+        assert not os.path.exists(path) and os.listdir(os.path.dirname(path)) == []
+        return
+    with open(path) as f:
+        strict_json(f.read())
