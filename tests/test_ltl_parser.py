@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 
 from bcirl import InputError
 from bcirl.tasks.ltl import (
+    MAX_DEPTH,
     Always,
     And,
     Atom,
@@ -19,9 +20,12 @@ from bcirl.tasks.ltl import (
     Release,
     Until,
     WeakNext,
+    check_depth,
+    depth,
     evaluate,
     holds,
     parse,
+    to_dfa,
 )
 
 a, b, c, d = Atom("a"), Atom("b"), Atom("c"), Atom("d")
@@ -160,3 +164,100 @@ def test_holds_at_a_position_and_errors():
         evaluate("a", [])
     with pytest.raises(InputError, match="position"):
         holds(f, [set()], 3)
+
+
+# -- nesting limits (issue 9, item 8): no RecursionError at any depth ------------------------
+
+D = MAX_DEPTH
+
+
+def _alternating(n):  # (b | (a & (b | ... a))): every level a new operator, in parentheses
+    text = "a"
+    for i in range(n):
+        text = f"({'ab'[i % 2]} {'&|'[i % 2]} {text})"
+    return text
+
+
+def _chain(op, n):  # n - 1 levels: a op b op a ...
+    return f" {op} ".join("ab"[i % 2] for i in range(n + 1))
+
+
+SHAPES = {  # name -> text nesting n levels deep
+    "parentheses": _alternating,
+    "X": lambda n: "X " * n + "a",
+    "WX": lambda n: "WX " * n + "a",
+    "F": lambda n: "F" * n + " a",
+    "G": lambda n: "G" * n + " a",
+    "!": lambda n: "!" * n + "a",
+    "U chain": lambda n: _chain("U", n),
+    "R chain": lambda n: _chain("R", n),
+    "-> chain": lambda n: _chain("->", n),
+    # two U chains side by side: syntactic implication between them is the deepest recursion
+    "U | U": lambda n: f"({_chain('U', n - 1)}) | ({_chain('U', n - 2)} U c)",
+    "goals": lambda n: "X " * (n % 2) + "F(a & " * (n // 2) + "b" + ")" * (n // 2),
+}
+
+
+def _with_frames_in_use(frames, fn):
+    """Call fn with `frames` more stack frames in use (a caller deep in its own code)."""
+    return fn() if frames == 0 else _with_frames_in_use(frames - 1, fn)
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_formulas_at_the_depth_limit_work_with_300_frames_in_use(shape):
+    text = SHAPES[shape](D)
+    f = parse(text)
+    assert depth(f) == D
+
+    def everything():
+        assert parse(str(f)) == f and hash(f) == hash(parse(text)) and repr(f).count("(") > D
+        evaluate(f, [{"a"}, {"b"}, {"a", "b"}, set()])
+        return to_dfa(f)
+
+    assert _with_frames_in_use(300, everything).num_states >= 1
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_formulas_beyond_the_depth_limit_are_refused(shape):
+    text = SHAPES[shape](D + 1)
+    for call in (parse, to_dfa, lambda t: evaluate(t, [{"a"}])):
+        with pytest.raises(InputError, match=f"nests {D + 1} levels deep; at most {D} "):
+            call(text)
+
+
+def test_chains_of_one_operator_count_as_one_level():
+    assert depth(parse("a & b & c & d")) == 1 and depth(parse("a & (b & (c | d))")) == 2
+    for op in "&|":
+        f = parse(f" {op} ".join(f"a{i % 5}" for i in range(3_000)))  # 3,000 nodes deep
+        assert depth(f) == 1 and parse(str(f)) == f and hash(f) == hash(parse(str(f)))
+        assert to_dfa(f).num_states == 3  # the atoms' conjunction (disjunction), true, false
+        assert evaluate(f, [{f"a{i}" for i in range(5)}])
+    assert parse("(" * 10_000 + "a" + ")" * 10_000) == a  # parentheses alone add no level
+
+
+def test_nested_iff_is_refused_as_too_large_not_too_slow():
+    f = parse(_chain("<->", 40))  # each <-> doubles the normal form: 2^40 nodes
+    with pytest.raises(InputError, match="too large to translate"):
+        to_dfa(f)
+
+
+def test_hand_built_deep_formulas_print_compare_and_are_refused_by_to_dfa():
+    f = a
+    for _ in range(5_000):
+        f = Next(Not(f))
+    g = a
+    for _ in range(5_000):
+        g = Next(Not(g))
+    assert f == g and hash(f) == hash(g) and f.atoms() == {"a"} and depth(f) == 10_000
+    assert str(f).startswith("X !X !") and repr(f).startswith("Next(arg=Not(arg=Next(")
+    for call in (to_dfa, lambda h: holds(h, [{"a"}]), check_depth):
+        with pytest.raises(InputError, match="nests 10000 levels deep"):
+            call(f)
+
+
+def test_overlong_formula_text_is_refused_and_errors_stay_short():
+    with pytest.raises(InputError, match="at most 100,000 are supported"):
+        parse("a & " * 30_000 + "a")
+    with pytest.raises(InputError) as info:
+        parse("a & " * 1_000 + "#")
+    assert len(str(info.value)) < 200 and info.value.column == 4_001

@@ -11,6 +11,8 @@ from .decompose import ReachAvoid, distance_to_acceptance, heuristic_values, rea
 from .dfa import DFA, MAX_ATOMS, DFAArrays, check_satisfiable, to_dfa
 from .parser import (
     ATOM_PATTERN,
+    MAX_DEPTH,
+    MAX_LENGTH,
     Always,
     And,
     Atom,
@@ -25,6 +27,8 @@ from .parser import (
     Release,
     Until,
     WeakNext,
+    check_depth,
+    depth,
     parse,
 )
 from .product import check_labels, labels_from_regions, product_mdp, product_state
@@ -47,6 +51,10 @@ __all__ = [
     "Release",
     "parse",
     "ATOM_PATTERN",
+    "MAX_DEPTH",
+    "MAX_LENGTH",
+    "depth",
+    "check_depth",
     "holds",
     "evaluate",
     "DFA",

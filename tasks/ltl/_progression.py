@@ -37,9 +37,14 @@ from .parser import (
     Release,
     Until,
     WeakNext,
+    chain,
 )
 
 TRUE, FALSE, LIT, NOW, MORE, END = "true", "false", "lit", "now", "more", "end"
+# Nodes carry their full canonical text as key, and `<->` puts both polarities of both its
+# sides into the normal form, so nested `<->` doubles the text at every level (30 levels:
+# 10^9 characters). Formulas whose normal form would exceed this many nodes are refused.
+MAX_NNF_SIZE = 200_000
 AND, OR, NEXT, WNEXT, UNTIL, RELEASE = "and", "or", "X", "WX", "U", "R"
 
 
@@ -224,14 +229,26 @@ class Builder:
             return True
         if p.op == TRUE or q.op == FALSE:
             return False
+        # Plain loops instead of all() / any() over generators: a generator is one more
+        # stack frame per level, and this recursion is the deepest (see parser.MAX_DEPTH).
         if p.op == OR:
-            return all(imp(a, q) for a in p.args)
+            for a in p.args:
+                if not imp(a, q):
+                    return False
+            return True
         if q.op == AND:
-            return all(imp(p, b) for b in q.args)
-        if q.op == OR and any(imp(p, b) for b in q.args):
+            for b in q.args:
+                if not imp(p, b):
+                    return False
             return True
-        if p.op == AND and any(imp(a, q) for a in p.args):
-            return True
+        if q.op == OR:
+            for b in q.args:
+                if imp(p, b):
+                    return True
+        if p.op == AND:
+            for a in p.args:
+                if imp(a, q):
+                    return True
         if p.now or q.now or (p.eps and not q.eps) or p.op in (AND, MORE):
             return False
         if p.op == END or q.op == MORE:  # <end> holds only on the empty rest, <more> off it
@@ -256,37 +273,60 @@ class Builder:
     # -- from the AST -----------------------------------------------------------------------
 
     def nnf(self, f: Formula, positive: bool = True) -> Node:
-        """The negation normal form of `f` (or of `!f` when `positive` is False)."""
-        nnf = self.nnf
+        """The negation normal form of `f` (or of `!f` when `positive` is False).
+
+        Iterative (post-order over `(sub-formula, polarity)` pairs with an explicit stack),
+        each pair converted once: `<->` needs both polarities of its sides, which a plain
+        recursion would recompute at every nested `<->`.
+
+        Raises:
+            InputError: if the normal form would exceed `MAX_NNF_SIZE` nodes.
+        """
+        size = nnf_size(f)
+        if size > MAX_NNF_SIZE:
+            raise InputError(f"the formula is too large to translate: its negation normal form "
+                             f"has {size:,} nodes (each <-> copies both of its sides); at most "
+                             f"{MAX_NNF_SIZE:,} are supported")
+        done: dict[tuple[int, bool], Node] = {}  # by id: f is alive, so ids are stable
+        stack = [(f, positive)]
+        while stack:
+            g, pos = stack[-1]
+            needs = _nnf_needs(g, pos)
+            todo = [(h, p) for h, p in needs if (id(h), p) not in done]
+            if todo:
+                stack.extend(todo)
+                continue
+            stack.pop()
+            done[id(g), pos] = self._nnf_node(g, pos, [done[id(h), p] for h, p in needs])
+        return done[id(f), positive]
+
+    def _nnf_node(self, f: Formula, positive: bool, parts: list[Node]) -> Node:
+        """The normal form of `f` (`!f` if not `positive`) from those of `_nnf_needs(f)`."""
         if isinstance(f, Atom):
             return Node(LIT, name=f.name, positive=positive)
         if isinstance(f, Const):
             return T_NODE if f.value == positive else F_NODE
         if isinstance(f, Not):
-            return nnf(f.arg, not positive)
+            return parts[0]
         if isinstance(f, (And, Or)):
-            parts = (nnf(f.left, positive), nnf(f.right, positive))
             return self.conj(parts) if isinstance(f, And) == positive else self.disj(parts)
-        if isinstance(f, Implies):
-            if positive:
-                return self.disj([nnf(f.left, False), nnf(f.right, True)])
-            return self.conj([nnf(f.left, True), nnf(f.right, False)])
+        if isinstance(f, Implies):  # l -> r = !l | r;  !(l -> r) = l & !r
+            return self.disj(parts) if positive else self.conj(parts)
         if isinstance(f, Iff):
-            lp, ln, rp, rn = (nnf(f.left), nnf(f.left, False), nnf(f.right), nnf(f.right, False))
+            lp, ln, rp, rn = parts
             if positive:
                 return self.disj([self.conj([lp, rp]), self.conj([ln, rn])])
             return self.disj([self.conj([lp, rn]), self.conj([ln, rp])])
         if isinstance(f, (Next, WeakNext)):
             strong = isinstance(f, Next) == positive
-            return self.temporal(NEXT if strong else WNEXT, nnf(f.arg, positive))
+            return self.temporal(NEXT if strong else WNEXT, parts[0])
         if isinstance(f, (Eventually, Always)):
             until = isinstance(f, Eventually) == positive
             return self.temporal(UNTIL if until else RELEASE,
-                                 T_NODE if until else F_NODE, nnf(f.arg, positive))
+                                 T_NODE if until else F_NODE, parts[0])
         if isinstance(f, (Until, Release)):
             until = isinstance(f, Until) == positive
-            return self.temporal(UNTIL if until else RELEASE, nnf(f.left, positive),
-                                 nnf(f.right, positive))
+            return self.temporal(UNTIL if until else RELEASE, *parts)
         raise InputError(f"not an LTLf formula node: {f!r}")
 
     @staticmethod
@@ -376,6 +416,45 @@ class Builder:
             bit = 1 << index[name]
             stack.append((self.cofactor(g, name, False), mask | bit, value))
             stack.append((self.cofactor(g, name, True), mask | bit, value | bit))
+
+
+def _nnf_needs(f: Formula, positive: bool) -> list[tuple[Formula, bool]]:
+    """The `(sub-formula, polarity)` pairs whose normal forms make that of `f`, in the order
+    `Builder._nnf_node` takes them."""
+    if isinstance(f, Not):
+        return [(f.arg, not positive)]
+    if isinstance(f, (And, Or)):
+        return [(x, positive) for x in chain(f)]  # a chain of any length: one level
+    if isinstance(f, Implies):
+        return [(f.left, not positive), (f.right, positive)]
+    if isinstance(f, Iff):
+        return [(f.left, True), (f.left, False), (f.right, True), (f.right, False)]
+    if isinstance(f, (Until, Release)):
+        return [(f.left, positive), (f.right, positive)]
+    if hasattr(f, "arg"):
+        return [(f.arg, positive)]
+    return []
+
+
+def nnf_size(f: Formula) -> int:
+    """The number of nodes of the negation normal form of `f` written out as a tree (an
+    upper bound: constants are not folded), computed iteratively without building it."""
+    sizes: dict[int, int] = {}
+    stack = [f]
+    while stack:
+        node = stack[-1]
+        kids = chain(node) if isinstance(node, (And, Or)) else [
+            getattr(node, name) for name in ("arg", "left", "right") if hasattr(node, name)]
+        todo = [k for k in kids if id(k) not in sizes]
+        if todo:
+            stack.extend(todo)
+            continue
+        stack.pop()
+        total = sum(sizes[id(k)] for k in kids)
+        # <-> becomes (l & r) | (!l & !r); F / G gain a constant operand; ! vanishes
+        extra = {Iff: 3 + total, Eventually: 2, Always: 2, Not: 0}.get(type(node), 1)
+        sizes[id(node)] = total + extra
+    return sizes[id(f)]
 
 
 def _first_now(n: Node) -> str:

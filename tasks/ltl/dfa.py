@@ -21,7 +21,7 @@ import numpy as np
 from bcirl.models import InputError
 
 from ._progression import Builder, show
-from .parser import ATOM_PATTERN, Formula, parse
+from .parser import ATOM_PATTERN, Formula, check_depth, parse
 
 __all__ = ["DFA", "DFAArrays", "to_dfa", "check_satisfiable", "MAX_ATOMS"]
 
@@ -329,13 +329,15 @@ def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
         `check_satisfiable`.
 
     Raises:
-        InputError: on a malformed formula, bad atom names, more than `MAX_ATOMS` atoms, or
-            a formula atom missing from `atoms`.
+        InputError: on a malformed formula, one nesting deeper than `MAX_DEPTH`, bad atom
+            names, more than `MAX_ATOMS` atoms, a formula atom missing from `atoms`, or an
+            automaton too large to build (see `progression_automaton`).
     """
     if isinstance(formula, str):
         formula = parse(formula)
     if not isinstance(formula, Formula):
         raise InputError(f"expected a formula or its text, got {type(formula).__name__}")
+    check_depth(formula)  # the translation recurses over the formula; parse checked text
     mentioned = formula.atoms()
     if atoms is None:
         atoms = _check_atoms(mentioned)

@@ -1,4 +1,5 @@
-"""LTLf formulas: an immutable AST and a recursive-descent parser with column-exact errors.
+"""LTLf formulas: text to the immutable AST (`_ast`), by operator-precedence parsing with
+column-exact errors.
 
 Syntax::
 
@@ -12,6 +13,10 @@ Precedence, tightest first: the unary operators; then `U`, `R` (right-associativ
 `!a U b & c -> F d` reads `(((!a) U b) & c) -> (F d)`. Operator keywords are upper-case
 and need no space before an operand (`Fa`, `GF a`, `aUb` all parse); atoms are lower-case,
 so `R1` is the release operator followed by a bad token, not an atom.
+
+Limits: at most `MAX_LENGTH` characters, and at most `MAX_DEPTH` levels of nesting (see
+`depth`: a chain of `&` or of `|` of any length counts as one level; parentheses alone add
+none). The parser itself uses no recursion.
 """
 
 from __future__ import annotations
@@ -20,6 +25,29 @@ import dataclasses
 import re
 
 from bcirl.models import InputError
+
+from ._ast import (
+    _UNARY,
+    MAX_DEPTH,
+    Always,
+    And,
+    Atom,
+    Const,
+    Eventually,
+    Formula,
+    Iff,
+    Implies,
+    Next,
+    Not,
+    Or,
+    Release,
+    Until,
+    WeakNext,
+    _depth_error,
+    chain,
+    check_depth,
+    depth,
+)
 
 __all__ = [
     "Formula",
@@ -37,150 +65,17 @@ __all__ = [
     "Until",
     "Release",
     "parse",
+    "depth",
+    "check_depth",
+    "chain",
     "ATOM_PATTERN",
+    "MAX_DEPTH",
+    "MAX_LENGTH",
 ]
 
 ATOM_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 _KEYWORDS = {"true", "false"}
-
-
-class Formula:
-    """Base class of the AST nodes (frozen dataclasses, hashable, compared structurally)."""
-
-    def atoms(self) -> frozenset[str]:
-        """The atom names the formula mentions."""
-        return _atoms(self)
-
-    def __str__(self) -> str:
-        return _show(self)
-
-
-@dataclasses.dataclass(frozen=True)
-class Atom(Formula):
-    """An atomic proposition: true at a step iff `name` is in the step's set of atoms."""
-
-    name: str
-
-
-@dataclasses.dataclass(frozen=True)
-class Const(Formula):
-    """`true` or `false`."""
-
-    value: bool
-
-
-@dataclasses.dataclass(frozen=True)
-class Not(Formula):
-    arg: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Next(Formula):
-    """Strong next `X f`: there is a next step and `f` holds there."""
-
-    arg: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class WeakNext(Formula):
-    """Weak next `WX f`: this is the last step, or `f` holds at the next one."""
-
-    arg: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Eventually(Formula):
-    arg: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Always(Formula):
-    arg: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class And(Formula):
-    left: Formula
-    right: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Or(Formula):
-    left: Formula
-    right: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Implies(Formula):
-    left: Formula
-    right: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Iff(Formula):
-    left: Formula
-    right: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Until(Formula):
-    """`l U r`: `r` holds at some step j >= now, and `l` at every step before j."""
-
-    left: Formula
-    right: Formula
-
-
-@dataclasses.dataclass(frozen=True)
-class Release(Formula):
-    """`l R r` = `!(!l U !r)`: `r` holds until and including a step where `l` holds, or
-    to the end of the trace."""
-
-    left: Formula
-    right: Formula
-
-
-_UNARY = {"!": Not, "X": Next, "WX": WeakNext, "F": Eventually, "G": Always}
-_UNARY_TEXT = {cls: text for text, cls in _UNARY.items()}
-_BINARY_TEXT = {And: "&", Or: "|", Implies: "->", Iff: "<->", Until: "U", Release: "R"}
-_LEVEL = {Iff: 0, Implies: 1, Or: 2, And: 3, Until: 4, Release: 4}
-
-
-def _atoms(f: Formula) -> frozenset[str]:
-    if isinstance(f, Atom):
-        return frozenset([f.name])
-    if isinstance(f, Const):
-        return frozenset()
-    if hasattr(f, "arg"):
-        return _atoms(f.arg)
-    return _atoms(f.left) | _atoms(f.right)
-
-
-def _show(f: Formula) -> str:
-    """Text that `parse` reads back to the same AST (parentheses only where needed)."""
-    if isinstance(f, Atom):
-        return f.name
-    if isinstance(f, Const):
-        return "true" if f.value else "false"
-    if type(f) in _UNARY_TEXT:
-        op, arg = _UNARY_TEXT[type(f)], f.arg
-        inner = _show(arg)
-        if type(arg) in _LEVEL:
-            inner = f"({inner})"
-        sep = "" if op == "!" else " "
-        return f"{op}{sep}{inner}"
-    level = _LEVEL[type(f)]
-    right_assoc = type(f) in (Implies, Iff, Until, Release)
-
-    def side(child: Formula, is_left: bool) -> str:
-        text = _show(child)
-        child_level = _LEVEL.get(type(child))
-        if child_level is None or child_level > level:
-            return text
-        if child_level == level and type(child) is type(f) and (is_left != right_assoc):
-            return text
-        return f"({text})"
-
-    return f"{side(f.left, True)} {_BINARY_TEXT[type(f)]} {side(f.right, False)}"
+MAX_LENGTH = 100_000  # characters of formula text (specifications are a few dozen)
 
 
 _TOKEN = re.compile(
@@ -196,7 +91,9 @@ class _Token:
 
 
 def _error(text: str, column: int, problem: str) -> InputError:
-    err = InputError(f"malformed formula {text!r}: {problem} (column {column})")
+    # long formulas are cut in the message (the column still says where): one short line
+    shown = text if len(text) <= 60 else text[:57] + "..."
+    err = InputError(f"malformed formula {shown!r}: {problem} (column {column})")
     err.column = column
     return err
 
@@ -219,93 +116,79 @@ def _tokenize(text: str) -> list[_Token]:
     return tokens
 
 
-class _Parser:
-    """Recursive descent over the precedence levels (one method per level)."""
+_BINARY = {  # token -> (node, precedence level, right-associative)
+    "<->": (Iff, 0, True), "->": (Implies, 1, True), "|": (Or, 2, False),
+    "&": (And, 3, False), "U": (Until, 4, True), "R": (Release, 4, True),
+}
+_UNARY_LEVEL = 5  # the unary operators bind tightest
 
-    def __init__(self, text: str):
-        self.text = text
-        self.tokens = _tokenize(text)
-        self.pos = 0
 
-    def peek(self) -> _Token:
-        return self.tokens[self.pos]
+def _reduce(operands: list[Formula], ops: list[_Token], stop: float) -> None:
+    """Apply the pending operators on top of `ops` whose level is >= `stop` (never past an
+    open parenthesis), replacing their operands on `operands` by the built node."""
+    while ops and ops[-1].text != "(":
+        top = ops[-1]
+        level = _UNARY_LEVEL if top.text in _UNARY else _BINARY[top.text][1]
+        if level < stop:
+            return
+        ops.pop()
+        if top.text in _UNARY:
+            operands[-1] = _UNARY[top.text](operands[-1])
+        else:
+            right = operands.pop()
+            operands[-1] = _BINARY[top.text][0](operands[-1], right)
 
-    def take(self) -> _Token:
-        token = self.tokens[self.pos]
-        self.pos += 1
-        return token
 
-    def at(self, *ops: str) -> bool:
-        token = self.peek()
-        return token.kind == "op" and token.text in ops
+def _open_paren(ops: list[_Token]) -> _Token | None:
+    """The innermost '(' not yet closed."""
+    return next((t for t in reversed(ops) if t.text == "("), None)
 
-    def binary_right(self, ops: dict, lower):
-        left = lower()
-        if self.at(*ops):
-            op = self.take().text
-            return ops[op](left, self.binary_right(ops, lower))
-        return left
 
-    def binary_left(self, ops: dict, lower):
-        left = lower()
-        while self.at(*ops):
-            op = self.take().text
-            left = ops[op](left, lower())
-        return left
-
-    def iff(self) -> Formula:
-        return self.binary_right({"<->": Iff}, self.implies)
-
-    def implies(self) -> Formula:
-        return self.binary_right({"->": Implies}, self.disjunction)
-
-    def disjunction(self) -> Formula:
-        return self.binary_left({"|": Or}, self.conjunction)
-
-    def conjunction(self) -> Formula:
-        return self.binary_left({"&": And}, self.until)
-
-    def until(self) -> Formula:
-        return self.binary_right({"U": Until, "R": Release}, self.unary)
-
-    def unary(self) -> Formula:
-        token = self.peek()
-        if token.kind == "op" and token.text in _UNARY:
-            self.take()
-            return _UNARY[token.text](self.unary())
-        if token.kind == "name":
-            self.take()
-            if token.text in _KEYWORDS:
-                return Const(token.text == "true")
-            return Atom(token.text)
-        if self.at("("):
-            self.take()
-            inner = self.iff()
-            close = self.peek()
-            if self.at(")"):
-                self.take()
-                return inner
-            if close.kind == "end":
-                raise _error(self.text, token.column,
+def _parse_tokens(text: str, tokens: list[_Token]) -> Formula:
+    """Operator-precedence parsing with explicit stacks (shunting-yard): no recursion, so
+    nesting is bounded by `MAX_DEPTH` after the parse, never by Python's call stack."""
+    if tokens[0].kind == "end":
+        raise _error(text, 1, "empty formula; write for example 'F goal'")
+    operands: list[Formula] = []
+    ops: list[_Token] = []  # pending operators and open parentheses
+    expect_operand = True
+    for token in tokens:
+        is_op = token.kind == "op"
+        if expect_operand:
+            if is_op and (token.text in _UNARY or token.text == "("):
+                ops.append(token)
+            elif token.kind == "name":
+                operands.append(Const(token.text == "true") if token.text in _KEYWORDS
+                                else Atom(token.text))
+                expect_operand = False
+            else:
+                found = "the end of the formula" if token.kind == "end" else repr(token.text)
+                raise _error(text, token.column, f"expected an operand, found {found}")
+        elif is_op and token.text in _BINARY:
+            _, level, right_assoc = _BINARY[token.text]
+            _reduce(operands, ops, level + 1 if right_assoc else level)
+            ops.append(token)
+            expect_operand = True
+        elif is_op and token.text == ")":
+            _reduce(operands, ops, float("-inf"))
+            if not ops:
+                raise _error(text, token.column,
+                             "unbalanced parenthesis: this ')' has no matching '('")
+            ops.pop()  # the matching '('; the group is now an operand
+        elif token.kind == "end":
+            _reduce(operands, ops, float("-inf"))
+            if ops:  # only open parentheses can be left
+                raise _error(text, ops[-1].column,
                              "unbalanced parenthesis: this '(' is never closed")
-            raise _error(self.text, close.column,
-                         f"expected an operator or ')' (to close the '(' at column "
-                         f"{token.column}), found {close.text!r}")
-        found = "the end of the formula" if token.kind == "end" else repr(token.text)
-        raise _error(self.text, token.column, f"expected an operand, found {found}")
-
-    def formula(self) -> Formula:
-        if self.peek().kind == "end":
-            raise _error(self.text, 1, "empty formula; write for example 'F goal'")
-        result = self.iff()
-        token = self.peek()
-        if token.kind == "end":
-            return result
-        if self.at(")"):
-            raise _error(self.text, token.column,
-                         "unbalanced parenthesis: this ')' has no matching '('")
-        raise _error(self.text, token.column,
-                     f"unexpected {token.text!r} after a complete formula (missing operator?)")
+            return operands[0]
+        else:
+            paren = _open_paren(ops)
+            if paren is None:
+                raise _error(text, token.column, f"unexpected {token.text!r} after a "
+                             "complete formula (missing operator?)")
+            raise _error(text, token.column, f"expected an operator or ')' (to close the "
+                         f"'(' at column {paren.column}), found {token.text!r}")
+    raise InputError("internal error: the token list has no end")  # unreachable
 
 
 def parse(text: str) -> Formula:
@@ -315,13 +198,21 @@ def parse(text: str) -> Formula:
         text: the formula, e.g. `"F(r1 & F(r2 & F r3)) & G !o"`.
 
     Returns:
-        The AST (a `Formula`).
+        The AST (a `Formula`), nesting at most `MAX_DEPTH` levels (see `depth`).
 
     Raises:
         InputError: on an empty formula, an unknown token, an unbalanced parenthesis, a
-            missing operand or trailing input. The message (and the exception's `column`
-            attribute) gives the 1-based column of the problem.
+            missing operand or trailing input (the message, and the exception's `column`
+            attribute, give the 1-based column of the problem); on text longer than
+            `MAX_LENGTH` characters or a formula nesting deeper than `MAX_DEPTH` levels.
     """
     if not isinstance(text, str):
         raise InputError(f"a formula must be a string, got {type(text).__name__}")
-    return _Parser(text).formula()
+    if len(text) > MAX_LENGTH:
+        raise InputError(f"the formula is {len(text):,} characters long; at most "
+                         f"{MAX_LENGTH:,} are supported")
+    formula = _parse_tokens(text, _tokenize(text))
+    found = depth(formula)
+    if found > MAX_DEPTH:
+        raise _depth_error(found)
+    return formula

@@ -1,5 +1,8 @@
 """The reference semantics: direct recursive evaluation of LTLf on a finite trace.
 
+The recursion follows the formula (a chain of `&` or `|` is one level), so formulas are
+checked against `MAX_DEPTH` first.
+
 LTLf (De Giacomo & Vardi 2013) interprets a formula over a non-empty finite trace
 `pi = pi_0 ... pi_{n-1}`, each `pi_i` the set of atoms true at step i:
 
@@ -33,6 +36,8 @@ from .parser import (
     Release,
     Until,
     WeakNext,
+    chain,
+    check_depth,
     parse,
 )
 
@@ -51,8 +56,10 @@ def holds(formula: Formula, trace: Sequence[Collection[str]], position: int = 0)
         The truth value.
 
     Raises:
-        InputError: if the trace is empty or the position lies outside it.
+        InputError: if the trace is empty or the position lies outside it, or the
+            formula nests deeper than `MAX_DEPTH` (the evaluation recurses over it).
     """
+    check_depth(formula)
     n = len(trace)
     if n == 0:
         raise InputError("LTLf traces are non-empty; give at least one step")
@@ -60,6 +67,12 @@ def holds(formula: Formula, trace: Sequence[Collection[str]], position: int = 0)
         raise InputError(f"position {position} lies outside the trace of length {n}")
     steps = [frozenset(step) for step in trace]
     memo: dict[tuple[int, int], bool] = {}
+    chains: dict[int, list[Formula]] = {}
+
+    def operands(f: Formula) -> list[Formula]:
+        if id(f) not in chains:
+            chains[id(f)] = chain(f)
+        return chains[id(f)]
 
     def at(f: Formula, i: int) -> bool:
         key = (id(f), i)
@@ -74,10 +87,10 @@ def holds(formula: Formula, trace: Sequence[Collection[str]], position: int = 0)
             return f.value
         if isinstance(f, Not):
             return not at(f.arg, i)
-        if isinstance(f, And):
-            return at(f.left, i) and at(f.right, i)
+        if isinstance(f, And):  # a chain of any length is one level of recursion
+            return all(at(x, i) for x in operands(f))
         if isinstance(f, Or):
-            return at(f.left, i) or at(f.right, i)
+            return any(at(x, i) for x in operands(f))
         if isinstance(f, Implies):
             return (not at(f.left, i)) or at(f.right, i)
         if isinstance(f, Iff):
