@@ -172,7 +172,8 @@ def make_params(
     elif np.ndim(start) == 0:
         if not 0 <= int(start) < num_cells:
             raise InputError(f"start cell {start} outside [0, {num_cells})")
-        start = np.eye(num_cells)[int(start)]
+        cell, start = int(start), np.zeros(num_cells)  # one-hot (np.eye would be S x S)
+        start[cell] = 1.0
     start = np.asarray(start, float)
     if start.shape != (num_cells,) or (start < 0).any() or abs(start.sum() - 1) > 1e-6:
         raise InputError(f"start must be a cell or a ({num_cells},) distribution")

@@ -11,23 +11,36 @@ The `--grid FILE` JSON format::
       "max_steps": 100                         # optional, episode length limit
     }
 
-Atom names are lower-case identifiers (as in the specification); a cell may carry several.
+Atom names are lower-case identifiers (as in the specification, not `true` or `false`); a
+cell may carry several atoms. Checked, with an `InputError` naming the field: integers are
+JSON integers (not `true`, `4.7`, `"4"` or `null`), the grid has at most `MAX_CELLS` cells
+(checked before anything is allocated), every cell lies on the grid, `slip` is a number in
+[0, 1], `max_steps` an integer in [1, `MAX_STEPS`]; the file is UTF-8 JSON of at most
+`MAX_FILE_BYTES` bytes.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import numbers
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 
 from bcirl.models import InputError
 
-__all__ = ["THESIS_SPEC", "GridLayout", "thesis_grid", "load_layout"]
+__all__ = ["THESIS_SPEC", "GridLayout", "thesis_grid", "load_layout", "MAX_CELLS",
+           "MAX_STEPS", "MAX_FILE_BYTES"]
 
 THESIS_SPEC = "F(r1 & F(r2 & F r3)) & G !o"
-_ATOM = re.compile(r"[a-z][a-z0-9_]*$")
+_ATOM = re.compile(r"[a-z][a-z0-9_]*")
+# A 500 x 500 grid builds its experiment in about a minute on one CPU core (the heuristic
+# prior solves one value iteration per automaton state); far larger ones run out of memory.
+MAX_CELLS = 250_000
+MAX_STEPS = 1_000_000  # episode length limit (an int32 counter; longer episodes never end)
+MAX_FILE_BYTES = 32 * 2**20  # room for every cell of a MAX_CELLS grid in several regions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,21 +62,36 @@ class GridLayout:
     max_steps: int = 100
 
     def __post_init__(self):
-        height, width = (int(x) for x in self.shape)
-        if height < 1 or width < 1:
-            raise InputError(f"grid shape must be positive, got {self.shape}")
-        if not 0.0 <= float(self.slip) <= 1.0:
-            raise InputError(f"slip must lie in [0, 1], got {self.slip}")
-        if int(self.max_steps) < 1:
-            raise InputError(f"max_steps must be >= 1, got {self.max_steps}")
+        if isinstance(self.shape, (str, bytes)) or not _is_pair(self.shape):
+            raise InputError(f"grid shape must be [height, width], got {self.shape!r}")
+        height = _integer(self.shape[0], "grid shape: height", 1, MAX_CELLS)
+        width = _integer(self.shape[1], "grid shape: width", 1, MAX_CELLS)
+        if height * width > MAX_CELLS:
+            raise InputError(f"grid shape {[height, width]} has {height * width:,} cells; at "
+                             f"most {MAX_CELLS:,} are supported")
+        if isinstance(self.slip, bool) or not isinstance(self.slip, numbers.Real) or not (
+                math.isfinite(self.slip) and 0.0 <= self.slip <= 1.0):
+            raise InputError(f"slip must be a number in [0, 1], got {self.slip!r}")
+        max_steps = _integer(self.max_steps, "max_steps", 1, MAX_STEPS)
+        if not isinstance(self.regions, Mapping):
+            raise InputError("grid regions must map each atom to a list of [row, col] cells, "
+                             f"got {type(self.regions).__name__}")
         cells = {}
         for atom, where in self.regions.items():
-            if not isinstance(atom, str) or not _ATOM.match(atom):
-                raise InputError(f"region name {atom!r} must be a lower-case atom like 'r1'")
-            cells[atom] = tuple(_cell(c, height, width, f"region {atom}") for c in where)
+            if not isinstance(atom, str) or not _ATOM.fullmatch(atom) or atom in (
+                    "true", "false"):
+                raise InputError(f"region name {atom!r} must be a lower-case atom like 'r1' "
+                                 "(not true or false)")
+            if not isinstance(where, (list, tuple)):
+                raise InputError(f"region {atom}: a region is a list of [row, col] cells, got "
+                                 f"{where!r:.60}")
+            cells[atom] = tuple(_cell(c, height, width, f"region {atom}, cell {i}")
+                                for i, c in enumerate(where))
         object.__setattr__(self, "shape", (height, width))
         object.__setattr__(self, "regions", cells)
         object.__setattr__(self, "start", _cell(self.start, height, width, "start"))
+        object.__setattr__(self, "slip", float(self.slip))
+        object.__setattr__(self, "max_steps", max_steps)
 
     @property
     def num_cells(self) -> int:
@@ -75,13 +103,25 @@ class GridLayout:
         return self.start[0] * self.shape[1] + self.start[1]
 
 
+def _is_pair(value) -> bool:
+    return isinstance(value, (list, tuple)) and len(value) == 2
+
+
+def _integer(value, what: str, low: float, high: float) -> int:
+    """`value` as an int in [low, high]; bools, floats such as 4.7 or 4.0, strings and None
+    are refused rather than coerced."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InputError(f"{what} must be an integer, got {value!r:.60}")
+    if not low <= value <= high:
+        raise InputError(f"{what} must lie in [{low:,}, {high:,}], got {value}")
+    return int(value)
+
+
 def _cell(cell, height: int, width: int, what: str) -> tuple[int, int]:
-    if not isinstance(cell, Sequence) or len(cell) != 2:
-        raise InputError(f"{what}: a cell is [row, col], got {cell!r}")
-    try:
-        r, c = int(cell[0]), int(cell[1])
-    except (TypeError, ValueError):
-        raise InputError(f"{what}: a cell is [row, col] of integers, got {cell!r}") from None
+    if not _is_pair(cell):  # a string such as "03" is no cell
+        raise InputError(f"{what}: a cell is [row, col], got {cell!r:.60}")
+    r, c = (_integer(x, f"{what}: the {part}", -math.inf, math.inf)
+            for x, part in zip(cell, ("row", "column"), strict=True))
     if not (0 <= r < height and 0 <= c < width):
         raise InputError(f"{what}: cell {[r, c]} lies outside the {height} x {width} grid")
     return r, c
@@ -116,27 +156,44 @@ def thesis_grid() -> GridLayout:
 
 
 def load_layout(path: str | os.PathLike) -> GridLayout:
-    """Read a `--grid` JSON file (format in the module docstring).
+    """Read a `--grid` JSON file (format and checks in the module docstring).
 
     Raises:
-        InputError: missing file, invalid JSON, or fields of the wrong form.
+        InputError: a missing, unreadable, oversized, non-UTF-8 or invalid JSON file, or
+            fields of the wrong form (the message names the field).
     """
+    name = os.fspath(path)
     try:
-        with open(path) as f:
-            data = json.load(f)
+        size = os.path.getsize(name)
     except FileNotFoundError:
-        raise InputError(f"grid file {os.fspath(path)!r} does not exist") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise InputError(f"grid file {os.fspath(path)!r} is not readable JSON: {err}") from None
+        raise InputError(f"grid file {name!r} does not exist") from None
+    except (OSError, ValueError) as err:  # ValueError: a NUL in the path
+        raise InputError(f"grid file {name!r} cannot be read: {err}") from None
+    if size > MAX_FILE_BYTES:  # checked before reading: the parsed JSON would be far larger
+        raise InputError(f"grid file {name!r} has {size:,} bytes; at most "
+                         f"{MAX_FILE_BYTES:,} are supported")
+    try:
+        with open(name, encoding="utf-8") as f:
+            data = json.load(f, parse_constant=_no_constant)
+    except UnicodeDecodeError as err:
+        raise InputError(f"grid file {name!r} is not UTF-8 text: byte {err.start} "
+                         f"({err.object[err.start:err.start + 1]!r})") from None
+    except RecursionError:
+        raise InputError(f"grid file {name!r} nests its JSON too deeply") from None
+    except (OSError, ValueError) as err:  # ValueError: JSONDecodeError and _no_constant
+        raise InputError(f"grid file {name!r} is not readable JSON: {err}") from None
     if not isinstance(data, dict) or not {"shape", "regions", "start"} <= set(data):
-        raise InputError(f"grid file {os.fspath(path)!r} needs the keys shape, regions, start")
+        raise InputError(f"grid file {name!r} needs the keys shape, regions, start")
     unknown = set(data) - {"shape", "regions", "start", "slip", "max_steps"}
     if unknown:
         raise InputError(f"grid file has unknown keys {sorted(unknown)}")
-    shape, regions = data["shape"], data["regions"]
-    if not isinstance(shape, list) or len(shape) != 2:
-        raise InputError(f"grid shape must be [height, width], got {shape!r}")
-    if not isinstance(regions, dict) or not all(isinstance(v, list) for v in regions.values()):
+    if not isinstance(data["regions"], dict):
         raise InputError("grid regions must map each atom to a list of [row, col] cells")
-    return GridLayout(tuple(shape), regions, data["start"], float(data.get("slip", 0.0)),
-                      int(data.get("max_steps", 100)))
+    # GridLayout checks every field without coercing (JSON lists become tuples there)
+    return GridLayout(data["shape"], data["regions"], data["start"], data.get("slip", 0.0),
+                      data.get("max_steps", 100))
+
+
+def _no_constant(token: str):
+    """JSON has no NaN or Infinity (Python's reader accepts them by default)."""
+    raise ValueError(f"{token} is not a JSON number")

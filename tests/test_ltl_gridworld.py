@@ -302,3 +302,75 @@ def test_load_layout_round_trip_and_errors(tmp_path):
     path.write_text("{not json")
     with pytest.raises(InputError, match="JSON"):
         L.load_layout(path)
+
+
+_GOOD = {"shape": [4, 5], "start": [3, 0], "regions": {"a": [[0, 4]]}}
+
+
+@pytest.mark.parametrize("change, match", [  # issue 9, item 9: refused, never coerced
+    ({"shape": ["4", 5]}, "height must be an integer, got '4'"),
+    ({"shape": [4.7, 5]}, "height must be an integer, got 4.7"),
+    ({"shape": [4, None]}, "width must be an integer, got None"),
+    ({"shape": [True, 5]}, "height must be an integer, got True"),
+    ({"shape": [0, 5]}, "height must lie in"),
+    ({"shape": [100_000, 100_000]}, "10,000,000,000 cells; at most 250,000"),
+    ({"shape": "45"}, "shape must be \\[height, width\\]"),
+    ({"max_steps": 2.9}, "max_steps must be an integer, got 2.9"),
+    ({"max_steps": None}, "max_steps must be an integer"),
+    ({"max_steps": 10**12}, "max_steps must lie in \\[1, 1,000,000\\]"),
+    ({"slip": "0.1"}, "slip must be a number in \\[0, 1\\]"),
+    ({"slip": None}, "slip must be a number"),
+    ({"slip": 1.5}, "slip must be a number in \\[0, 1\\], got 1.5"),
+    ({"regions": {"a": ["03"]}}, "region a, cell 0: a cell is \\[row, col\\], got '03'"),
+    ({"regions": {"a": [[0, 4], [True, 3]]}}, "region a, cell 1: the row must be an integer"),
+    ({"regions": {"a": [[0, 4.0]]}}, "the column must be an integer, got 4.0"),
+    ({"regions": {"a": [[10**30, 3]]}}, "lies outside the 4 x 5 grid"),
+    ({"regions": {"a": "ab"}}, "region a: a region is a list"),
+    ({"regions": {"true": [[0, 0]]}}, "region name 'true'"),
+    ({"regions": [["a", [0, 0]]]}, "regions must map each atom"),
+    ({"start": "30"}, "start: a cell is \\[row, col\\]"),
+    ({"start": None}, "start: a cell is"),
+])
+def test_load_layout_refuses_wrong_types_and_sizes(tmp_path, change, match):
+    path = tmp_path / "grid.json"
+    path.write_text(json.dumps(_GOOD | change))
+    with pytest.raises(InputError, match=match):
+        L.load_layout(path)
+
+
+@pytest.mark.parametrize("raw, match", [
+    (b'{"shape": [4, 5], "\xff": 1}', "not UTF-8 text: byte 19"),
+    (b"[" * 100_000 + b"]" * 100_000, "nests its JSON too deeply"),
+    (b'{"shape": [4, 5], "start": [3, 0], "regions": {}, "slip": NaN}', "NaN is not a JSON"),
+    (b"", "not readable JSON"),
+])
+def test_load_layout_refuses_bad_bytes(tmp_path, raw, match):
+    path = tmp_path / "grid.json"
+    path.write_bytes(raw)
+    with pytest.raises(InputError, match=match):
+        L.load_layout(path)
+    with pytest.raises(InputError, match="cannot be read"):
+        L.load_layout("grid\0.json")
+
+
+def test_oversized_grid_file_is_refused_before_reading(tmp_path, monkeypatch):
+    path = tmp_path / "grid.json"
+    path.write_text(json.dumps(_GOOD))
+    monkeypatch.setattr(L, "MAX_FILE_BYTES", 10)
+    with pytest.raises(InputError, match="bytes; at most 10 are supported"):
+        L.load_layout(path)
+
+
+def test_layout_api_takes_numpy_integers_and_keeps_plain_types():
+    layout = L.GridLayout((np.int64(4), np.int32(5)), {"a": [(np.int64(0), 4)]}, (3, 0),
+                          slip=np.float32(0.25), max_steps=np.int64(7))
+    assert layout.shape == (4, 5) and type(layout.shape[0]) is int and layout.slip == 0.25
+    assert type(layout.max_steps) is int and layout.regions == {"a": ((0, 4),)}
+
+
+def test_large_grid_params_need_no_cells_squared_memory():
+    # the start cell used to become a row of np.eye(S): 8 * S^2 bytes (S = 250,000: 500 GB)
+    layout = L.GridLayout((500, 500), {"a": [(0, 499)], "o": [(1, 1)]}, (499, 0))
+    dfa = ltl.to_dfa("F a & G !o")
+    params = _params(layout, dfa)
+    assert params.start_cdf.shape == (250_000,) and float(params.start_cdf[-1]) == 1.0
