@@ -42,6 +42,23 @@ def _enable_compilation_cache(args) -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+SEED_MAX = 2**32 - 1
+
+
+def _seed(text: str) -> int:
+    """argparse `type=` of every `--seed`: an integer in [0, 2^32 - 1]. `jax.random.key`
+    folds other seeds onto these (2^32 gives the key of 0, -1 that of 2^32 - 1), which would
+    repeat a run silently, and overflows beyond 64 bits."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, {SEED_MAX}], "
+                                         f"got {text!r:.40}")
+    return value
+
+
 def _cmd_fit(args) -> int:
     import jax
 
@@ -119,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--alpha", type=float, default=1.0, help="DP concentration (default 1)")
     fit.add_argument("--l2", type=float, default=0.0, help="Gaussian prior precision (maxent)")
     fit.add_argument("--max-iterations", type=int, default=200)
-    fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--seed", type=_seed, default=0)
     fit.add_argument("--out", required=True, help="output directory")
     fit.set_defaults(run=_cmd_fit)
 

@@ -45,7 +45,6 @@ def test_ltl_writes_curves_and_plot(tmp_path, capsys):
     (["--spec", "F r9"], "no region"),
     (["--spec", "G !o"], "already satisfied"),
     (["--grid", "/nonexistent/grid.json"], "does not exist"),
-    (["--steps", "0"], ">= 1"),
 ])
 def test_user_errors_exit_2_with_one_line(tmp_path, capsys, argv, match):
     code = cli.main(["ltl", *argv, "--out", str(tmp_path / "o")])
@@ -58,3 +57,31 @@ def test_spec_unsatisfiable_on_the_grid(tmp_path, capsys):
     walled = _grid(tmp_path, regions={"a": [[0, 4]], "o": [[0, 3], [1, 3], [1, 4]]})
     code = cli.main(["ltl", "--spec", "F a & G !o", "--grid", walled, "--out", str(tmp_path)])
     assert code == 2 and "cannot be satisfied on this grid" in capsys.readouterr().err
+
+
+def _main(argv):
+    """`cli.main(argv)`'s exit status, whether a usage error returns it or raises SystemExit."""
+    try:
+        return cli.main(argv)
+    except SystemExit as done:
+        return done.code
+
+
+@pytest.mark.parametrize("argv", [  # issue 9, item 10: refused at parse time, no OverflowError
+    ["ltl", "--seed", str(2**64)], ["ltl", "--seed", "-1"], ["ltl", "--seed", "4294967296"],
+    ["ltl", "--steps", str(10**30)], ["ltl", "--steps", "0"], ["ltl", "--steps", "1e6"],
+    ["ltl", "--seeds", "100000"], ["ltl", "--envs", "0"],
+    ["fit", "--mdp", "m.npz", "--demos", "d.npz", "--method", "maxent", "--seed", str(2**40)],
+])
+def test_out_of_range_numbers_are_usage_errors(tmp_path, capsys, argv):
+    option = next(a for a in argv if a in ("--seed", "--steps", "--seeds", "--envs"))
+    code = _main([*argv, "--out", str(tmp_path / "o")])
+    last = capsys.readouterr().err.strip().splitlines()[-1]  # usage lines before it, if any
+    assert code == 2 and "Traceback" not in last
+    assert last.startswith(f"bcirl {argv[0]}: error: argument {option}: must be an integer in")
+
+
+def test_largest_seed_is_accepted():
+    args = cli.build_parser().parse_args(["ltl", "--seed", "4294967295", "--steps", "1000000000",
+                                          "--out", "o"])
+    assert args.seed == 2**32 - 1 and args.steps == 10**9
