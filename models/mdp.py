@@ -8,47 +8,21 @@ array and the first offending index; un-flattening inside JAX transformations sk
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Sequence
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import _validation as v
+from ._pytree import pytree, set_field
+from .demonstrations import Demonstrations
 from .errors import InputError
 
 __all__ = ["TabularMDP", "Features", "Demonstrations"]
 
 
-def _pytree(data_fields: Sequence[str], meta_fields: Sequence[str]):
-    """Register a frozen dataclass as a pytree whose un-flattening bypasses `__post_init__`."""
-
-    def wrap(cls):
-        def flatten(obj):
-            data = [getattr(obj, f) for f in data_fields]
-            return data, tuple(getattr(obj, f) for f in meta_fields)
-
-        def unflatten(meta, data):
-            obj = object.__new__(cls)
-            for f, x in zip(data_fields, data, strict=True):
-                object.__setattr__(obj, f, x)
-            for f, x in zip(meta_fields, meta, strict=True):
-                object.__setattr__(obj, f, x)
-            return obj
-
-        jax.tree_util.register_pytree_node(cls, flatten, unflatten)
-        return cls
-
-    return wrap
-
-
-def _set(obj, name: str, value: Any) -> None:
-    object.__setattr__(obj, name, value)
-
-
-@_pytree(["next_states", "next_probs", "initial", "terminal"], ["horizon", "discount"])
+@pytree(["next_states", "next_probs", "initial", "terminal"], ["horizon", "discount"])
 @dataclasses.dataclass(frozen=True, eq=False)
 class TabularMDP:
     """A finite MDP with sparse successor lists.
@@ -75,7 +49,7 @@ class TabularMDP:
         ns, npr, init, term = self.next_states, self.next_probs, self.initial, self.terminal
         if not v.is_concrete(ns, npr, init, term):
             return
-        ns, npr = np.asarray(ns), np.asarray(npr)
+        ns, npr = v.as_array("next_states", ns), v.as_array("next_probs", npr)
         v.check_ndim("next_states", ns, 3, "(S, A, K)")
         v.check_ndim("next_probs", npr, 3, "(S, A, K)")
         if ns.shape != npr.shape:
@@ -83,38 +57,25 @@ class TabularMDP:
                 f"next_states {ns.shape} and next_probs {npr.shape} must have the same shape"
             )
         num_states = ns.shape[0]
-        if num_states == 0 or ns.shape[1] == 0:
-            raise InputError(f"an MDP needs at least one state and one action, got {ns.shape}")
-        v.check_integer("next_states", ns)
-        v.check_index_range("next_states", ns, num_states, "state")
+        if min(ns.shape) == 0:
+            raise InputError("an MDP needs at least one state and one action, and one successor "
+                             f"per pair (S, A, K >= 1), got (S, A, K) = {ns.shape}")
+        # Range-checked in their own dtype before the int32 cast (2^32 + 8 must not become 8).
+        ns = v.index_array("next_states", ns, upper=num_states, what="state")
+        npr = v.real_array("next_probs", npr)
         v.check_distribution("next_probs", npr)
-        init = np.asarray(init, dtype=float)
+        init = v.real_array("initial", init)
         if init.shape != (num_states,):
             raise InputError(f"initial must have shape ({num_states},), got {init.shape}")
         v.check_distribution("initial", init)
-        term = np.asarray(term)
-        if term.shape != (num_states,):
-            raise InputError(f"terminal must have shape ({num_states},), got {term.shape}")
-        if term.dtype != bool:
-            not_flag = ~np.isin(term, (0, 1))
-            if not_flag.any():
-                i = v.first_index(not_flag)
-                raise InputError(f"terminal must hold booleans (or 0/1), got {term[i]} at "
-                                 f"index {i}")
-        if (self.horizon is None) == (self.discount is None):
-            raise InputError("set exactly one of horizon (finite) or discount (infinite)")
-        if self.horizon is not None:
-            if int(self.horizon) != self.horizon or self.horizon < 1:
-                raise InputError(f"horizon must be a positive integer, got {self.horizon}")
-            _set(self, "horizon", int(self.horizon))
-        if self.discount is not None:
-            if not (0.0 < float(self.discount) < 1.0):
-                raise InputError(f"discount must lie in (0, 1), got {self.discount}")
-            _set(self, "discount", float(self.discount))
-        _set(self, "next_states", jnp.asarray(ns, dtype=jnp.int32))
-        _set(self, "next_probs", jnp.asarray(npr, dtype=jnp.result_type(float)))
-        _set(self, "initial", jnp.asarray(init, dtype=jnp.result_type(float)))
-        _set(self, "terminal", jnp.asarray(term, dtype=bool))
+        term = _terminal_flags(v.as_array("terminal", term), num_states)
+        horizon, discount = _horizon_or_discount(self.horizon, self.discount)
+        set_field(self, "horizon", horizon)
+        set_field(self, "discount", discount)
+        set_field(self, "next_states", jnp.asarray(ns, dtype=jnp.int32))
+        set_field(self, "next_probs", jnp.asarray(npr, dtype=jnp.result_type(float)))
+        set_field(self, "initial", jnp.asarray(init, dtype=jnp.result_type(float)))
+        set_field(self, "terminal", jnp.asarray(term, dtype=bool))
 
     @property
     def num_states(self) -> int:
@@ -147,11 +108,16 @@ class TabularMDP:
             horizon, discount: exactly one of them.
 
         Raises:
-            InputError: if the tensor is not `(S, A, S)` or its rows are not distributions.
+            InputError: if the tensor is not `(S, A, S)` with S, A >= 1, holds anything but real
+                numbers, or its rows are not distributions.
         """
-        dense = np.asarray(transitions, dtype=float)
+        dense = v.as_array("transitions", transitions)
         if dense.ndim != 3 or dense.shape[0] != dense.shape[2]:
             raise InputError(f"transitions must have shape (S, A, S), got {dense.shape}")
+        if min(dense.shape) == 0:
+            raise InputError("an MDP needs at least one state and one action (S, A >= 1), got "
+                             f"transitions of shape {dense.shape}")
+        dense = v.real_array("transitions", dense)
         v.check_distribution("transitions", dense)
         num_states = dense.shape[0]
         # K = the largest number of successors of any (s, a); stable sort puts them first.
@@ -176,15 +142,66 @@ class TabularMDP:
         return dataclasses.replace(self, **changes)
 
 
-@_pytree(["values"], ["names"])
+def _terminal_flags(term: np.ndarray, num_states: int) -> np.ndarray:
+    """`terminal (S,)` as booleans; 0/1 numbers are accepted, nothing else."""
+    if term.shape != (num_states,):
+        raise InputError(f"terminal must have shape ({num_states},), got {term.shape}")
+    if v.kind(term) == "b":
+        return term
+    if v.kind(term) not in "iuf":
+        raise InputError(f"terminal must hold booleans (or 0/1), got {v.describe_dtype(term)}")
+    not_flag = ~np.isin(term, (0, 1))
+    if not_flag.any():
+        i = v.first_index(not_flag)
+        raise InputError(f"terminal must hold booleans (or 0/1), got {term[i]} at index {i}")
+    return term.astype(bool)
+
+
+def _horizon_or_discount(horizon, discount) -> tuple[int | None, float | None]:
+    """Validate the static horizon (a positive integer up to `MAX_HORIZON`) or discount."""
+    if (horizon is None) == (discount is None):
+        raise InputError("set exactly one of horizon (finite) or discount (infinite)")
+    if horizon is not None:
+        return v.positive_int("horizon", horizon, cap=v.MAX_HORIZON,
+                              hint=" (for long tasks use a discount instead)"), None
+    return None, v.real_scalar("discount", discount, low=0.0, high=1.0,
+                               expected="lie in (0, 1)")
+
+
+def feature_names(names, num_features: int) -> tuple[str, ...]:
+    """D feature names as a tuple of strings (default `f0, f1, ...`).
+
+    A single string is refused rather than split into its letters.
+    """
+    if isinstance(names, str | bytes):
+        raise InputError(f"feature names must be a sequence of strings, got the single string "
+                         f"{names!r}; pass ({names!r},) for one feature")
+    try:
+        names = tuple(names)
+    except TypeError:
+        raise InputError(f"feature names must be a sequence of strings, got "
+                         f"{type(names).__name__}") from None
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            raise InputError(f"feature names must be strings; name {i} is {name!r} "
+                             f"({type(name).__name__})")
+    if not names:
+        return tuple(f"f{i}" for i in range(num_features))
+    if len(names) != num_features:
+        raise InputError(f"{len(names)} feature names given for {num_features} features")
+    return names
+
+
+@pytree(["values"], ["names"])
 @dataclasses.dataclass(frozen=True, eq=False)
 class Features:
     """Reward features.
 
     Attributes:
-        values: `(S, A, D)`; state-only features `(S, D)` are broadcast over the actions when
-            `num_actions` is given to the constructor.
-        names: D feature names (static).
+        values: `(S, A, D)` real numbers with `|values| <= 1e6` (`MAX_FEATURE_MAGNITUDE`:
+            beyond it the float32 likelihood is meaningless; rescale); state-only features
+            `(S, D)` are broadcast over the actions by `Features.from_state`.
+        names: D feature names (static), a sequence of strings.
     """
 
     values: jax.Array
@@ -193,27 +210,28 @@ class Features:
     def __post_init__(self):
         if not v.is_concrete(self.values):
             return
-        values = np.asarray(self.values, dtype=float)
+        values = v.as_array("features", self.values)
         if values.ndim != 3:
             raise InputError(
                 f"features must have shape (S, A, D) (use Features.from_state for (S, D)), "
                 f"got {values.shape}"
             )
-        v.check_finite("features", values)
-        names = tuple(str(n) for n in self.names) or tuple(
-            f"f{i}" for i in range(values.shape[-1])
-        )
-        if len(names) != values.shape[-1]:
-            raise InputError(f"{len(names)} feature names given for {values.shape[-1]} features")
-        _set(self, "values", jnp.asarray(values, dtype=jnp.result_type(float)))
-        _set(self, "names", names)
+        if values.shape[-1] == 0:
+            raise InputError(f"features need at least one feature (D >= 1), got shape "
+                             f"{values.shape}")
+        values = v.real_array("features", values)
+        _check_feature_scale(values)
+        set_field(self, "values", jnp.asarray(values, dtype=jnp.result_type(float)))
+        set_field(self, "names", feature_names(self.names, values.shape[-1]))
 
     @classmethod
     def from_state(cls, values, num_actions: int, names: Sequence[str] = ()) -> Features:
-        """State features `(S, D)` broadcast to `(S, A, D)`."""
-        values = np.asarray(values, dtype=float)
+        """State features `(S, D)` broadcast to `(S, A, D)` (validated as in the constructor)."""
+        values = v.as_array("state features", values)
         if values.ndim != 2:
             raise InputError(f"state features must have shape (S, D), got {values.shape}")
+        num_actions = v.positive_int("num_actions", num_actions)
+        feature_names(names, values.shape[1])  # before the tuple() below could split a string
         return cls(np.broadcast_to(values[:, None, :], (values.shape[0], num_actions,
                                                         values.shape[1])), tuple(names))
 
@@ -234,149 +252,11 @@ class Features:
             )
 
 
-@_pytree(["states", "actions", "lengths"], [])
-@dataclasses.dataclass(frozen=True, eq=False)
-class Demonstrations:
-    """A batch of N demonstrations padded to length T.
-
-    Attributes:
-        states: `(N, T)` int32 state indices.
-        actions: `(N, T)` int32 action indices.
-        lengths: `(N,)` int32; step t of demonstration n counts iff `t < lengths[n]`.
-    """
-
-    states: jax.Array
-    actions: jax.Array
-    lengths: jax.Array
-
-    def __post_init__(self):
-        if not v.is_concrete(self.states, self.actions, self.lengths):
-            return
-        states, actions, lengths = (np.asarray(x) for x in (self.states, self.actions,
-                                                              self.lengths))
-        v.check_ndim("states", states, 2, "(N, T)")
-        if actions.shape != states.shape:
-            raise InputError(
-                f"actions {actions.shape} must have the shape of states {states.shape}")
-        if lengths.shape != states.shape[:1]:
-            raise InputError(f"lengths must have shape ({states.shape[0]},), got {lengths.shape}")
-        if states.shape[0] == 0:
-            raise InputError("the demonstration set is empty (N = 0); give at least one")
-        for name, arr in (("states", states), ("actions", actions), ("lengths", lengths)):
-            if np.issubdtype(arr.dtype, np.floating):
-                v.check_finite(name, arr)
-            v.check_integer(name, arr)
-        t = states.shape[1]
-        bad = (lengths < 1) | (lengths > t)
-        if bad.any():
-            i = v.first_index(bad)
-            raise InputError(
-                f"lengths[{i[0]}] = {int(lengths[i])} must lie in [1, T={t}] "
-                "(every demonstration needs at least one step)"
-            )
-        valid = np.arange(t)[None, :] < lengths[:, None]
-        for name, arr in (("states", states), ("actions", actions)):
-            bad = valid & (arr < 0)
-            if bad.any():
-                raise InputError(f"{name} has negative index {int(arr[bad][0])} at "
-                                 f"{v.first_index(bad)}")
-        # Padding is clamped to 0 so gathers stay in range; it never counts.
-        _set(self, "states", jnp.asarray(np.where(valid, states, 0), dtype=jnp.int32))
-        _set(self, "actions", jnp.asarray(np.where(valid, actions, 0), dtype=jnp.int32))
-        _set(self, "lengths", jnp.asarray(lengths, dtype=jnp.int32))
-
-    @property
-    def num_demos(self) -> int:
-        return self.states.shape[0]
-
-    @property
-    def max_length(self) -> int:
-        return self.states.shape[1]
-
-    @property
-    def mask(self) -> jax.Array:
-        """`(N, T)` bool, True where a step counts."""
-        return jnp.arange(self.max_length)[None, :] < self.lengths[:, None]
-
-    @classmethod
-    def from_lists(cls, trajectories: Sequence[Sequence[tuple[int, int]]]) -> Demonstrations:
-        """From a list of trajectories, each a list of `(state, action)` pairs."""
-        trajectories = list(trajectories)
-        if not trajectories:
-            raise InputError("the demonstration set is empty (N = 0); give at least one")
-        lengths = np.array([len(tr) for tr in trajectories])
-        if (lengths == 0).any():
-            raise InputError(f"demonstration {int(np.argmin(lengths))} is empty")
-        t = int(lengths.max())
-        states = np.zeros((len(trajectories), t), np.int64)
-        actions = np.zeros((len(trajectories), t), np.int64)
-        for n, tr in enumerate(trajectories):
-            arr = np.asarray(tr)
-            if arr.ndim != 2 or arr.shape[1] != 2:
-                raise InputError(f"demonstration {n} must be a list of (state, action) pairs")
-            states[n, : len(tr)], actions[n, : len(tr)] = arr[:, 0], arr[:, 1]
-        return cls(states, actions, lengths)
-
-    @classmethod
-    def concatenate(cls, parts: Sequence[Demonstrations]) -> Demonstrations:
-        """One batch from several, in order; shorter batches are padded to the longest T."""
-        parts = list(parts)
-        if not parts:
-            raise InputError("concatenate needs at least one Demonstrations batch")
-        for i, part in enumerate(parts):
-            if not isinstance(part, Demonstrations):
-                raise InputError(f"parts[{i}] must be a Demonstrations, got "
-                                 f"{type(part).__name__}")
-        t = max(part.max_length for part in parts)
-
-        def padded(part, name):
-            arr = np.asarray(getattr(part, name))
-            return np.pad(arr, ((0, 0), (0, t - arr.shape[1])))
-
-        return cls(np.concatenate([padded(p, "states") for p in parts]),
-                   np.concatenate([padded(p, "actions") for p in parts]),
-                   np.concatenate([np.asarray(p.lengths) for p in parts]))
-
-    def check_mdp(self, mdp: TabularMDP) -> None:
-        """Raise `InputError` unless every counted step indexes a state and action of `mdp`."""
-        # NumPy throughout: validation must not compile a program per new data shape.
-        mask = np.arange(self.max_length)[None, :] < np.asarray(self.lengths)[:, None]
-        for name, arr, upper, what in (
-            ("states", self.states, mdp.num_states, "state"),
-            ("actions", self.actions, mdp.num_actions, "action"),
-        ):
-            arr = np.asarray(arr)
-            bad = mask & (arr >= upper)
-            if bad.any():
-                idx = v.first_index(bad)
-                raise InputError(
-                    f"demonstration {name} has {what} index {int(arr[idx])} at {idx}, but the "
-                    f"MDP has only {upper} {what}s"
-                )
-        if mdp.horizon is not None:
-            too_long = np.asarray(self.lengths) > mdp.horizon
-            if too_long.any():
-                n = int(np.argmax(too_long))
-                raise InputError(
-                    f"demonstration {n} has {int(self.lengths[n])} steps, more than the MDP's "
-                    f"horizon {mdp.horizon}"
-                )
-
-    def take(self, index) -> Demonstrations:
-        """A subset of the demonstrations (by integer index array or slice)."""
-        return Demonstrations(
-            np.asarray(self.states)[index],
-            np.asarray(self.actions)[index],
-            np.asarray(self.lengths)[index],
-        )
-
-    def save(self, path: str | os.PathLike, labels=None) -> None:
-        """Write the `demos.npz` contract; `labels (N,)` is optional ground truth."""
-        arrays = dict(states=np.asarray(self.states), actions=np.asarray(self.actions),
-                      lengths=np.asarray(self.lengths))
-        if labels is not None:
-            labels = np.asarray(labels)
-            if labels.shape != (self.num_demos,):
-                raise InputError(f"labels must have shape ({self.num_demos},), got {labels.shape}")
-            arrays["labels"] = labels
-        np.savez(path, **arrays)
+def _check_feature_scale(values: np.ndarray) -> None:
+    big = np.abs(values) > v.MAX_FEATURE_MAGNITUDE
+    if big.any():
+        idx = v.first_index(big)
+        raise InputError(
+            f"features has a value {values[idx]:.3g} at index {idx}, beyond the bound "
+            f"{v.MAX_FEATURE_MAGNITUDE:.0e} on |features|: in float32 the likelihood of rewards "
+            "that large is meaningless; rescale the features (e.g. standardise them)")
