@@ -8,6 +8,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import _arguments as args
+from . import _validation as checks
 from .mdp import TabularMDP
 from .soft_bellman import (
     _continuation,
@@ -45,7 +47,12 @@ def _backup(mdp: TabularMDP, reward: jax.Array, values: jax.Array):
 
 
 def value_iteration(mdp: TabularMDP, reward: jax.Array, *, tol: float = 1e-6) -> OptimalSolution:
-    """Bellman-optimal values for `reward (S,)` or `(S, A)` (finite horizon or discounted)."""
+    """Bellman-optimal values for `reward (S,)` or `(S, A)` (finite horizon or discounted).
+
+    Raises `InputError` for a reward not `(S,)` or `(S, A)` or not finite, or a bad `tol`.
+    """
+    args.check_reward(mdp, reward)
+    checks.real_scalar("tol", tol, low=0.0, expected="be a finite number > 0")
     reward = as_state_action_reward(mdp, reward)
     if mdp.horizon is not None:
         def step(v_next, _):

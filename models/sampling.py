@@ -7,6 +7,8 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
+from . import _arguments as args
+from . import _validation as v
 from .errors import InputError
 from .mdp import Demonstrations, TabularMDP
 
@@ -55,13 +57,18 @@ def sample_demonstrations(
         `Demonstrations` with `(N, length)` arrays.
 
     Raises:
-        InputError: `length` missing for a discounted MDP.
+        InputError: `length` missing for a discounted MDP, `num_demos` or `length` not a
+            positive integer (`length` at most `MAX_HORIZON`), a log-policy not `(S, A)` or
+            `(T, S, A)`, holding NaN or +inf, or with a row of only impossible actions.
     """
+    args.check_policy(mdp, log_policy, log=True)
     if length is None:
         if mdp.horizon is None:
             raise InputError(
                 "length is required for a discounted MDP (it has no horizon); pass length=T")
         length = mdp.horizon
+    num_demos = v.positive_int("num_demos", num_demos)
+    length = v.positive_int("length", length, cap=v.MAX_HORIZON)
     states, actions, lengths = _sample_arrays(key, mdp, log_policy, num_demos, length)
     return Demonstrations(states, actions, lengths)
 

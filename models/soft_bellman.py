@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
+from . import _arguments as args
 from .errors import InputError
 from .fixed_point import implicit_fixed_point, solve_fixed_point
 from .mdp import Demonstrations, TabularMDP
@@ -211,7 +212,14 @@ def soft_value_iteration(
     Returns:
         `SoftSolution`; time-indexed `(T, S, A)` for a finite horizon (index t = step t of an
         episode), stationary `(S, A)` when discounted.
+
+    Raises:
+        InputError: a reward not `(S,)` or `(S, A)` or not finite, a temperature not > 0, a
+            bad `tol` or `max_iterations` (values are checked only when concrete).
     """
+    args.check_reward(mdp, reward)
+    args.check_temperature(temperature)
+    args.check_solver(tol, max_iterations)
     reward = as_state_action_reward(mdp, reward)
     _check_causal(mdp, causal)
     if mdp.discount is not None and max_iterations is None:
@@ -272,7 +280,16 @@ def log_likelihood(
     Returns:
         `(N,)` reward-dependent log-likelihood of each demonstration (the dynamics terms
         `log P(s'|s, a)` do not depend on the reward and are left out).
+
+    Raises:
+        InputError: as `soft_value_iteration`, and demonstrations that do not fit the MDP
+            (an index out of range, longer than the horizon). Moves of probability 0 are
+            allowed here (the dynamics are left out); fits refuse them.
     """
+    args.check_reward(mdp, reward)
+    args.check_demos(mdp, demos)
+    args.check_temperature(temperature)
+    args.check_solver(tol, max_iterations)
     reward = as_state_action_reward(mdp, reward)
     _check_causal(mdp, causal)
     if mdp.discount is not None and max_iterations is None:

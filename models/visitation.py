@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import _arguments as args
+from . import _validation as v
 from .fixed_point import implicit_fixed_point
 from .mdp import TabularMDP
 from .soft_bellman import as_state_action_reward, default_max_iterations
@@ -43,7 +45,14 @@ def state_action_visitation(
 
     Returns:
         `(S, A)`: `sum_t d_t(s) pi_t(a|s)` over the horizon, or `sum_t discount^t d_t(s) pi(a|s)`.
+
+    Raises:
+        InputError: a policy not `(S, A)` (or `(horizon, S, A)`) or whose rows are not
+            distributions, an `initial` not `(S,)` finite and non-negative, a bad `tol`.
     """
+    args.check_policy(mdp, policy)
+    args.check_initial(mdp, initial)
+    v.real_scalar("tol", tol, low=0.0, expected="be a finite number > 0")
     d0 = mdp.initial if initial is None else jnp.asarray(initial)
     if mdp.horizon is not None:
         if policy.ndim == 2:
@@ -70,8 +79,10 @@ def expected_return(mdp: TabularMDP, reward: jax.Array, policy: jax.Array,
                     initial: jax.Array | None = None, *, tol: float = 1e-6) -> jax.Array:
     """Expected (discounted) return of `policy` under `reward (S,)` or `(S, A)`; a scalar.
 
-    `tol` is the relative tolerance of the discounted fixed point.
+    `tol` is the relative tolerance of the discounted fixed point. Raises `InputError` as
+    `state_action_visitation`, or for a reward not `(S,)` or `(S, A)` or not finite.
     """
+    args.check_reward(mdp, reward)
     visits = state_action_visitation(mdp, policy, initial, tol=tol)
     return jnp.sum(visits * as_state_action_reward(mdp, reward))
 
@@ -80,7 +91,10 @@ def feature_expectations(mdp: TabularMDP, features: jax.Array, policy: jax.Array
                          initial: jax.Array | None = None, *, tol: float = 1e-6) -> jax.Array:
     """`(D,)` expected (discounted) feature counts of `policy`; `features (S, A, D)`.
 
-    `tol` is the relative tolerance of the discounted fixed point.
+    `tol` is the relative tolerance of the discounted fixed point. Raises `InputError` as
+    `state_action_visitation`, or for features not `(S, A, D)` or not finite (a `Features` is
+    accepted too).
     """
+    features = args.check_feature_values(mdp, features)
     visits = state_action_visitation(mdp, policy, initial, tol=tol)
     return jnp.einsum("sa,sad->d", visits, features)

@@ -289,7 +289,7 @@ def test_log_likelihood_matches_dense_reference(sizes, horizon, extra, temperatu
     else:
         mdp = sparse_mdp(P, initial, terminal, seed, horizon=horizon)
         logpi = dense_finite(P, R, terminal, horizon, temperature)[2]
-    demos.check_mdp(mdp)
+    demos.check_mdp(mdp, allow_impossible=True)  # random demos: indices only
     ll = likelihood(mdp, jnp.asarray(R), demos, temperature)
     assert ll.shape == (5,)
     np.testing.assert_allclose(ll, dense_log_likelihood(logpi, states, actions, lengths),
