@@ -173,6 +173,7 @@ def positive_int(name: str, value, *, cap: int | None = None, hint: str = "") ->
     value = _plain_scalar(name, value)
     expected = "be a positive integer"
     _refuse_non_number(name, value, expected)
+    given = value
     if not isinstance(value, numbers.Integral):
         f = float(value)
         if not math.isfinite(f) or f != math.floor(f):
@@ -180,9 +181,10 @@ def positive_int(name: str, value, *, cap: int | None = None, hint: str = "") ->
         value = int(f)
     value = int(value)
     if value < 1:
-        raise InputError(f"{name} must {expected}, got {value}")
+        raise InputError(f"{name} must {expected}, got {given!r}")
     if cap is not None and value > cap:
-        raise InputError(f"{name} must be at most {cap:,}, got {value:,}{hint}")
+        shown = f"{value:,}" if isinstance(given, numbers.Integral) else f"{given!r}"
+        raise InputError(f"{name} must be at most {cap:,}, got {shown}{hint}")
     return value
 
 

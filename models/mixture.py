@@ -62,12 +62,19 @@ def _num_clusters(name: str, value) -> int:
     return int(value)
 
 
-def check_problem(mdp: TabularMDP, features: Features, demos: Demonstrations) -> None:
+def check_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
+                  allow_impossible: bool = False) -> None:
     """Check that features and demonstrations fit the MDP (concrete arrays only).
+
+    Args:
+        mdp, features, demos: the problem.
+        allow_impossible: accept demonstrations with moves of probability 0 under the MDP
+            (see `Demonstrations.check_mdp`).
 
     Raises:
         InputError: features not `(S, A, D)` for the MDP's S and A, a demonstration state or
-            action out of range, or a demonstration longer than the horizon.
+            action out of range, a demonstration longer than the horizon, or (unless
+            `allow_impossible`) one the MDP cannot produce.
     """
     if not isinstance(mdp, TabularMDP):
         raise InputError(f"mdp must be a TabularMDP, got {type(mdp).__name__}")
@@ -76,7 +83,7 @@ def check_problem(mdp: TabularMDP, features: Features, demos: Demonstrations) ->
     if not isinstance(demos, Demonstrations):
         raise InputError(f"demos must be a Demonstrations, got {type(demos).__name__}")
     features.check_mdp(mdp)
-    demos.check_mdp(mdp)
+    demos.check_mdp(mdp, allow_impossible=allow_impossible)
 
 
 def cluster_log_likelihoods(
