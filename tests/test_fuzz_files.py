@@ -52,7 +52,8 @@ def dense(arrays):
     out = np.zeros((S, A, S))
     for k in range(arrays["next_states"].shape[-1]):
         np.add.at(out, (np.arange(S)[:, None], np.arange(A)[None, :],
-                        arrays["next_states"][..., k]), arrays["next_probs"][..., k])
+                        np.asarray(arrays["next_states"][..., k]).astype(int)),
+              arrays["next_probs"][..., k])
     return out
 
 
@@ -147,10 +148,12 @@ def mutation(draw, members: list[str]):
                                     "state_features", "no_optional"]))
 
         def change(d):
-            if how == "dense" and "next_states" in d and "next_probs" in d:
+            if how == "dense" and all(  # only of the base dynamics (dense() needs them valid)
+                    name in d and d[name].shape == x.shape and np.array_equal(d[name], x)
+                    for name, x in base_mdp().items() if name in ("next_states", "next_probs")):
                 d["transitions"] = dense(d)
                 del d["next_states"], d["next_probs"]
-            elif how == "state_features" and "features" in d:
+            elif how == "state_features" and np.ndim(d.get("features")) == 3:
                 d["features"] = np.asarray(d["features"])[:, 0]
             elif how == "no_optional":
                 for name in ("initial", "terminal", "feature_names", "labels"):
