@@ -103,6 +103,7 @@ def _array(archive: _Archive, key: str) -> np.ndarray:
             version = np.lib.format.read_magic(f)
             reader = _HEADER_READERS.get(version)
             header = reader(f) if reader is not None else None
+            held = info.file_size - f.tell()  # the bytes after the header
     except Exception as err:  # noqa: BLE001
         raise InputError(f"{where} is corrupt or truncated ({type(err).__name__}: {err})"
                          ) from None
@@ -113,10 +114,10 @@ def _array(archive: _Archive, key: str) -> np.ndarray:
                              f"(dtype {dtype}), and pickle is off for safety; save it as a "
                              "numeric or string array")
         declared = dtype.itemsize * math.prod(shape)
-        if declared > info.file_size:
+        if declared > held:
             raise InputError(f"{where} is truncated: its header declares shape {shape} of "
                              f"{dtype} ({declared:,} bytes), but the member holds only "
-                             f"{info.file_size:,} bytes")
+                             f"{held:,} bytes of data")
     try:
         with archive.zip.open(info) as f:
             return np.lib.format.read_array(f, allow_pickle=False)

@@ -3,6 +3,9 @@ the named errors for missing or malformed files."""
 
 from __future__ import annotations
 
+import io
+import zipfile
+
 import numpy as np
 import pytest
 
@@ -170,3 +173,124 @@ def test_invalid_arrays_in_files_name_the_array(tmp_path):
              lengths=np.array([3, 3]), labels=np.zeros(5))
     with pytest.raises(InputError, match=r"labels must have shape \(2,\)"):
         load_demos(tmp_path / "g.npz")
+
+
+# ---------------------------------------------------------------------------------------------
+# Reliability (issue 9): every failure of reading an archive is one accurate InputError.
+# ---------------------------------------------------------------------------------------------
+
+
+def valid_files(folder):
+    rng, dense = random_dense(7)
+    mdp = TabularMDP.from_dense(dense, horizon=6)
+    save_mdp(folder / "mdp.npz", mdp, Features(rng.normal(size=(5, 3, 2))))
+    save_demos(folder / "demos.npz", Demonstrations(np.zeros((2, 3), int), np.zeros((2, 3), int),
+                                                     np.array([1, 1])))
+    return folder / "mdp.npz", folder / "demos.npz"
+
+
+def test_empty_text_and_corrupt_archives(tmp_path):
+    """Item 5: no EOFError or BadZipFile traceback, and no message about pickled data."""
+    mdp_path, demos_path = valid_files(tmp_path)
+    (tmp_path / "empty.npz").write_bytes(b"")
+    with pytest.raises(InputError, match=r"empty.npz is not a readable .npz archive: it is empty "
+                       r"\(0 bytes\)"):
+        load_mdp(tmp_path / "empty.npz")
+    (tmp_path / "text.npz").write_text("states,actions\n0,1\n")
+    with pytest.raises(InputError, match="it holds text, not a zip archive") as err:
+        load_demos(tmp_path / "text.npz")
+    assert "pickle" not in str(err.value)
+    raw = demos_path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(InputError, match="cut.npz is not a readable .npz archive: the zip "
+                       "archive is corrupt or truncated"):
+        load_demos(tmp_path / "cut.npz")
+    flipped = bytearray(raw)
+    flipped[raw.index(b"NUMPY") + 130] ^= 0xFF  # a data byte of the first member
+    (tmp_path / "crc.npz").write_bytes(bytes(flipped))
+    with pytest.raises(InputError, match=r"crc.npz: array 'states' is corrupt or truncated "
+                       r"\(BadZipFile: Bad CRC-32"):
+        load_demos(tmp_path / "crc.npz")
+    (tmp_path / "folder.npz").mkdir()
+    with pytest.raises(InputError, match="it is a folder"):
+        load_mdp(tmp_path / "folder.npz")
+
+
+def test_truncated_member_is_named_as_truncated_not_pickled(tmp_path):
+    """Item 5: a member whose .npy header promises more data than it holds."""
+    buf = io.BytesIO()
+    np.save(buf, np.zeros((2, 3), np.int64))
+    member = buf.getvalue()[:-8]  # one element short
+    with zipfile.ZipFile(tmp_path / "d.npz", "w") as z:
+        z.writestr("states.npy", member)
+        z.writestr("actions.npy", member)
+        z.writestr("lengths.npy", member)
+        z.writestr("notes.txt", "hello")
+    with pytest.raises(InputError, match=r"d.npz: array 'states' is truncated: its header "
+                       r"declares shape \(2, 3\).*48 bytes.*only 40") as err:
+        load_demos(tmp_path / "d.npz")
+    assert "pickle" not in str(err.value)
+    # A header promising 8 TB is refused before anything is allocated.
+    huge = io.BytesIO()
+    np.lib.format.write_array_header_1_0(huge, {"descr": "<f8", "fortran_order": False,
+                                                "shape": (10**12,)})
+    with zipfile.ZipFile(tmp_path / "huge.npz", "w") as z:
+        for name in ("states", "actions", "lengths"):
+            z.writestr(f"{name}.npy", huge.getvalue())
+    with pytest.raises(InputError, match=r"'states' is truncated.*8,000,000,000,000 bytes"):
+        load_demos(tmp_path / "huge.npz")
+    with zipfile.ZipFile(tmp_path / "e.npz", "w") as z:
+        for name in ("states", "actions"):
+            z.writestr(f"{name}.npy", buf.getvalue())
+        z.writestr("lengths", b"not an array")
+    with pytest.raises(InputError, match=r"array 'lengths' is not a .npy array"):
+        load_demos(tmp_path / "e.npz")
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(horizon=np.array(np.nan)), "horizon must be a positive integer, got nan"),
+        (dict(horizon=np.array(np.inf)), "horizon must be a positive integer, got inf"),
+        (dict(horizon=np.array("six")), "got the string 'six'"),
+        (dict(horizon=np.array("6")), r"got the string '6' \(strings are not numbers\)"),
+        (dict(horizon=np.array(2**40)), "horizon must be at most 1,000,000"),
+        (dict(horizon=None, discount=np.array("high")), "discount must lie in.*string 'high'"),
+        (dict(features=np.full((5, 3, 2), "1.0")), "features must hold real numbers, got strings"),
+        (dict(features=np.full((5, 3, 2), 1e30)), r"beyond the bound 1e\+06 on \|features\|"),
+        (dict(next_probs="str"), "next_probs must hold real numbers, got strings"),
+        (dict(next_states="big"), r"next_states has state index 4294967296 at \(0, 0, 0\)"),
+        (dict(next_states=np.zeros((5, 0, 1), int), next_probs=np.zeros((5, 0, 1))),
+         r"at least one state and one action"),
+        (dict(next_states=np.zeros((0, 3, 1), int), next_probs=np.zeros((0, 3, 1)),
+              features=np.zeros((0, 3, 2))), "at least one state and one action"),
+        (dict(features=np.zeros((5, 3, 0))), r"at least one feature \(D >= 1\)"),
+        (dict(transitions=np.full((5, 3, 5), 0.2)), "holds both 'transitions' and"),
+        (dict(feature_names=np.array([1, 2])), "feature_names must hold strings"),
+    ],
+)
+def test_bad_scalars_dtypes_and_sizes_in_mdp_files(tmp_path, change, message):
+    """Item 6: each refused with a message naming the file, never a traceback."""
+    mdp_path, _ = valid_files(tmp_path)
+    with np.load(mdp_path) as f:
+        arrays = {k: f[k] for k in f.files}
+    for key, value in change.items():
+        if value is None:
+            del arrays[key]
+        elif isinstance(value, str) and value == "str":
+            arrays[key] = arrays[key].astype(str)
+        elif isinstance(value, str) and value == "big":
+            arrays[key] = arrays[key].astype(np.int64) + 2**32
+        else:
+            arrays[key] = value
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(InputError, match=message) as err:
+        load_mdp(tmp_path / "bad.npz")
+    assert "bad.npz" in str(err.value)
+
+
+def test_constructor_errors_name_the_file(tmp_path):
+    np.savez(tmp_path / "d.npz", states=np.array([[0, 2**32 + 1]]), actions=np.zeros((1, 2)),
+             lengths=np.array([2]))
+    with pytest.raises(InputError, match=r"d.npz: states has index 4294967297 at \(0, 1\)"):
+        load_demos(tmp_path / "d.npz")

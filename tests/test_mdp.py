@@ -343,3 +343,148 @@ def test_terminal_must_be_boolean():
         TabularMDP.from_dense(dense, None, np.array([0.0, 0.5, 1.0]), horizon=2)
     mdp = TabularMDP.from_dense(dense, None, np.array([0, 1, 0]), horizon=2)
     assert mdp.terminal.dtype == bool and bool(mdp.terminal[1])
+
+
+# ---------------------------------------------------------------------------------------------
+# Reliability (issue 9): each test closes one class of defect.
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("value", [2**32 + 8, 2**32 + 1, 2**31, 2**63 - 1])
+def test_indices_beyond_int32_are_refused_not_wrapped(value):
+    """Item 1: checked in the input's own dtype before the int32 cast (2^32 + 1 would be 1)."""
+    states, actions, lengths = demos_arrays()
+    big = states.astype(np.int64)
+    big[1, 1] = value
+    with pytest.raises(InputError, match=rf"states has index {value} at \(1, 1\), beyond the "
+                       "int32 range"):
+        Demonstrations(big, actions, lengths)
+    with pytest.raises(InputError, match=rf"lengths\[0\] = {value} must lie in"):
+        Demonstrations(states, actions, np.array([value, 2], np.int64))
+    ns, npr, init, term = chain()
+    ns = ns.astype(np.int64)
+    ns[2, 1, 0] = value
+    with pytest.raises(InputError, match=rf"next_states has state index {value} at "
+                       + index((2, 1, 0))):
+        TabularMDP(ns, npr, init, term, horizon=3)
+    with pytest.raises(InputError, match="beyond the int32 range"):
+        Demonstrations.from_lists([[(0, 0), (value, 1)]])
+    with pytest.raises(InputError, match="beyond the int32 range"):
+        Demonstrations(states.astype(float) + value, actions, lengths)  # floats too
+
+
+def test_bools_and_non_numbers_are_refused_where_indices_are_meant():
+    states, actions, lengths = demos_arrays()
+    with pytest.raises(InputError, match="states must hold state indices, not booleans"):
+        Demonstrations(states > 0, actions, lengths)
+    with pytest.raises(InputError, match="actions must hold action indices, got strings"):
+        Demonstrations(states, actions.astype(str), lengths)
+    with pytest.raises(InputError, match="lengths must hold integers, got complex"):
+        Demonstrations(states, actions, lengths.astype(complex))
+    ns, npr, init, term = chain()
+    with pytest.raises(InputError, match="next_states must hold state indices, not booleans"):
+        TabularMDP(ns > 0, npr, init, term, horizon=3)
+
+
+def test_check_mdp_checks_both_bounds_of_unvalidated_arrays():
+    """Item 1: pytree un-flattening skips the constructor, so check_mdp tests the lower bound."""
+    mdp = TabularMDP(*chain(3, 2), horizon=3)
+    demos = Demonstrations(*demos_arrays())
+    leaves, treedef = jax.tree.flatten(demos)
+    wrapped = jax.tree.unflatten(treedef, [np.array([[0, -2147483648, 2], [2, 2, 0]], np.int32),
+                                           *leaves[1:]])
+    with pytest.raises(InputError, match=r"state index -2147483648 at \(0, 1\)"):
+        wrapped.check_mdp(mdp)
+
+
+def test_demonstrations_the_mdp_cannot_produce_are_refused():
+    """Item 13: a zero-probability move, or a step after a terminal state."""
+    mdp = TabularMDP(*chain(3, 2), horizon=3)
+    states, actions, lengths = demos_arrays()
+    jump = states.copy()
+    jump[0, 2] = 0  # 1 -> 0 under action 1 (which moves right)
+    with pytest.raises(InputError, match=r"demonstration 0 steps from state 1 to state 0 with "
+                       r"action 1 at step 1, a move of probability 0.*allow_impossible=True"):
+        Demonstrations(jump, actions, lengths).check_mdp(mdp)
+    Demonstrations(jump, actions, lengths).check_mdp(mdp, allow_impossible=True)
+    Demonstrations(jump, actions, np.array([2, 2])).check_mdp(mdp)  # the jump is padding
+    ns, npr, init, _ = chain(3, 2)
+    ends = TabularMDP(ns, npr, init, np.array([False, True, False]), horizon=3)
+    with pytest.raises(InputError, match="demonstration 0 goes on after step 1 in terminal "
+                       "state 1"):
+        Demonstrations(states, actions, lengths).check_mdp(ends)
+    Demonstrations(states, actions, np.array([2, 2])).check_mdp(ends)  # ends in the terminal
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sampled_demonstrations_are_possible(seed):
+    """Item 13: sampling from a stochastic MDP with terminal states never trips the check."""
+    from bcirl.models import log_policy, sample_demonstrations
+
+    rng = np.random.default_rng(seed)
+    dense = rng.random((6, 3, 6)) * (rng.random((6, 3, 6)) < 0.4)
+    dense[..., 0] += 0.01
+    dense /= dense.sum(-1, keepdims=True)
+    mdp = TabularMDP.from_dense(dense, None, rng.random(6) < 0.3, horizon=7)
+    logp = log_policy(mdp, jnp.asarray(rng.normal(size=(6, 3)), jnp.float32))
+    sample_demonstrations(jax.random.key(seed), mdp, logp, 50).check_mdp(mdp)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(horizon=np.nan), "horizon must be a positive integer, got nan"),
+        (dict(horizon=np.inf), "horizon must be a positive integer, got inf"),
+        (dict(horizon="6"), "horizon must be a positive integer, got the string '6'"),
+        (dict(horizon=True), "got the boolean True"),
+        (dict(horizon=2**40), "horizon must be at most 1,000,000, got 1,099,511,627,776"),
+        (dict(discount="x"), r"discount must lie in \(0, 1\), got the string 'x'"),
+        (dict(discount=np.nan), r"discount must lie in \(0, 1\), got nan"),
+    ],
+)
+def test_bad_horizon_or_discount_is_an_input_error(kwargs, message):
+    """Items 6 and 15: scalars checked before conversion; horizon capped (MAX_HORIZON)."""
+    with pytest.raises(InputError, match=message):
+        TabularMDP(*chain(), **kwargs)
+
+
+def test_python_api_rough_edges_raise_input_error():
+    """Item 15."""
+    with pytest.raises(InputError, match=r"at least one state and one action \(S, A >= 1\)"):
+        TabularMDP.from_dense(np.zeros((3, 0, 3)), horizon=2)
+    with pytest.raises(InputError, match="transitions is not a rectangular array"):
+        TabularMDP.from_dense([[[1.0], [0.5, 0.5]]], horizon=2)
+    with pytest.raises(InputError, match="transitions must hold real numbers, got strings"):
+        TabularMDP.from_dense(np.full((1, 1, 1), "1.0"), horizon=2)
+    demos = Demonstrations(*demos_arrays())
+    with pytest.raises(InputError, match="take: index 2 is out of range for 2 demonstrations"):
+        demos.take(np.array([0, 2]))
+    with pytest.raises(InputError, match=r"boolean mask for take must have shape \(2,\)"):
+        demos.take(np.array([True]))
+    np.testing.assert_array_equal(demos.take(np.array([-1])).lengths, [2])
+    np.testing.assert_array_equal(demos.take(slice(0, 1)).lengths, [3])
+    with pytest.raises(InputError, match="single string 'ab'"):
+        Features(np.zeros((3, 2, 2)), names="ab")
+    with pytest.raises(InputError, match="single string 'ab'"):
+        Features.from_state(np.zeros((3, 2)), 2, names="ab")
+    with pytest.raises(InputError, match="feature names must be strings; name 1 is 3"):
+        Features(np.zeros((3, 2, 2)), names=("a", 3))
+    with pytest.raises(InputError, match="demonstration 0 must hold integers; it has 1.5"):
+        Demonstrations.from_lists([[(1.5, 0)]])
+
+
+def test_feature_scale_and_dtype_are_checked():
+    """Items 6 and 11: |features| <= 1e6 (MAX_FEATURE_MAGNITUDE), real numbers, D >= 1."""
+    Features(np.full((3, 2, 2), 1e6))
+    with pytest.raises(InputError, match=r"features has a value 1e\+30 at index \(0, 0, 0\), "
+                       r"beyond the bound 1e\+06.*rescale"):
+        Features(np.full((3, 2, 2), 1e30))
+    with pytest.raises(InputError, match="features must hold real numbers, got strings"):
+        Features(np.full((3, 2, 2), "1"))
+    with pytest.raises(InputError, match="features must hold real numbers, got complex"):
+        Features(np.ones((3, 2, 2), complex))
+    with pytest.raises(InputError, match=r"at least one feature \(D >= 1\)"):
+        Features(np.zeros((3, 2, 0)))
+    ns, npr, init, term = chain()
+    with pytest.raises(InputError, match="next_probs must hold real numbers, got strings"):
+        TabularMDP(ns, npr.astype(str), init, term, horizon=3)
