@@ -26,11 +26,11 @@ def _dtype_is_real(name: str, x) -> None:
     if dtype is None:
         return
     try:
-        kind = v.kind(np.empty(0, dtype))
+        empty = np.empty(0, dtype)
     except TypeError:  # JAX-only dtypes such as PRNG keys
-        kind = "O"
-    if kind not in "biuf":
-        raise InputError(f"{name} must hold real numbers, got dtype {dtype}")
+        raise InputError(f"{name} must hold real numbers, got dtype {dtype}") from None
+    if v.kind(empty) not in "biuf":
+        raise InputError(f"{name} must hold real numbers, got {v.describe_dtype(empty)}")
 
 
 def _values(name: str, x) -> np.ndarray | None:

@@ -139,3 +139,27 @@ def test_discounted_mdp_needs_a_length():
         sample_demonstrations(jax.random.key(0), discounted, logpi, 3)
     demos = sample(jax.random.key(0), discounted, logpi, num_demos=N, length=T)
     assert demos.states.shape == (N, T)
+
+
+def test_sampling_and_planning_check_their_concrete_arguments():
+    """Issue 9, item 3: a wrong-sized log-policy would gather out of range silently."""
+    from bcirl.models import value_iteration
+
+    mdp = TabularMDP.from_dense(np.full((4, 2, 4), 0.25), horizon=3)
+    logp = jnp.log(jnp.full((4, 2), 0.5))
+    key = jax.random.key(0)
+    with pytest.raises(InputError, match=r"log_policy must have shape \(4, 2\) or \(T, 4, 2\)"):
+        sample_demonstrations(key, mdp, logp[:3], 5)
+    with pytest.raises(InputError, match="log_policy has nan at index"):
+        sample_demonstrations(key, mdp, logp.at[1, 1].set(jnp.nan), 5)
+    with pytest.raises(InputError, match=r"gives every action probability 0 at index \(2,\)"):
+        sample_demonstrations(key, mdp, logp.at[2].set(-jnp.inf), 5)
+    with pytest.raises(InputError, match="num_demos must be a positive integer, got 0"):
+        sample_demonstrations(key, mdp, logp, 0)
+    with pytest.raises(InputError, match="length must be at most 1,000,000"):
+        sample_demonstrations(key, mdp, logp, 2, length=2**40)
+    assert sample_demonstrations(key, mdp, logp, 2, length=5.0).max_length == 5
+    with pytest.raises(InputError, match=r"reward must have shape .* got \(4, 3\)"):
+        value_iteration(mdp, jnp.zeros((4, 3)))
+    with pytest.raises(InputError, match="reward has a non-finite value"):
+        value_iteration(mdp, np.full(4, np.inf))

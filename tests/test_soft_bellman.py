@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from bcirl.models import (
     Demonstrations,
     Features,
+    InputError,
     TabularMDP,
     feature_expectations,
     log_likelihood,
@@ -555,3 +556,89 @@ def test_no_nan_or_inf_for_large_rewards_and_long_horizons(kwargs, temperature):
     assert value < 0  # random actions are unlikely under a near-greedy policy
     scale = np.abs(np.asarray(sol.v)).max()
     assert scale > 1e3  # values really are large
+
+
+# ---------------------------------------------------------------------------------------------
+# Argument checks (issue 9, item 3): concrete values checked in NumPy, tracers untouched.
+# ---------------------------------------------------------------------------------------------
+
+
+def small_problem(**kwargs):
+    rng, P, terminal, initial = random_problem(3, 5, 3)
+    mdp = TabularMDP.from_dense(P, initial, terminal, **(kwargs or dict(horizon=4)))
+    reward = jnp.asarray(rng.normal(size=(5, 3)), jnp.float32)
+    demos = Demonstrations(*random_demos(rng, 5, 3, 4, 4))
+    return mdp, reward, demos
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(demos=Demonstrations(np.array([[0, 5]]), np.array([[0, 0]]), np.array([2]))),
+         r"demonstration states has state index 5 at \(0, 1\), but the MDP has only 5 states"),
+        (dict(demos=Demonstrations(np.zeros((1, 6), int), np.zeros((1, 6), int), [6])),
+         "demonstration 0 has 6 steps, more than the MDP's horizon 4"),
+        (dict(temperature=-1.0), "temperature must be a finite number > 0"),
+        (dict(temperature=0.0), "temperature must be a finite number > 0"),
+        (dict(temperature=np.nan), "temperature must be a finite number > 0"),
+        (dict(reward=jnp.zeros(6)), r"reward must have shape \(S,\) = \(5,\) or \(S, A\) = "
+                                    r"\(5, 3\) for this MDP, got \(6,\)"),
+        (dict(reward=jnp.zeros((5, 4))), r"got \(5, 4\)"),
+        (dict(reward=np.full((5, 3), np.nan)), r"reward has a non-finite value \(nan\) at "
+                                              r"index \(0, 0\)"),
+        (dict(reward=np.full((5, 3), "1")), "reward must hold real numbers, got strings"),
+        (dict(demos="demos"), "demos must be a Demonstrations, got str"),
+        (dict(mdp="mdp"), "mdp must be a TabularMDP, got str"),
+        (dict(tol=0.0), "tol must be a finite number > 0"),
+        (dict(max_iterations=0), "max_iterations must be a positive integer"),
+    ],
+)
+def test_log_likelihood_checks_its_concrete_arguments(change, message):
+    mdp, reward, demos = small_problem()
+    args = dict(mdp=mdp, reward=reward, demos=demos)
+    kwargs = {k: v for k, v in change.items() if k not in args}
+    args.update({k: v for k, v in change.items() if k in args})
+    with pytest.raises(InputError, match=message):
+        log_likelihood(args["mdp"], args["reward"], args["demos"], **kwargs)
+    if "demos" not in change and "mdp" not in change:
+        with pytest.raises(InputError, match=message):
+            soft_value_iteration(args["mdp"], args["reward"], **kwargs)
+
+
+def test_argument_checks_skip_tracers_and_compile_nothing_extra():
+    """jit, vmap and grad still work (temperature and reward traced); a second eager call of
+    the same shapes compiles nothing (the checks are NumPy)."""
+    from bcirl.profiling import CompileCounter
+
+    mdp, reward, demos = small_problem()
+    eager = log_likelihood(mdp, reward, demos, temperature=0.7)
+    jitted = jax.jit(lambda r, t: log_likelihood(mdp, r, demos, temperature=t))(reward, 0.7)
+    np.testing.assert_allclose(jitted, eager, rtol=1e-5)
+    batch = jax.vmap(lambda r: log_likelihood(mdp, r, demos))(jnp.stack([reward, 2 * reward]))
+    assert batch.shape == (2, demos.num_demos)
+    grad = jax.grad(lambda r: log_likelihood(mdp, r, demos).sum())(reward)
+    assert np.all(np.isfinite(grad))
+    # Warm up with NumPy input too (JAX compiles a staging program for a first NumPy array).
+    soft_value_iteration(mdp, np.asarray(reward), temperature=0.7)
+    log_likelihood(mdp, np.asarray(reward), demos, temperature=0.7)
+    other = np.asarray(reward) * 2.0  # new values, same shapes
+    with CompileCounter() as counter:
+        log_likelihood(mdp, other, demos, temperature=0.5)
+        soft_value_iteration(mdp, other, temperature=0.5)
+    assert counter.compiles == 0, counter
+    # A shape error under jit is still an InputError (shapes are static).
+    with pytest.raises(InputError, match="reward must have shape"):
+        jax.jit(lambda r: log_likelihood(mdp, r, demos))(jnp.zeros((5, 4)))
+
+
+def test_log_likelihood_allows_moves_the_dynamics_cannot_make():
+    """The likelihood leaves the dynamics out, so only fits refuse impossible demonstrations."""
+    from bcirl.models import check_problem
+
+    mdp = TabularMDP.from_dense(np.eye(3)[[[1, 2], [2, 0], [0, 1]]], horizon=3)
+    demos = Demonstrations(np.array([[0, 0, 0]]), np.array([[0, 0, 0]]), np.array([3]))
+    assert np.isfinite(log_likelihood(mdp, jnp.zeros(3), demos)).all()
+    features = Features(np.ones((3, 2, 1)))
+    with pytest.raises(InputError, match="a move of probability 0"):
+        check_problem(mdp, features, demos)
+    check_problem(mdp, features, demos, allow_impossible=True)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from bcirl.models import (
+    InputError,
     TabularMDP,
     expected_return,
     feature_expectations,
@@ -143,3 +144,43 @@ def test_visitation_under_jit_and_vmap_over_policies():
     batched = jax.jit(jax.vmap(lambda p: state_action_visitation(mdp, p)))(policies)
     for p, b in zip(policies, batched, strict=True):
         np.testing.assert_allclose(b, state_action_visitation(mdp, p), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda m, pi: state_action_visitation(m, pi[:, :4]), r"policy must have shape \(6, 3\) "
+         r"or \(5, 6, 3\) \(T = the horizon\) for this MDP, got \(5, 4, 3\)"),
+        (lambda m, pi: state_action_visitation(m, pi[:3]), r"got \(3, 6, 3\)"),
+        (lambda m, pi: state_action_visitation(m, 2 * pi), "policy must sum to 1 over its last"),
+        (lambda m, pi: state_action_visitation(m, np.log(pi)), "policy has a negative"),
+        (lambda m, pi: state_action_visitation(m, pi, -np.ones(6)), "initial has negative mass"),
+        (lambda m, pi: state_action_visitation(m, pi, np.ones(5)), r"initial must have shape"),
+        (lambda m, pi: state_action_visitation(m, pi, tol=-1.0), "tol must be a finite number"),
+        (lambda m, pi: expected_return(m, np.zeros(7), pi), r"reward must have shape \(S,\)"),
+        (lambda m, pi: feature_expectations(m, np.zeros((6, 3)), pi),
+         r"features must have shape \(S, A, D\) = \(6, 3, D\), got \(6, 3\)"),
+        (lambda m, pi: feature_expectations(m, np.full((6, 3, 1), np.inf), pi),
+         "features has a non-finite value"),
+        (lambda m, pi: state_action_visitation(m.replace(horizon=None, discount=0.9), pi),
+         r"a discounted MDP has a stationary policy"),
+    ],
+)
+def test_visitation_checks_its_concrete_arguments(call, message):
+    """Issue 9, item 3: shapes always, values when concrete; never a raw JAX error."""
+    _, P, terminal, initial, pi = random_problem(6)
+    mdp = TabularMDP.from_dense(P, initial, terminal, horizon=5)
+    with pytest.raises(InputError, match=message):
+        call(mdp, pi)
+
+
+def test_visitation_checks_skip_tracers():
+    _, P, terminal, initial, pi = random_problem(7)
+    mdp = TabularMDP.from_dense(P, initial, terminal, horizon=5)
+    policy = jnp.asarray(pi, jnp.float32)
+    eager = state_action_visitation(mdp, policy)
+    np.testing.assert_allclose(jax.jit(lambda p: state_action_visitation(mdp, p))(policy), eager,
+                               rtol=1e-5)
+    phi = jnp.ones((6, 3, 2))
+    grad = jax.grad(lambda p: feature_expectations(mdp, phi, p).sum())(policy)
+    assert np.all(np.isfinite(grad))
