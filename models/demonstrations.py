@@ -217,22 +217,27 @@ def _check_possible(states: np.ndarray, actions: np.ndarray, mask: np.ndarray,
     moves = mask[:, 1:]  # step t + 1 counts, so the move t -> t + 1 happened
     if not moves.any():
         return
-    hint = "; fix the data or the MDP, or pass allow_impossible=True to check_mdp"
-    s, a = states[:, :-1], actions[:, :-1]
-    ends = moves & np.asarray(mdp.terminal)[s]
+    s, a, s_next = states[:, :-1][moves], actions[:, :-1][moves], states[:, 1:][moves]
+
+    def refuse(i: int, what: str):
+        n, t = (int(x[i]) for x in np.nonzero(moves))
+        raise InputError(f"demonstration {n} {what.format(t=t)}; fix the data or the MDP, or "
+                         "pass allow_impossible=True to check_mdp")
+
+    ends = np.asarray(mdp.terminal)[s]
     if ends.any():
-        n, t = v.first_index(ends)
-        raise InputError(f"demonstration {n} goes on after step {t} in terminal state "
-                         f"{int(s[n, t])}, where the MDP ends the episode{hint}")
-    # Gather only the counted moves: (M, K) successors and their probabilities.
-    rows, cols = np.nonzero(moves)
-    s, a, s_next = s[rows, cols], a[rows, cols], states[rows, cols + 1]
-    successors = np.asarray(mdp.next_states)[s, a]
-    possible = ((successors == s_next[:, None])
-                & (np.asarray(mdp.next_probs)[s, a] > 0)).any(axis=-1)
+        i = int(np.argmax(ends))
+        refuse(i, f"goes on after step {{t}} in terminal state {int(s[i])}, where the MDP ends "
+               "the episode")
+    # Successors of non-zero probability (-1 elsewhere), one contiguous row per slot k: K
+    # one-dimensional gathers are several times faster than one (M, K) gather and any().
+    reachable = np.where(np.asarray(mdp.next_probs) > 0, np.asarray(mdp.next_states), -1)
+    reachable = np.ascontiguousarray(reachable.reshape(-1, mdp.num_successors).T)
+    pair = s * mdp.num_actions + a
+    possible = reachable[0][pair] == s_next
+    for row in reachable[1:]:  # over the K successor slots, not over data
+        possible |= row[pair] == s_next
     if not possible.all():
         i = int(np.argmin(possible))
-        n, t = int(rows[i]), int(cols[i])
-        raise InputError(
-            f"demonstration {n} steps from state {int(s[i])} to state {int(s_next[i])} with "
-            f"action {int(a[i])} at step {t}, a move of probability 0 in the MDP{hint}")
+        refuse(i, f"steps from state {int(s[i])} to state {int(s_next[i])} with action "
+               f"{int(a[i])} at step {{t}}, a move of probability 0 in the MDP")

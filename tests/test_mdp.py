@@ -416,18 +416,21 @@ def test_demonstrations_the_mdp_cannot_produce_are_refused():
     Demonstrations(states, actions, np.array([2, 2])).check_mdp(ends)  # ends in the terminal
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_sampled_demonstrations_are_possible(seed):
-    """Item 13: sampling from a stochastic MDP with terminal states never trips the check."""
+def test_sampled_demonstrations_are_possible():
+    """Item 13: sampling from a stochastic MDP with terminal states never trips the check
+    (several keys, one shape: compiled once)."""
     from bcirl.models import log_policy, sample_demonstrations
 
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(0)
     dense = rng.random((6, 3, 6)) * (rng.random((6, 3, 6)) < 0.4)
     dense[..., 0] += 0.01
     dense /= dense.sum(-1, keepdims=True)
-    mdp = TabularMDP.from_dense(dense, None, rng.random(6) < 0.3, horizon=7)
+    mdp = TabularMDP.from_dense(dense, None, np.arange(6) % 3 == 1, horizon=7)
     logp = log_policy(mdp, jnp.asarray(rng.normal(size=(6, 3)), jnp.float32))
-    sample_demonstrations(jax.random.key(seed), mdp, logp, 50).check_mdp(mdp)
+    for seed in range(3):
+        demos = sample_demonstrations(jax.random.key(seed), mdp, logp, 50)
+        assert (np.asarray(demos.lengths) < 7).any()  # some end in a terminal state
+        demos.check_mdp(mdp)
 
 
 @pytest.mark.parametrize(

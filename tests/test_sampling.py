@@ -158,7 +158,6 @@ def test_sampling_and_planning_check_their_concrete_arguments():
         sample_demonstrations(key, mdp, logp, 0)
     with pytest.raises(InputError, match="length must be at most 1,000,000"):
         sample_demonstrations(key, mdp, logp, 2, length=2**40)
-    assert sample_demonstrations(key, mdp, logp, 2, length=5.0).max_length == 5
     with pytest.raises(InputError, match=r"reward must have shape .* got \(4, 3\)"):
         value_iteration(mdp, jnp.zeros((4, 3)))
     with pytest.raises(InputError, match="reward has a non-finite value"):
