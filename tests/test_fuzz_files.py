@@ -316,6 +316,27 @@ def test_loading_gives_the_files_data_or_one_input_error(case):
         assert_faithful(*paths, *loaded)
 
 
+@given(member=st.sampled_from(INDEX_MEMBERS), flat=st.integers(0, 63),
+       shift=st.sampled_from([2**31, 2**32, 3 * 2**32, 2**40]))
+def test_every_index_array_refuses_values_a_wrapping_cast_would_hide(member, flat, shift):
+    """Each integer member, one element shifted: after a wrapping int32 cast the value would
+    be negative (2^31) or unchanged (multiples of 2^32), so only a range check in the file's
+    own dtype refuses it. Targeted, so the profile's examples cover every member."""
+    mdp, demos = base_mdp(), base_demos()
+    arrays = mdp if member in mdp else demos
+    x = np.asarray(arrays[member]).astype(np.int64).copy()
+    if member in ("states", "actions"):
+        n = flat % x.shape[0]
+        x[n, flat % demos["lengths"][n]] += shift  # a counted step (padding is never read)
+    else:
+        x.flat[flat % x.size] += shift
+    arrays[member] = x
+    with tempfile.TemporaryDirectory() as folder:
+        paths = write(folder, (mdp, demos, (None, bytes), (None, bytes), []))
+        with pytest.raises(InputError, match=f"{x.max()}|{member}"):
+            load(*paths)
+
+
 def fit_command(paths, out: str) -> list[str]:
     return ["fit", "--mdp", paths[0], "--demos", paths[1], "--method", "maxent",
             "--max-iterations", "2", "--out", out]
