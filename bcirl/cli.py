@@ -99,7 +99,7 @@ def _cmd_fit(args) -> int:
     check_output(args.out, "fit")  # before the data is read and the fit run
     mdp, features = load_mdp(args.mdp)
     demos, _labels = load_demos(args.demos)  # labels are for evaluation only, never fitted
-    demos.check_mdp(mdp)
+    demos.check_mdp(mdp, allow_impossible=args.allow_impossible)
     method = METHODS[args.method]
     options = {name: getattr(args, name) for name in method.options}
     notes = {}
@@ -136,8 +136,9 @@ def _cmd_predict(args) -> int:
     mdp, features = load_mdp(os.path.join(args.fit, "mdp.npz"))
     summary = load_summary(summary_path, features)
     demos, _ = load_demos(args.demos)
-    demos.check_mdp(mdp)
-    prediction = predict_clusters(mdp, features, demos, summary["weights"], summary["mixing"])
+    demos.check_mdp(mdp, allow_impossible=args.allow_impossible)
+    prediction = predict_clusters(mdp, features, demos, summary["weights"], summary["mixing"],
+                                  allow_impossible=args.allow_impossible)
     for name, value in prediction.items():
         if not np.all(np.isfinite(value)):
             raise InputError(f"the prediction produced non-finite {name}: the fit's weights "
@@ -179,12 +180,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="optimiser steps (maxent), in [1, 100000] (default 200)")
     fit.add_argument("--seed", type=_seed, default=0,
                      help="PRNG seed, in [0, 2^32 - 1] (default 0)")
+    fit.add_argument("--allow-impossible", action="store_true",
+                     help="accept demonstrations with moves of probability 0 under the MDP "
+                          "(refused by default)")
     fit.add_argument("--out", required=True, help="output directory")
     fit.set_defaults(run=_cmd_fit)
 
     predict = sub.add_parser("predict", help="cluster membership and likelihood of new demos")
     predict.add_argument("--fit", required=True, help="directory written by `bcirl fit`")
     predict.add_argument("--demos", required=True)
+    predict.add_argument("--allow-impossible", action="store_true",
+                         help="accept demonstrations with moves of probability 0 under the MDP "
+                              "(refused by default)")
     predict.add_argument("--out", required=True)
     predict.set_defaults(run=_cmd_predict)
 

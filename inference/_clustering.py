@@ -27,7 +27,8 @@ __all__ = [
 
 
 def check_clustering_inputs(mdp, features, demos, *, max_clusters, alpha=None,
-                            prior_scale=1.0, temperature=1.0) -> int:
+                            prior_scale=1.0, temperature=1.0,
+                            allow_impossible: bool = False) -> int:
     """Validate a clustering problem; returns `max_clusters` as an int, capped at the
     number of demonstrations (see `cap_clusters`).
 
@@ -45,7 +46,7 @@ def check_clustering_inputs(mdp, features, demos, *, max_clusters, alpha=None,
         if not np.isfinite(float(value)) or float(value) <= 0:
             hint = " (the DP/CRP concentration; try alpha=1.0)" if name == "alpha" else ""
             raise InputError(f"{name} must be a positive number, got {value!r}{hint}")
-    check_problem(mdp, features, demos)
+    check_problem(mdp, features, demos, allow_impossible=allow_impossible)
     return cap_clusters(int(max_clusters), demos.num_demos)
 
 

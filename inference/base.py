@@ -135,13 +135,15 @@ def bucket_size(n: int) -> int:
 
 
 def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
-                 bucket: bool = True) -> IRLProblem:
+                 bucket: bool = True, allow_impossible: bool = False) -> IRLProblem:
     """Validate the data and pad the demonstrations to bucketed shapes.
 
     Args:
         mdp, features, demos: the problem; checked with `bcirl.models.check_problem`.
         bucket: pad N and T up to `bucket_size` (T never beyond a finite horizon). False
             keeps the shapes as given.
+        allow_impossible: accept demonstrations with moves of probability 0 under the MDP
+            (refused by default; see `Demonstrations.check_mdp`).
 
     Returns:
         An `IRLProblem` whose first `demos.num_demos` rows are the given demonstrations.
@@ -149,7 +151,7 @@ def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
     Raises:
         InputError: features or demonstrations that do not fit the MDP.
     """
-    check_problem(mdp, features, demos)
+    check_problem(mdp, features, demos, allow_impossible=allow_impossible)
     n, t = demos.num_demos, demos.max_length
     n_b, t_b = (bucket_size(n), bucket_size(t)) if bucket else (n, t)
     if mdp.horizon is not None:

@@ -132,6 +132,7 @@ def fit_em(
     min_mass: float | None = None,
     parallel_restarts: bool = False,
     progress: bool | None = None,
+    allow_impossible: bool = False,
 ) -> IRLResult:
     """Fit a mixture of rewards by EM (non-parametric CRP by default).
 
@@ -169,6 +170,8 @@ def fit_em(
             settling steps of a batch are numbered on from its longest run, so their keys
             differ from the sequential runs'.
         progress: tqdm progress bar (default: when stderr is a terminal).
+        allow_impossible: accept demonstrations with moves of probability 0 under the MDP
+            (refused by default; see `Demonstrations.check_mdp`).
 
     Returns:
         `IRLResult` (method `"em"`) with the learned clusters only, sorted by mass: `weights
@@ -185,7 +188,8 @@ def fit_em(
     start = time.perf_counter()
     k = check_clustering_inputs(mdp, features, demos, max_clusters=max_clusters,
                                 alpha=alpha if nonparametric else None,
-                                prior_scale=prior_scale, temperature=temperature)
+                                prior_scale=prior_scale, temperature=temperature,
+                                allow_impossible=allow_impossible)
     init_k = (k if init_clusters is None else int(init_clusters)) if nonparametric else k
     if not 1 <= init_k <= k:
         raise InputError(f"init_clusters must lie in [1, max_clusters={k}], got {init_clusters}")
@@ -207,7 +211,7 @@ def fit_em(
                       min_iterations=int(min_iterations), tol=float(tol))
     # Padded to bucketed N and T (the padding weighs nothing), so data sets of similar sizes
     # share compiled programs.
-    problem = make_problem(mdp, features, demos)
+    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
     keys = jnp.stack([jax.random.fold_in(key, r) for r in range(int(restarts))])
     kw = dict(max_iterations=int(max_iterations), settle_iterations=int(settle_iterations),
               progress=progress)

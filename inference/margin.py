@@ -159,6 +159,7 @@ def fit_margin(
     max_iterations: int = 50,
     temperature: float = 1.0,
     progress: bool | None = None,
+    allow_impossible: bool = False,
 ) -> IRLResult:
     """Fit the projection method; stops when the margin falls below `epsilon`.
 
@@ -168,6 +169,8 @@ def fit_margin(
         max_iterations: cap on forward solves.
         temperature: used only to report the soft log-likelihood of the result.
         progress: tqdm progress bar (default: when stderr is a terminal).
+        allow_impossible: accept demonstrations with moves of probability 0 under the MDP
+            (refused by default; see `Demonstrations.check_mdp`).
 
     Returns:
         `IRLResult` with K = 1 and unit-norm `weights`: the weights of the policy whose
@@ -179,7 +182,7 @@ def fit_margin(
     if not np.isfinite(float(epsilon)) or epsilon <= 0:
         raise InputError(f"epsilon must be a finite number > 0, got {epsilon}")
     start = time.perf_counter()
-    problem = make_problem(mdp, features, demos)
+    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
     out = run(margin(MarginConfig(float(epsilon))), jax.random.key(0), problem,
               max_iterations=max_iterations, progress=progress, description="margin",
               metric=lambda i: float(i.margin))

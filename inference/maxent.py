@@ -202,6 +202,7 @@ def fit_maxent(
     model: str = "causal",
     init_weights=None,
     progress: bool | None = None,
+    allow_impossible: bool = False,
 ) -> IRLResult:
     """Fit maximum (causal) entropy IRL.
 
@@ -219,6 +220,8 @@ def fit_maxent(
             whole trajectories, finite horizon only; the same for deterministic dynamics).
         init_weights: `(D,)` start (zeros by default).
         progress: show a progress bar (default: when stderr is a terminal).
+        allow_impossible: accept demonstrations with moves of probability 0 under the MDP
+            (refused by default; see `Demonstrations.check_mdp`).
 
     Returns:
         `IRLResult` with K = 1: `weights (1, D)`, per-demonstration log-likelihood,
@@ -236,7 +239,7 @@ def fit_maxent(
         raise InputError(f"max_iterations must be an integer >= 1, got {max_iterations}")
     make_optimizer(optimizer, learning_rate)  # names a bad optimizer before any work
     start = time.perf_counter()
-    problem = make_problem(mdp, features, demos)
+    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
     config = MaxEntConfig(l2=float(l2), optimizer=optimizer, learning_rate=float(learning_rate),
                           gtol=float(gtol), ftol=float(ftol), temperature=float(temperature),
                           causal=model == "causal")

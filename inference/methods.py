@@ -36,37 +36,43 @@ class Method(NamedTuple):
     description: str
 
 
-def _maxent(key, mdp, features, demos, *, l2: float = 0.0, max_iterations: int = 200):
+def _maxent(key, mdp, features, demos, *, l2: float = 0.0, max_iterations: int = 200,
+            allow_impossible: bool = False):
     del key  # deterministic
-    return fit_maxent(mdp, features, demos, l2=l2, max_iterations=max_iterations)
+    return fit_maxent(mdp, features, demos, l2=l2, max_iterations=max_iterations,
+                      allow_impossible=allow_impossible)
 
 
-def _margin(key, mdp, features, demos):
+def _margin(key, mdp, features, demos, *, allow_impossible: bool = False):
     del key
-    return fit_margin(mdp, features, demos)
+    return fit_margin(mdp, features, demos, allow_impossible=allow_impossible)
 
 
-def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0):
-    return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha)
+def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
+        allow_impossible: bool = False):
+    return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
+                  allow_impossible=allow_impossible)
 
 
-def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0):
+def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
+         allow_impossible: bool = False):
     """SVI from two starts, the annealed one and an EM fit with the same prior; the higher
     AutoNormal ELBO wins (the annealed start alone over-splits on the block worlds)."""
     em = fit_em(jax.random.fold_in(jax.random.split(key)[0], 1), mdp, features, demos,
-                max_clusters=max_clusters, alpha=alpha)
+                max_clusters=max_clusters, alpha=alpha, allow_impossible=allow_impossible)
     return fit_svi(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
-                   init=("anneal", em))
+                   init=("anneal", em), allow_impossible=allow_impossible)
 
 
 #: method name -> `Method`
 METHODS: dict[str, Method] = {
-    "maxent": Method(_maxent, ("l2", "max_iterations"),
+    "maxent": Method(_maxent, ("l2", "max_iterations", "allow_impossible"),
                      "maximum causal entropy IRL, one reward (L-BFGS)"),
-    "margin": Method(_margin, (), "projection-method apprenticeship learning (baseline)"),
-    "em": Method(_em, ("max_clusters", "alpha"),
+    "margin": Method(_margin, ("allow_impossible",),
+                     "projection-method apprenticeship learning (baseline)"),
+    "em": Method(_em, ("max_clusters", "alpha", "allow_impossible"),
                  "behaviour clustering, Dirichlet-process mixture by EM"),
-    "svi": Method(_svi, ("max_clusters", "alpha"),
+    "svi": Method(_svi, ("max_clusters", "alpha", "allow_impossible"),
                   "behaviour clustering, Dirichlet-process mixture by SVI (posterior), started "
                   "from annealing and from an EM fit"),
 }

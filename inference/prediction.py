@@ -54,7 +54,8 @@ def check_mixture(weights, mixing, num_features: int, *, what: str = "the fit") 
 
 
 def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations, weights,
-                     mixing, temperature: float = 1.0) -> dict[str, np.ndarray]:
+                     mixing, temperature: float = 1.0,
+                     allow_impossible: bool = False) -> dict[str, np.ndarray]:
     """Posterior cluster probabilities of new demonstrations under fitted weights and mixing.
 
     Args:
@@ -62,6 +63,7 @@ def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations,
         demos: N new demonstrations.
         weights: `(K, D)` fitted reward weights.
         mixing: `(K,)` fitted cluster probabilities (summing to 1).
+        allow_impossible: accept demonstrations with moves of probability 0 under the MDP.
 
     Returns:
         NumPy arrays: `responsibilities (N, K)`, `assignments (N,)`, `log_likelihood (N,)`
@@ -74,7 +76,7 @@ def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations,
     check_mixture(weights, mixing, features.num_features)
     weights = jnp.asarray(weights, jnp.result_type(float))
     mixing = jnp.asarray(mixing, jnp.result_type(float))
-    demos.check_mdp(mdp)
+    demos.check_mdp(mdp, allow_impossible=allow_impossible)
     ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature)
     log_mixing = jnp.log(mixing / mixing.sum())
     resp = np.asarray(cluster_responsibilities(log_mixing, ll))

@@ -175,6 +175,7 @@ def fit_svi(
     num_samples: int = 100,
     min_mass: float | None = None,
     progress: bool | None = None,
+    allow_impossible: bool = False,
 ) -> IRLResult:
     """Fit the truncated Dirichlet-process mixture of rewards by SVI.
 
@@ -203,6 +204,8 @@ def fit_svi(
         min_mass: a cluster counts when its expected mass reaches this many demonstrations
             (default: 5% of N, at least 1).
         progress: print a line per phase (default: when stderr is a terminal).
+        allow_impossible: accept demonstrations with moves of probability 0 under the MDP
+            (refused by default; see `Demonstrations.check_mdp`).
 
     Returns:
         `IRLResult` (method `"svi"`) with the learned clusters only, sorted by mass: `weights
@@ -221,7 +224,8 @@ def fit_svi(
     start = time.perf_counter()
     k = check_clustering_inputs(mdp, features, demos, max_clusters=max_clusters,
                                 alpha=None if alpha_prior is not None else alpha,
-                                prior_scale=prior_scale, temperature=temperature)
+                                prior_scale=prior_scale, temperature=temperature,
+                                allow_impossible=allow_impossible)
     _check_settings(guide, num_steps, vi_steps, restarts, learning_rate, vi_learning_rate,
                     anneal_fraction, anneal_start)
     inits = _check_inits(init, features, guide, vi_steps)

@@ -222,7 +222,7 @@ def _check_possible(states: np.ndarray, actions: np.ndarray, mask: np.ndarray,
     def refuse(i: int, what: str):
         n, t = (int(x[i]) for x in np.nonzero(moves))
         raise InputError(f"demonstration {n} {what.format(t=t)}; fix the data or the MDP, or "
-                         "pass allow_impossible=True to check_mdp")
+                         "pass allow_impossible=True (CLI: --allow-impossible) to accept it")
 
     ends = np.asarray(mdp.terminal)[s]
     if ends.any():

@@ -163,3 +163,28 @@ def test_usage_errors_are_one_line(capsys, argv, command, message):
     prog = f"bcirl {command}".strip()
     assert err.count("\n") == 1 and err.startswith(f"{prog}: error: "), err
     assert message in err and err.endswith(f"(see {prog} --help)\n")
+
+
+def test_impossible_demonstrations_are_refused_unless_allowed(capsys, tmp_path, fit_folder):
+    # A step to a state the demonstrated action cannot reach (issue 9, item 13): refused by
+    # fit and predict, naming the demonstration; accepted with --allow-impossible.
+    from bcirl.models import load_demos, load_mdp, save_demos
+    from bcirl.models.demonstrations import Demonstrations
+
+    mdp, _ = load_mdp(MDP)
+    demos, _ = load_demos(DEMOS)
+    states = np.asarray(demos.states).copy()
+    actions = np.asarray(demos.actions)
+    reachable = set(np.asarray(mdp.next_states)[states[0, 0], actions[0, 0]][
+        np.asarray(mdp.next_probs)[states[0, 0], actions[0, 0]] > 0].tolist())
+    states[0, 1] = next(s for s in range(mdp.num_states) if s not in reachable)
+    path = tmp_path / "impossible.npz"
+    save_demos(path, Demonstrations(states, actions, np.asarray(demos.lengths)))
+    fit = ["fit", "--mdp", MDP, "--demos", str(path), "--method", "maxent",
+           "--max-iterations", "2"]
+    assert "demonstration 0" in one_line_error(capsys, [*fit, "--out", str(tmp_path / "a")])
+    assert cli.main([*fit, "--allow-impossible", "--out", str(tmp_path / "b")]) == 0
+    predict = ["predict", "--fit", str(fit_folder), "--demos", str(path)]
+    assert "demonstration 0" in one_line_error(
+        capsys, [*predict, "--out", str(tmp_path / "c")], "predict")
+    assert cli.main([*predict, "--allow-impossible", "--out", str(tmp_path / "d")]) == 0
