@@ -128,10 +128,11 @@ def test_parametric_step_is_pure_and_the_same_with_and_without_jit(block_world):
 
 
 def test_fit_is_deterministic_per_key_and_reports_the_contract_fields(block_world):
-    # Full-size data, so that the compiled EM chunk is shared with the fits below.
+    # Full-size data and the default configuration (run lengths are traced, not part of it),
+    # so that the compiled EM chunk is shared with the fits below.
     task, demos, _ = block_world.data(2)
     kw = dict(max_clusters=10, prior_scale=block_world.scale, restarts=1, max_iterations=10,
-              min_iterations=10, settle_iterations=10)
+              settle_iterations=10)
     a = fit_em(jax.random.key(5), task.mdp, task.features, demos, **kw)
     b = fit_em(jax.random.key(5), task.mdp, task.features, demos, **kw)
     assert np.array_equal(a.weights, b.weights)
