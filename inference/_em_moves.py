@@ -17,6 +17,7 @@ from bcirl.models import log_likelihood
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
+    log_gaussian_prior,
     mixture_log_likelihood,
 )
 
@@ -98,7 +99,7 @@ def log_evidence(weights, mass, active, loglik, grads, resp, config, mask):
     fisher = jnp.einsum("nk,knd,kne->kde", resp, grads, grads)
     eye = jnp.eye(weights.shape[1], dtype=weights.dtype)
     logdet = jnp.linalg.slogdet(eye + s2 * fisher)[1]
-    occam = 0.5 * logdet + jnp.sum((weights - config.prior_mean) ** 2, axis=1) / (2 * s2)
+    occam = 0.5 * logdet - log_gaussian_prior(weights, config.prior_mean, config.prior_scale)
     return ll - plug_in + ewens - jnp.sum(jnp.where(active, occam, 0.0)), ll
 
 
@@ -117,8 +118,8 @@ def refit_one(w0, resp_col, problem, config):
 
     def loss(w):
         ll = ll_of(w)
-        prior = jnp.sum((w - config.prior_mean) ** 2) / (2 * config.prior_scale**2)
-        return -(jnp.sum(resp_col * ll) - prior)
+        return -(jnp.sum(resp_col * ll) + log_gaussian_prior(w, config.prior_mean,
+                                                             config.prior_scale))
 
     value_and_grad = optax.value_and_grad_from_state(loss)
 
@@ -296,6 +297,6 @@ def polish(state, problem, config):
         score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config, mask)
     else:
         ll = total_log_likelihood(problem, log_mixing(mass, state.active), loglik)
-        prior = jnp.sum((weights - config.prior_mean) ** 2, axis=1) / (2 * config.prior_scale**2)
-        score = ll - jnp.sum(jnp.where(state.active, prior, 0.0))
+        prior = log_gaussian_prior(weights, config.prior_mean, config.prior_scale)
+        score = ll + jnp.sum(jnp.where(state.active, prior, 0.0))
     return state._replace(weights=weights, mass=mass, log_likelihood=ll, score=score)

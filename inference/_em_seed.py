@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from bcirl.models.mixture import cluster_log_likelihoods
+from bcirl.models.mixture import cluster_log_likelihoods, log_gaussian_prior
 
 from ._clustering import check_positive
 from ._em_moves import demo_log_likelihood
@@ -86,8 +86,8 @@ def weighted_objective(weights, resp, active, problem: IRLProblem, *, prior_mean
     """
     ll = cluster_log_likelihoods(problem.mdp, problem.features, problem.demos, weights,
                                  temperature=temperature)
-    prior = jnp.sum((weights - prior_mean) ** 2, axis=1) / (2.0 * prior_scale**2)
-    return jnp.sum(resp * ll) - jnp.sum(jnp.where(active, prior, 0.0))
+    prior = log_gaussian_prior(weights, prior_mean, prior_scale)
+    return jnp.sum(resp * ll) + jnp.sum(jnp.where(active, prior, 0.0))
 
 
 def fit_weights(weights, opt_state, resp, active, problem: IRLProblem, *, optimizer,

@@ -28,7 +28,7 @@ from bcirl.models.mixture import (
 )
 
 __all__ = ["SVISettings", "annealing_schedule", "expected_responsibilities", "map_phase",
-           "vi_phase", "annealed_starts", "starts_from_clusters", "log_mix"]
+           "vi_phase", "annealed_starts", "starts_from_clusters"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,12 +134,6 @@ def starts_from_clusters(weights, mixing, settings: SVISettings):
         {"beta": jnp.asarray(beta, jnp.result_type(float))} if k > 1 else {})
 
 
-def log_mix(beta, settings: SVISettings):
-    if settings.truncation == 1:
-        return jnp.zeros(beta.shape[:-1] + (1,))
-    return log_stick_breaking(beta)
-
-
 @functools.partial(jax.jit, static_argnames=("settings",))
 def vi_phase(key, point, mdp, features, demos, settings: SVISettings):
     """AutoNormal from the MAP `point`; returns medians, losses, expected responsibilities
@@ -154,7 +148,7 @@ def vi_phase(key, point, mdp, features, demos, settings: SVISettings):
     params = svi.get_params(state)
     draws = normal.sample_posterior(k_draw, params, sample_shape=(settings.num_samples,))
     draw_w = draws["weights"]
-    draw_lm = log_mix(draws.get("beta", jnp.zeros((settings.num_samples, 0))), settings)
+    draw_lm = log_stick_breaking(draws.get("beta", jnp.zeros((settings.num_samples, 0))))
     resp = expected_responsibilities(mdp, features, demos, draw_w, draw_lm,
                                      temperature=settings.temperature)
 

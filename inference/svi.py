@@ -41,6 +41,7 @@ from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
+    log_stick_breaking,
 )
 
 from ._clustering import (
@@ -56,7 +57,6 @@ from ._svi_phases import (
     annealed_starts,
     annealing_schedule,
     expected_responsibilities,
-    log_mix,
     map_phase,
     starts_from_clusters,
     vi_phase,
@@ -145,7 +145,7 @@ def _run_candidate(k_map, k_vi, spec, mdp, features, demos, settings: SVISetting
     else:
         ll = cluster_log_likelihoods(mdp, features, demos, point["weights"],
                                      temperature=settings.temperature)
-        resp = cluster_responsibilities(log_mix(point.get("beta", jnp.zeros(0)), settings),
+        resp = cluster_responsibilities(log_stick_breaking(point.get("beta", jnp.zeros(0))),
                                         ll)
     return {"init": name, "point": point, "resp": resp, "history": history,
             "posterior": posterior, "restart_losses": final.tolist(), "score": score}

@@ -36,6 +36,7 @@ __all__ = [
     "check_problem",
     "cluster_log_likelihoods",
     "log_stick_breaking",
+    "log_gaussian_prior",
     "mixture_log_likelihood",
     "cluster_responsibilities",
     "bayesian_irl",
@@ -132,10 +133,16 @@ def log_stick_breaking(beta: jax.Array) -> jax.Array:
         so the proportions sum to one.
     """
     log_rest = jnp.cumsum(jnp.log1p(-beta), axis=-1)
-    zeros = jnp.zeros_like(beta[..., :1])
+    zeros = jnp.zeros(beta.shape[:-1] + (1,), beta.dtype)  # K = 1 (no sticks) included
     before = jnp.concatenate([zeros, log_rest], axis=-1)  # log prod_{j<k} (1 - beta_j)
     log_beta = jnp.concatenate([jnp.log(beta), zeros], axis=-1)
     return log_beta + before
+
+
+def log_gaussian_prior(weights: jax.Array, mean, scale) -> jax.Array:
+    """`(...)`: `-|w - mean|^2 / (2 scale^2)`, the unnormalised log density of the isotropic
+    Gaussian prior over reward weights `(..., D)` (the base measure of the mixtures)."""
+    return -jnp.sum((weights - mean) ** 2, axis=-1) / (2.0 * scale**2)
 
 
 def mixture_log_likelihood(log_mixing: jax.Array, loglik: jax.Array) -> jax.Array:

@@ -23,6 +23,7 @@ from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
     dp_mixture_irl,
+    log_gaussian_prior,
     log_stick_breaking,
     mixture_irl,
 )
@@ -59,6 +60,15 @@ def test_log_stick_breaking_matches_numpy():
     got = np.exp(np.asarray(log_stick_breaking(jnp.asarray(beta))))
     assert got == pytest.approx(expected, rel=1e-6)
     assert got.sum() == pytest.approx(1.0)
+    # One cluster (no sticks) takes everything, batched or not.
+    assert np.asarray(log_stick_breaking(jnp.zeros(0))).tolist() == [0.0]
+    assert np.asarray(log_stick_breaking(jnp.zeros((4, 0)))).shape == (4, 1)
+
+
+def test_log_gaussian_prior_matches_numpy():
+    w = np.array([[1.0, -2.0], [0.5, 0.0]])
+    got = np.asarray(log_gaussian_prior(jnp.asarray(w), 0.5, 2.0))
+    assert got == pytest.approx(-((w - 0.5) ** 2).sum(axis=1) / 8.0, rel=1e-6)
 
 
 def test_cluster_matrix_is_one_vmapped_call_equal_to_a_loop():
