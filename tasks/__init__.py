@@ -1,6 +1,7 @@
 """Where data comes from: gridworlds, highway-env, temporal-logic specifications."""
 
 from . import ltl, ltl_experiment, ltl_gridworld, ltl_layout
+from .choi_kim_highway import ChoiKimTask, choi_kim_mdp, choi_kim_task
 from .gridworld import (
     ACTIONS,
     GridTask,
@@ -23,4 +24,7 @@ __all__ = [
     "objectworld",
     "block_gridworld",
     "expert_demonstrations",
+    "ChoiKimTask",
+    "choi_kim_task",
+    "choi_kim_mdp",
 ]
