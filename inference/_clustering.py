@@ -4,16 +4,13 @@ seeding and M-step are in `_em_seed`.)"""
 from __future__ import annotations
 
 import warnings
-from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 import scipy.special
 
-from bcirl.models import Features, InputError
+from bcirl.models import InputError
 from bcirl.models.mixture import check_problem, cluster_log_likelihoods
-
-from .results import IRLResult
 
 __all__ = [
     "cap_clusters",
@@ -22,7 +19,6 @@ __all__ = [
     "check_positive",
     "default_min_mass",
     "keep_clusters",
-    "clustering_result",
 ]
 
 
@@ -118,23 +114,3 @@ def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float,
     per_demo = scipy.special.logsumexp(joint, axis=1)
     resp = np.exp(joint - per_demo[:, None])
     return weights, mass / mass.sum(), resp, per_demo
-
-def clustering_result(method: str, features: Features, weights, mixing, resp, per_demo, *,
-                      history, converged, runtime_s, extras: dict[str, Any],
-                      posterior=None) -> IRLResult:
-    """An `IRLResult` with clusters sorted by decreasing mass."""
-    weights, mixing, resp = (np.asarray(x, float) for x in (weights, mixing, resp))
-    order = np.argsort(-resp.sum(axis=0), kind="stable")
-    return IRLResult(
-        method=method,
-        weights=weights[order],
-        mixing=mixing[order] / mixing.sum(),
-        responsibilities=resp[:, order],
-        per_demo_log_likelihood=np.asarray(per_demo, float),
-        feature_names=features.names,
-        history=np.asarray(history, float),
-        converged=bool(converged),
-        runtime_s=float(runtime_s),
-        extras=extras,
-        posterior=posterior,
-    )

@@ -54,7 +54,6 @@ from ._clustering import (
     check_clustering_inputs,
     check_counts,
     check_positive,
-    clustering_result,
     default_min_mass,
     keep_clusters,
 )
@@ -235,8 +234,8 @@ def fit_em(
         mdp, features, problem.demos, best_state.weights, best_state.mass,
         temperature=temperature, min_mass=threshold, slots=best_state.active,
         num_demos=demos.num_demos)
-    return clustering_result(
-        "em", features, weights, mixing, resp, per_demo,
+    return IRLResult.from_clusters(
+        "em", features.names, weights, mixing, resp, per_demo,
         history=history, converged=bool(converged),
         runtime_s=time.perf_counter() - start,
         extras={"iterations": int(active.sum()), "nonparametric": bool(nonparametric),

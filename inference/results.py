@@ -50,6 +50,26 @@ class IRLResult:
     extras: dict[str, Any] = dataclasses.field(default_factory=dict)
     posterior: Any = None
 
+    @classmethod
+    def from_clusters(cls, method: str, feature_names, weights, mixing, responsibilities,
+                      per_demo_log_likelihood, *, history, converged: bool, runtime_s: float,
+                      extras: dict[str, Any], posterior=None) -> IRLResult:
+        """A clustering fit's result, clusters sorted by decreasing mass (stable).
+
+        Args:
+            weights: `(K, D)`; mixing: `(K,)` (renormalised); responsibilities: `(N, K)`;
+            per_demo_log_likelihood: `(N,)`; the rest as the attributes.
+        """
+        weights, mixing, resp = (np.asarray(x, float)
+                                 for x in (weights, mixing, responsibilities))
+        order = np.argsort(-resp.sum(axis=0), kind="stable")
+        return cls(method=method, weights=weights[order],
+                   mixing=mixing[order] / mixing.sum(), responsibilities=resp[:, order],
+                   per_demo_log_likelihood=np.asarray(per_demo_log_likelihood, float),
+                   feature_names=tuple(feature_names), history=np.asarray(history, float),
+                   converged=bool(converged), runtime_s=float(runtime_s), extras=extras,
+                   posterior=posterior)
+
     @property
     def num_clusters(self) -> int:
         return int(np.asarray(self.weights).shape[0])

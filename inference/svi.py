@@ -48,7 +48,6 @@ from ._clustering import (
     check_clustering_inputs,
     check_counts,
     check_positive,
-    clustering_result,
     default_min_mass,
     keep_clusters,
 )
@@ -264,8 +263,8 @@ def fit_svi(
               "expected_mass": expected_mass.tolist(), "min_mass": threshold,
               "elbo": float(history[-1]), "restart_losses": run["restart_losses"],
               "candidates": candidates}
-    return clustering_result(
-        "svi", features, weights, mixing, resp_kept, per_demo, history=history,
+    return IRLResult.from_clusters(
+        "svi", features.names, weights, mixing, resp_kept, per_demo, history=history,
         converged=bool(np.isfinite(history[-1])), runtime_s=time.perf_counter() - start,
         extras=extras, posterior=run["posterior"],
     )

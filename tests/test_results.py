@@ -112,3 +112,16 @@ def test_non_finite_fits_are_not_saved_and_diagnostics_become_null(tmp_path):
                     extras={"restart_scores": [1.0, -np.inf]})
     summary = json.loads(open(odd.save(tmp_path / "odd")).read())
     assert summary["history"] == [-5.0, None] and summary["restart_scores"] == [1.0, None]
+
+
+def test_from_clusters_sorts_clusters_by_mass_and_renormalises_the_mixing():
+    resp = np.array([[0.9, 0.1], [0.2, 0.8], [0.1, 0.9]])
+    result = IRLResult.from_clusters(
+        "em", ("a", "b"), np.array([[1.0, 0.0], [0.0, 1.0]]), np.array([1.0, 3.0]), resp,
+        np.array([-1.0, -2.0, -3.0]), history=[-7.0, -6.0], converged=True, runtime_s=0.5,
+        extras={})
+    assert result.weights.tolist() == [[0.0, 1.0], [1.0, 0.0]]  # the heavier cluster first
+    assert result.mixing.tolist() == [0.75, 0.25]
+    assert result.responsibilities.tolist() == resp[:, ::-1].tolist()
+    assert result.assignments.tolist() == [1, 0, 0] and result.log_likelihood == -6.0
+    assert result.feature_names == ("a", "b") and result.method == "em"
