@@ -39,9 +39,9 @@ def cluster_loglik(problem, weights, temperature) -> jax.Array:
                                    temperature=temperature)
 
 
-def total_log_likelihood(problem, log_mix, loglik) -> jax.Array:
+def total_log_likelihood(mask, log_mix, loglik) -> jax.Array:
     """`sum_n mask_n log sum_k pi_k p_nk`, the marginal log-likelihood of the real rows."""
-    return jnp.sum(problem.demo_mask * mixture_log_likelihood(log_mix, loglik))
+    return jnp.sum(mask * mixture_log_likelihood(log_mix, loglik))
 
 
 def log_mixing(mass: jax.Array, active: jax.Array) -> jax.Array:
@@ -88,7 +88,7 @@ def log_evidence(weights, mass, active, loglik, grads, resp, config, mask):
         `sum_n log sum_k pi_k p_nk` with `pi = mass / N`.
     """
     log_mix = log_mixing(mass, active)
-    ll = jnp.sum(mask * mixture_log_likelihood(log_mix, loglik))
+    ll = total_log_likelihood(mask, log_mix, loglik)
     # Collapsed over the mixing proportions: replace the plug-in `sum_k m_k log pi_k` inside
     # `ll` by the Ewens log-probability `sum_k (log alpha + log Gamma(m_k))` (soft counts,
     # clamped at one so that a nearly empty cluster earns nothing).
@@ -296,7 +296,7 @@ def polish(state, problem, config):
         grads = demo_gradients(problem, weights, config.temperature)
         score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config, mask)
     else:
-        ll = total_log_likelihood(problem, log_mixing(mass, state.active), loglik)
+        ll = total_log_likelihood(mask, log_mixing(mass, state.active), loglik)
         prior = log_gaussian_prior(weights, config.prior_mean, config.prior_scale)
         score = ll + jnp.sum(jnp.where(state.active, prior, 0.0))
     return state._replace(weights=weights, mass=mass, log_likelihood=ll, score=score)

@@ -16,10 +16,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from bcirl.models.mixture import cluster_log_likelihoods, log_gaussian_prior
+from bcirl.models.mixture import log_gaussian_prior
 
 from ._clustering import check_positive
-from ._em_moves import demo_log_likelihood
+from ._em_moves import cluster_loglik, demo_log_likelihood
 from .base import IRLProblem
 
 __all__ = ["demo_directions", "kmeans_assign", "weighted_objective", "fit_weights",
@@ -84,8 +84,7 @@ def weighted_objective(weights, resp, active, problem: IRLProblem, *, prior_mean
     `sum_nk resp_nk log p(demo_n | w_k) - sum_{k active} |w_k - mean|^2 / (2 scale^2)`;
     `weights (K, D)`, `resp (N, K)` (zero rows for padding), `active (K,)`.
     """
-    ll = cluster_log_likelihoods(problem.mdp, problem.features, problem.demos, weights,
-                                 temperature=temperature)
+    ll = cluster_loglik(problem, weights, temperature)
     prior = log_gaussian_prior(weights, prior_mean, prior_scale)
     return jnp.sum(resp * ll) + jnp.sum(jnp.where(active, prior, 0.0))
 

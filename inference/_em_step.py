@@ -167,7 +167,7 @@ def init(key: jax.Array, problem: IRLProblem, *, config: EMConfig = EMConfig()) 
                              prior_mean=config.prior_mean, prior_scale=config.prior_scale,
                              temperature=config.temperature)
     loglik = cluster_loglik(problem, weights, config.temperature)
-    ll = total_log_likelihood(problem, log_mixing(mass, active), loglik)
+    ll = total_log_likelihood(problem.demo_mask, log_mixing(mass, active), loglik)
     return EMState(weights, mass, active, jax.vmap(opt.init)(weights), ll, ll,
                    jnp.array(0, jnp.int32), jnp.array(config.nonparametric), ll,
                    jnp.sum(active), jnp.array(True), jnp.array(False))
@@ -216,7 +216,8 @@ def _parametric(key, state, problem, config):
     del key
     loglik = cluster_loglik(problem, state.weights, config.temperature)
     resp, mass = refresh(loglik, state.mass, state.active, problem.demo_mask)
-    ll = total_log_likelihood(problem, log_mixing(state.mass, state.active), loglik)
+    ll = total_log_likelihood(problem.demo_mask, log_mixing(state.mass, state.active),
+                              loglik)
     weights, opt_state = fit_weights(state.weights, state.opt_state, resp, state.active,
                                      problem, steps=config.inner_steps, **_fit_kw(config))
     new = state._replace(weights=weights, mass=mass, opt_state=opt_state, log_likelihood=ll,
@@ -264,7 +265,7 @@ def _nonparametric(key, state, problem, config):
                                      steps=config.inner_steps, **fit_kw)
     loglik = cluster_loglik(problem, weights, config.temperature)
     resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
-    ll = total_log_likelihood(problem, log_mixing(mass, alive), loglik)
+    ll = total_log_likelihood(mask, log_mixing(mass, alive), loglik)
     score, merged = state.score, jnp.array(False)
     if config.merge:
         # 4. Merge test every `merge_every` iterations (Occam's razor). The clock is shared

@@ -81,6 +81,19 @@ def set_value(array: np.ndarray, flat: int, value) -> np.ndarray:
     return out
 
 
+def recast(arrays: dict, how: str) -> None:
+    """Change the dtype of every member of `arrays` of the kind `how` names, in place: "int32"
+    (64-bit integers to int32), "float_indices" (integers to float64), "float32" (floats)."""
+    for name, x in list(arrays.items()):
+        x = np.asarray(x)
+        if how == "int32" and x.dtype.kind == "i":
+            arrays[name] = x.astype(np.int32)
+        elif how == "float_indices" and x.dtype.kind == "i":
+            arrays[name] = x.astype(np.float64)
+        elif how == "float32" and x.dtype.kind == "f":
+            arrays[name] = x.astype(np.float32)
+
+
 @st.composite
 def mutation(draw, members: list[str]):
     """One change to a dict of arrays: `(description, function)`."""
@@ -159,14 +172,7 @@ def mutation(draw, members: list[str]):
                 for name in ("initial", "terminal", "feature_names", "labels"):
                     d.pop(name, None)
             else:
-                for name, x in d.items():
-                    x = np.asarray(x)
-                    if how == "int32" and x.dtype.kind == "i":
-                        d[name] = x.astype(np.int32)
-                    elif how == "float_indices" and x.dtype.kind == "i":
-                        d[name] = x.astype(np.float64)
-                    elif how == "float32" and x.dtype.kind == "f":
-                        d[name] = x.astype(np.float32)
+                recast(d, how)
     return f"{kind}:{member}", change
 
 
@@ -378,13 +384,7 @@ def test_cli_fits_valid_pairs_of_one_shape(changes, capsys, tmp_path):
     mdp, demos = base_mdp(), base_demos()
     for how in changes:
         for arrays in (mdp, demos):
-            for name, x in list(arrays.items()):
-                if how == "int32" and x.dtype.kind == "i":
-                    arrays[name] = x.astype(np.int32)
-                elif how == "float_indices" and x.dtype.kind == "i":
-                    arrays[name] = x.astype(np.float64)
-                elif how == "float32" and x.dtype.kind == "f":
-                    arrays[name] = x.astype(np.float32)
+            recast(arrays, how)
         if how == "extra":
             demos["notes"] = np.array("collected by hand")
         elif how == "dense":
