@@ -1,4 +1,4 @@
-"""The `bcirl` command line: fit, predict, demo, ltl.
+"""The `bcirl` command line: fit, predict, demo, ltl, tasks.
 
 Exit status 0: done. 2: a user error (bad arguments or files, inconsistent data, an unusable
 `--out`, a fit that diverged), reported in one line on stderr. 1: a bug, with a traceback.
@@ -154,7 +154,7 @@ def _cmd_predict(args) -> int:
 def _cmd_demo(args) -> int:
     from bcirl.demo import run_demo
 
-    return run_demo(args.out)
+    return run_demo(args.out, args.task)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     predict.set_defaults(run=_cmd_predict)
 
     demo = sub.add_parser("demo", help="run the main example on the embedded data")
+    demo.add_argument("--task", choices=["highway", "gridworld"], default="highway",
+                      help="highway: cluster highway-env drivers (MaxEnt vs DP-mixture EM); "
+                           "gridworld: MaxEnt vs margin IRL on a colour gridworld")
     demo.add_argument("--out", default="bcirl-demo", help="output directory")
     demo.set_defaults(run=_cmd_demo)
 
@@ -204,6 +207,16 @@ def build_parser() -> argparse.ArgumentParser:
     ltl = sub.add_parser("ltl", help="LTL-accelerated actor-critic on a gridworld")
     ltl_command.add_arguments(ltl)
     ltl.set_defaults(run=ltl_command.run)
+
+    from bcirl import highway_command
+
+    tasks = sub.add_parser("tasks", help="make data sets").add_subparsers(dest="task",
+                                                                          required=True)
+    highway = tasks.add_parser("highway", help="highway-env drivers").add_subparsers(
+        dest="action", required=True)
+    generate = highway.add_parser("generate", help="record demonstrations and the MDP")
+    highway_command.add_arguments(generate, _number, _seed)
+    generate.set_defaults(run=highway_command.run)
     return parser
 
 

@@ -4,8 +4,9 @@ The rules (README, "Errors"):
 
 - `--out` must be a new folder, an empty one, or one holding a previous output of the same
   command, and nothing else (`fit`: `summary.json`, `mdp.npz`, `posterior.nc`; `predict`:
-  `prediction.json`; `demo`: `maxent/summary.json`, `margin/summary.json`; `ltl`:
-  `curves.json`, `curves.png`). Anything else is refused before data is loaded or a model
+  `prediction.json`; `demo`: `maxent/summary.json` and the rest of its report; `ltl`:
+  `curves.json`, `curves.png`; `tasks highway generate`: `mdp.npz`, `demos.npz`,
+  `tracks.npz`, `report.json`). Anything else is refused before data is loaded or a model
   fitted, so a mistyped `--out` never costs a fit and never deletes a user's files.
 - The outputs are written into a hidden temporary sibling `.NAME.tmp-*` and renamed into
   place. A previous output is replaced whole (renamed aside, then deleted), so a folder
@@ -30,9 +31,13 @@ LAYOUTS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
     "fit": (frozenset({"summary.json"}),
             frozenset({"summary.json", "mdp.npz", "posterior.nc"})),
     "predict": (frozenset({"prediction.json"}), frozenset({"prediction.json"})),
-    "demo": (frozenset({"maxent/summary.json", "margin/summary.json"}),
-             frozenset({"maxent/summary.json", "margin/summary.json"})),
+    "demo": (frozenset({"maxent/summary.json"}),
+             frozenset({"maxent/summary.json", "margin/summary.json", "em/summary.json",
+                        "report.json", "weights.png", "assignments.png", "assignments.csv",
+                        "trajectories.png", "likelihood.png"})),
     "ltl": (frozenset({"curves.json"}), frozenset({"curves.json", "curves.png"})),
+    "tasks-highway": (frozenset({"demos.npz"}),
+                      frozenset({"mdp.npz", "demos.npz", "tracks.npz", "report.json"})),
 }
 
 

@@ -2,7 +2,7 @@
 
 from .environment import Environment
 from .errors import InputError
-from .io import load_demos, load_mdp, save_demos, save_mdp
+from .io import load_demos, load_label_names, load_mdp, save_demos, save_mdp
 from .mdp import Demonstrations, Features, TabularMDP
 from .mixture import (
     bayesian_irl,
@@ -27,6 +27,7 @@ __all__ = [
     "load_mdp",
     "save_mdp",
     "load_demos",
+    "load_label_names",
     "save_demos",
     "SoftSolution",
     "soft_value_iteration",

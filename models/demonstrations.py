@@ -199,8 +199,9 @@ class Demonstrations:
             np.asarray(self.lengths)[index],
         )
 
-    def save(self, path: str | os.PathLike, labels=None) -> None:
-        """Write the `demos.npz` contract; `labels (N,)` is optional ground truth."""
+    def save(self, path: str | os.PathLike, labels=None, label_names=None) -> None:
+        """Write the `demos.npz` contract; `labels (N,)` and `label_names (L,)` are optional
+        ground truth (the names need the labels)."""
         arrays = dict(states=np.asarray(self.states), actions=np.asarray(self.actions),
                       lengths=np.asarray(self.lengths))
         if labels is not None:
@@ -208,6 +209,10 @@ class Demonstrations:
             if labels.shape != (self.num_demos,):
                 raise InputError(f"labels must have shape ({self.num_demos},), got {labels.shape}")
             arrays["labels"] = labels
+        if label_names is not None:
+            if labels is None:
+                raise InputError("label_names need labels to name")
+            arrays["label_names"] = np.asarray(tuple(label_names), dtype=str)
         np.savez(path, **arrays)
 
 

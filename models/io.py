@@ -138,11 +138,12 @@ def _scalar(archive: _Archive, key: str):
     return value.reshape(()).item()
 
 
-def _names(archive: _Archive) -> tuple[str, ...]:
-    names = _array(archive, "feature_names")
-    where = f"{archive.path}: feature_names"
+def _names(archive: _Archive, member: str = "feature_names",
+           shape: str = "(D,)") -> tuple[str, ...]:
+    names = _array(archive, member)
+    where = f"{archive.path}: {member}"
     if names.ndim > 1:
-        raise InputError(f"{where} must have shape (D,), got {names.shape}")
+        raise InputError(f"{where} must have shape {shape}, got {names.shape}")
     if names.dtype.kind not in "US":
         raise InputError(f"{where} must hold strings, got {v.describe_dtype(names)}")
     try:
@@ -225,9 +226,31 @@ def load_mdp(path: str | os.PathLike) -> tuple[TabularMDP, Features]:
     return mdp, features
 
 
-def save_demos(path: str | os.PathLike, demos: Demonstrations, labels=None) -> None:
-    """Write `demos.npz`; `labels (N,)` is optional ground truth for evaluation."""
-    demos.save(path, labels)
+def save_demos(path: str | os.PathLike, demos: Demonstrations, labels=None,
+               label_names=None) -> None:
+    """Write `demos.npz`; `labels (N,)` and `label_names (L,)` are optional ground truth for
+    evaluation (never read by a fit)."""
+    demos.save(path, labels, label_names)
+
+
+def load_label_names(path: str | os.PathLike) -> tuple[str, ...]:
+    """The `label_names (L,)` of a `demos.npz` (empty if it has none).
+
+    Raises:
+        InputError: an unreadable file, names that are not strings, or labels outside
+            `[0, L)` when both are present.
+    """
+    with _open_npz(path, "demonstrations") as archive:
+        if "label_names" not in archive.members:
+            return ()
+        names = _names(archive, "label_names", "(L,)")
+        if "labels" in archive.members:
+            labels = _array(archive, "labels")
+            if labels.size and (labels.dtype.kind not in "iu" or labels.min() < 0
+                                or labels.max() >= len(names)):
+                raise InputError(f"{path}: labels must be integers in [0, {len(names)}) to "
+                                 f"index label_names")
+    return names
 
 
 def load_demos(path: str | os.PathLike) -> tuple[Demonstrations, np.ndarray | None]:
