@@ -19,6 +19,7 @@ __all__ = [
     "check_positive",
     "default_min_mass",
     "keep_clusters",
+    "kept_slots",
 ]
 
 
@@ -80,6 +81,17 @@ def default_min_mass(num_demos: int, min_mass: float | None) -> float:
     return float(min_mass)
 
 
+def kept_slots(mass, min_mass: float, slots=None) -> np.ndarray:
+    """`(K',)` indices of the clusters `keep_clusters` keeps (mass >= `min_mass` among
+    `slots`, the largest always), in slot order."""
+    mass = np.asarray(mass, float)
+    slots = np.ones(len(mass), bool) if slots is None else np.asarray(slots, bool)
+    mass = np.where(slots, mass, 0.0)
+    keep = slots & (mass >= min_mass)
+    keep[np.argmax(mass)] = True
+    return np.flatnonzero(keep)
+
+
 def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float,
                   min_mass: float, slots=None, num_demos: int | None = None):
     """Drop clusters whose mass is below `min_mass` and re-evaluate the rest.
@@ -101,10 +113,7 @@ def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float,
         kept.
     """
     weights, mass = np.asarray(weights, float), np.asarray(mass, float)
-    slots = np.ones(len(mass), bool) if slots is None else np.asarray(slots, bool)
-    mass = np.where(slots, mass, 0.0)
-    keep = slots & (mass >= min_mass)
-    keep[np.argmax(mass)] = True
+    keep = kept_slots(mass, min_mass, slots)
     loglik = np.asarray(cluster_log_likelihoods(
         mdp, features, demos, jnp.asarray(weights, jnp.result_type(float)),
         temperature=temperature), float)

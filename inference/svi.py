@@ -50,6 +50,7 @@ from ._clustering import (
     check_positive,
     default_min_mass,
     keep_clusters,
+    kept_slots,
 )
 from ._svi_phases import (
     SVISettings,
@@ -60,6 +61,7 @@ from ._svi_phases import (
     starts_from_clusters,
     vi_phase,
 )
+from .posterior_tree import posterior_tree
 from .results import IRLResult
 
 __all__ = ["SVISettings", "annealing_schedule", "expected_responsibilities", "fit_svi"]
@@ -134,11 +136,9 @@ def _run_candidate(k_map, k_vi, spec, mdp, features, demos, settings: SVISetting
         history = np.concatenate([history, elbo])
         # One-particle ELBO estimates are noisy: rank starts by a mean over the last steps.
         score = float(np.mean(elbo[-max(1, settings.vi_steps // 10):]))
-        posterior = {
-            "posterior": {"weights": np.asarray(draw_w)[None],
-                          "mixing": np.asarray(draw_mix)[None]},
-            "log_likelihood": {"demonstrations": np.asarray(pointwise)[None]},
-        }
+        # Guide draws with a chain axis of one; `fit_svi` keeps the reported clusters.
+        posterior = {"weights": np.asarray(draw_w)[None], "mixing": np.asarray(draw_mix)[None],
+                     "log_likelihood": np.asarray(pointwise)[None]}
         if progress:
             print(f"svi ({name}): AutoNormal phase done, ELBO {score:.1f}", file=sys.stderr)
     else:
@@ -212,9 +212,11 @@ def fit_svi(
         per-demonstration marginal log-likelihood, `history` = ELBO per step (the MAP
         phase's ELBO is tempered while annealing); `extras` holds `expected_mass`
         (truncation,), `guide`, `elbo`, `restart_losses`, `init` (the chosen start) and
-        `candidates` (per start: `init`, `elbo`, `num_clusters`, `expected_mass`);
-        `posterior` (AutoNormal only) holds guide draws and pointwise log-likelihoods for
-        ArviZ.
+        `candidates` (per start: `init`, `elbo`, `num_clusters`, `expected_mass`), and
+        `slots`, the truncation slot of each reported cluster; `posterior` (AutoNormal only)
+        is the ArviZ DataTree of the guide draws (`posterior_tree`, `inference =
+        "variational"`, one chain): the reported clusters' weights and mixing (renormalised
+        over them) and the exact pointwise log-likelihoods.
 
     Raises:
         InputError: `max_clusters < 1`, `alpha <= 0`, an unknown guide or init, bad settings,
@@ -254,6 +256,19 @@ def fit_svi(
     weights, mixing, resp_kept, per_demo = keep_clusters(
         mdp, features, demos, np.asarray(run["point"]["weights"]), expected_mass,
         temperature=temperature, min_mass=threshold)
+    # The summary's cluster order (`IRLResult.from_clusters`: by decreasing mass, stable).
+    order = np.argsort(-resp_kept.sum(axis=0), kind="stable")
+    slots = kept_slots(expected_mass, threshold)[order]
+    weights, mixing, resp_kept = weights[order], mixing[order], resp_kept[:, order]
+    posterior = None
+    if run["posterior"] is not None:
+        draws = run["posterior"]
+        mix = draws["mixing"][..., slots]
+        posterior = posterior_tree(
+            weights=draws["weights"][:, :, slots], log_likelihood=draws["log_likelihood"],
+            feature_names=features.names, demos=demos, inference="variational",
+            mixing=mix / mix.sum(axis=-1, keepdims=True),
+            attrs={"method": "svi", "model": "dp", "guide": "AutoNormal"})
     history = run["history"]
     candidates = [{"init": r["init"], "elbo": r["score"],
                    "num_clusters": int(np.sum(np.asarray(r["resp"].sum(axis=0)) >= threshold)),
@@ -266,5 +281,5 @@ def fit_svi(
     return IRLResult.from_clusters(
         "svi", features.names, weights, mixing, resp_kept, per_demo, history=history,
         converged=bool(np.isfinite(history[-1])), runtime_s=time.perf_counter() - start,
-        extras=extras, posterior=run["posterior"],
+        extras=extras | {"slots": slots.astype(int).tolist()}, posterior=posterior,
     )

@@ -111,6 +111,17 @@ def test_two_starts_are_deterministic_per_key(small_em):
     assert first.summary()["method"] == "svi"
     assert np.asarray(first.responsibilities).sum(axis=1) == pytest.approx(np.ones(12),
                                                                             rel=1e-5)
+    # The guide draws as the common DataTree: the reported clusters only, in summary order.
+    tree = first.to_arviz()
+    assert tree.attrs["inference"] == tree["posterior"].attrs["inference"] == "variational"
+    weights = tree["posterior"]["weights"]
+    assert weights.dims == ("chain", "draw", "cluster", "feature")
+    assert weights.shape == (1, 5, first.num_clusters, 4)
+    assert list(weights["feature"].values) == list(task.features.names)
+    assert len(first.extras["slots"]) == first.num_clusters
+    np.testing.assert_allclose(tree["posterior"]["mixing"].values.sum(axis=-1), 1.0, rtol=1e-6)
+    assert tree["log_likelihood"]["demonstrations"].dims == ("chain", "draw", "demo")
+    np.testing.assert_array_equal(tree["observed_data"]["states"].values, demos.states)
 
 
 def test_bad_input_raises_named_errors(block_world):
