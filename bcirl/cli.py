@@ -76,6 +76,9 @@ def _enable_compilation_cache(args) -> None:
 
 SEED_MAX = 2**32 - 1
 
+#: `fit` options that only some methods take: default None, refused (exit 2) for the others
+_METHOD_OPTIONS = ("prior_scale", "temperature", "num_chains", "num_warmup", "num_samples")
+
 
 def _seed(text: str) -> int:
     """argparse `type=` of every `--seed`: an integer in [0, 2^32 - 1]. `jax.random.key`
@@ -96,12 +99,20 @@ def _cmd_fit(args) -> int:
 
     from bcirl.models import load_demos, load_mdp
 
+    method = METHODS[args.method]
+    refused = [name for name in _METHOD_OPTIONS
+               if getattr(args, name) is not None and name not in method.options]
+    if refused:  # an option the method would silently ignore
+        takers = [m for m, entry in METHODS.items() if refused[0] in entry.options]
+        raise InputError(f"--{refused[0].replace('_', '-')} is not an option of --method "
+                         f"{args.method} (it applies to: {', '.join(takers) or 'none'})")
     check_output(args.out, "fit")  # before the data is read and the fit run
     mdp, features = load_mdp(args.mdp)
     demos, _labels = load_demos(args.demos)  # labels are for evaluation only, never fitted
     demos.check_mdp(mdp, allow_impossible=args.allow_impossible)
-    method = METHODS[args.method]
-    options = {name: getattr(args, name) for name in method.options}
+    # Options left at None take the method's own defaults.
+    options = {name: getattr(args, name) for name in method.options
+               if getattr(args, name, None) is not None}
     notes = {}
     if options.get("max_clusters", 0) > demos.num_demos:  # the library caps it too, warning
         notes["max_clusters_requested"] = options["max_clusters"]
@@ -178,6 +189,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="Gaussian prior precision (maxent), in [0, 1e6] (default 0)")
     fit.add_argument("--max-iterations", type=_number(True, 1, 10**5), default=200,
                      help="optimiser steps (maxent), in [1, 100000] (default 200)")
+    fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
+                     help="sd of the Gaussian prior over each cluster's weights (bayes, nuts), "
+                          "in (0, 1e6] (default 1)")
+    fit.add_argument("--temperature", type=_number(False, 0, 1e6, open_low=True),
+                     help="demonstrator temperature (bayes, nuts), in (0, 1e6] (default 1)")
+    fit.add_argument("--num-chains", type=_number(True, 1, 256),
+                     help="NUTS chains, side by side (bayes, nuts), in [1, 256] (default 4)")
+    fit.add_argument("--num-warmup", type=_number(True, 0, 10**5),
+                     help="NUTS warmup iterations per chain (bayes, nuts), in [0, 100000] "
+                          "(default 500)")
+    fit.add_argument("--num-samples", type=_number(True, 1, 10**5),
+                     help="NUTS draws kept per chain (bayes, nuts), in [1, 100000] "
+                          "(default 500)")
     fit.add_argument("--seed", type=_seed, default=0,
                      help="PRNG seed, in [0, 2^32 - 1] (default 0)")
     fit.add_argument("--allow-impossible", action="store_true",

@@ -16,6 +16,7 @@ import jax
 from .em import fit_em
 from .margin import fit_margin
 from .maxent import fit_maxent
+from .nuts import fit_nuts
 from .results import IRLResult
 from .svi import fit_svi
 
@@ -64,6 +65,31 @@ def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.
                    init=("anneal", em), allow_impossible=allow_impossible)
 
 
+def _bayes(key, mdp, features, demos, *, prior_scale: float = 1.0, temperature: float = 1.0,
+           num_chains: int = 4, num_warmup: int = 500, num_samples: int = 500,
+           allow_impossible: bool = False):
+    return fit_nuts(key, mdp, features, demos, model="bayes", prior_scale=prior_scale,
+                    temperature=temperature, num_chains=num_chains, num_warmup=num_warmup,
+                    num_samples=num_samples, allow_impossible=allow_impossible)
+
+
+def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
+          prior_scale: float = 1.0, temperature: float = 1.0, num_chains: int = 4,
+          num_warmup: int = 500, num_samples: int = 500, allow_impossible: bool = False):
+    """NUTS on the DP mixture, its chains started at an EM fit with the same prior (from
+    the prior mean, chains of a DP mixture settle in different partitions, which no
+    relabelling can reconcile)."""
+    em = fit_em(jax.random.fold_in(key, 1), mdp, features, demos, max_clusters=max_clusters,
+                alpha=alpha, prior_scale=prior_scale, temperature=temperature,
+                allow_impossible=allow_impossible)
+    return fit_nuts(key, mdp, features, demos, model="dp", init=em, max_clusters=max_clusters,
+                    alpha=alpha, prior_scale=prior_scale, temperature=temperature,
+                    num_chains=num_chains, num_warmup=num_warmup, num_samples=num_samples,
+                    allow_impossible=allow_impossible)
+
+
+_SAMPLER = ("prior_scale", "temperature", "num_chains", "num_warmup", "num_samples")
+
 #: method name -> `Method`
 METHODS: dict[str, Method] = {
     "maxent": Method(_maxent, ("l2", "max_iterations", "allow_impossible"),
@@ -75,4 +101,9 @@ METHODS: dict[str, Method] = {
     "svi": Method(_svi, ("max_clusters", "alpha", "allow_impossible"),
                   "behaviour clustering, Dirichlet-process mixture by SVI (posterior), started "
                   "from annealing and from an EM fit"),
+    "bayes": Method(_bayes, _SAMPLER + ("allow_impossible",),
+                    "Bayesian IRL, one reward, posterior by NUTS (writes posterior.nc)"),
+    "nuts": Method(_nuts, ("max_clusters", "alpha") + _SAMPLER + ("allow_impossible",),
+                   "behaviour clustering, Dirichlet-process mixture, posterior by NUTS started "
+                   "from an EM fit, draws relabelled (writes posterior.nc)"),
 }

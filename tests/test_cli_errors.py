@@ -43,7 +43,10 @@ def fit_folder(tmp_path_factory):
                                            ("--l2", "-1"), ("--alpha", "0"),
                                            ("--alpha", "nan"), ("--max-clusters", "0"),
                                            ("--max-iterations", "0"),
-                                           ("--max-iterations", "10" * 300)])
+                                           ("--max-iterations", "10" * 300),
+                                           ("--num-chains", "0"), ("--num-warmup", "-1"),
+                                           ("--num-samples", "0"), ("--prior-scale", "0"),
+                                           ("--temperature", "nan")])
 def test_bad_numbers_are_refused_at_parse_time(capsys, tmp_path, option, value):
     line = one_line_error(capsys, [*FIT, f"{option}={value}", "--out", str(tmp_path / "o")])
     assert f"argument {option}: must be" in line and "(see bcirl fit --help)" in line
@@ -146,6 +149,13 @@ def test_max_clusters_is_capped_with_a_notice(capsys, tmp_path, monkeypatch):
                            "demonstrations")
     assert seen["max_clusters"] == 200
     assert json.loads((out / "summary.json").read_text())["max_clusters_requested"] == 100000
+
+
+def test_sampler_options_are_refused_for_methods_that_ignore_them(capsys, tmp_path):
+    line = one_line_error(capsys, [*FIT, "--num-chains", "2", "--out", str(tmp_path / "o")])
+    assert line == ("bcirl fit: error: --num-chains is not an option of --method maxent (it "
+                    "applies to: bayes, nuts)")
+    assert not (tmp_path / "o").exists()
 
 
 # item 14: usage errors are one line with a short hint, exit 2
