@@ -14,6 +14,9 @@ from .metrics import (
     match_clusters,
     normalized_mutual_info,
 )
+from .nuts import fit_nuts
+from .posterior_tree import posterior_tree
+from .relabel import relabel_draws
 from .results import IRLResult
 from .svi import fit_svi
 
@@ -41,6 +44,9 @@ __all__: list[str] = [
     "EMState",
     "EMInfo",
     "fit_svi",
+    "fit_nuts",
+    "relabel_draws",
+    "posterior_tree",
     "adjusted_rand_index",
     "normalized_mutual_info",
     "match_clusters",
