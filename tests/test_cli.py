@@ -68,37 +68,6 @@ def test_gridworld_demo_runs_on_embedded_data(tmp_path):
     assert np.dot(w / np.linalg.norm(w), np.array([5.0, -1.0]) / np.hypot(5, 1)) > 0.99
 
 
-@pytest.mark.slow
-def test_highway_demo_is_the_main_job(tmp_path):
-    """`bcirl demo` from a cold compilation cache, with no display: its table and report."""
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "SDL_VIDEODRIVER")}
-    env.update(JAX_PLATFORMS="cpu", BCIRL_CACHE_DIR=str(tmp_path / "cache"), MPLBACKEND="")
-    out = tmp_path / "demo"
-    proc = subprocess.run([BCIRL, "demo", "--out", str(out)], capture_output=True, text=True,
-                          env=env)
-    assert proc.returncode == 0, proc.stderr
-    lines = proc.stdout.splitlines()
-    row = {line.split()[0]: line for line in lines if line.startswith(("MaxEnt", "DP"))}
-    maxent_ll = float(row["MaxEnt"].split()[4])
-    em_ll = float(row["DP"].split()[4])
-    assert em_ll > maxent_ll  # the mixture explains the demonstrations better
-    assert "aggressive vs evasive" in proc.stdout
-    report = json.loads((out / "report.json").read_text())
-    assert report["log_likelihood"]["em"] == pytest.approx(em_ll, abs=0.06)
-    assert report["ari_aggressive_evasive"] >= 0.9
-    by_majority = {max(c["members"], key=c["members"].get): c for c in report["clusters"]}
-    aggressive, evasive = by_majority["aggressive"], by_majority["evasive"]
-    assert aggressive["weights"]["speed"] > evasive["weights"]["speed"]
-    assert aggressive["weights"]["headway"] < evasive["weights"]["headway"]
-    for name in ("maxent/summary.json", "em/summary.json", "weights.png", "assignments.png",
-                 "assignments.csv", "trajectories.png", "likelihood.png"):
-        assert (out / name).stat().st_size > 0, name
-    em = json.loads((out / "em" / "summary.json").read_text())
-    assert em["num_clusters"] == len(report["clusters"]) and len(em["assignments"]) == 50
-    csv = np.loadtxt(out / "assignments.csv", delimiter=",", skiprows=1)
-    np.testing.assert_allclose(csv[:, 1:], np.array(em["responsibilities"]), atol=1e-6)
-
-
 @pytest.mark.parametrize(
     "args, message",
     [

@@ -17,7 +17,8 @@ from bcirl.tasks.highway import (
 from bcirl.tasks.highway.simulator import VIEW_FIELDS
 
 SHORT = SimulatorConfig(duration=4)
-DRIVERS = ("aggressive", "evasive", "neither", EXPLORER)
+# five episodes on two workers: two slots finish together when one episode is left
+DRIVERS = ("aggressive", "evasive", "neither", "evasive", EXPLORER)
 
 
 @pytest.fixture(scope="module")

@@ -152,7 +152,7 @@ def run_episodes(drivers, seed: int, config: SimulatorConfig | None = None, *,
                     done[slot.episode] = slot
                     bar.update(1)
                     slots[w] = None
-                    relaunch[w] = bool(queue)
+                    relaunch[w] = relaunch.sum() < len(queue)  # an episode is left for it
             if relaunch.any():
                 launch(relaunch)
     finally:

@@ -1,0 +1,153 @@
+"""Benchmark: behaviour clustering of highway-env drivers, end to end (issue 10).
+
+1. Generation throughput: the same episodes with 1 and with 2 simulator processes
+   (`run_episodes(..., workers=w)`), steps per second.
+2. Per evaluation seed (101, 102, 103, fixed before the first run; the embedded data and the
+   development used seed 0): record fresh data, `generate_highway(seed, (20, 20, 10),
+   exploration=100)` (its own MDP estimate), fit single-reward MaxEnt and the DP mixture by
+   EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget) on it, then score both on held-out
+   demonstrations of the same seed's simulator (`generate_highway(seed + 10000, (10, 10, 5),
+   exploration=0)`, scored under the training MDP). Reported: clusters, ARI over all and over
+   aggressive vs evasive (training fit and held-out prediction), where the *neither*
+   drivers went, the aggressive and evasive clusters' speed and headway weights,
+   log-likelihoods (training and held-out), and first- and second-call EM wall time (the
+   second seed's fit reuses the compiled programs).
+3. SVI on the first seed's data (`fit_svi` from the EM fit), wall time and ARI.
+
+    python benchmarks/bench_highway_env.py            # seeds 101-103 (about 15 min here)
+    python benchmarks/bench_highway_env.py --quick    # a tiny run (smoke test)
+
+Writes `benchmarks/results/highway_env.json` (or `--out`) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from bcirl.demo import HIGHWAY_EM
+from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, fit_svi
+from bcirl.inference.prediction import predict_clusters
+from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig, generate_highway, run_episodes
+
+SEEDS = (101, 102, 103)   # chosen before the first run
+HELD_OUT = 10_000         # held-out data of seed s: seed s + HELD_OUT
+
+
+def throughput(config: SimulatorConfig, episodes: int, workers_list=(1, 2)) -> list[dict]:
+    drivers = [BEHAVIOURS[i % 3] for i in range(episodes)]
+    rows = []
+    for workers in workers_list:
+        run = run_episodes(drivers, seed=7, config=config, workers=workers)
+        rows.append({"workers": workers, "steps": int(run.steps.sum()),
+                     "seconds": round(run.seconds, 2),
+                     "steps_per_second": round(run.steps_per_second, 1)})
+    return rows
+
+
+def _cluster_of(labels, assignments, behaviour: int) -> int:
+    return int(np.bincount(assignments[labels == behaviour]).argmax())
+
+
+def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, exploration,
+             em_kw, workers: int = 2) -> dict:
+    data = generate_highway(seed, per_behaviour, exploration, config, workers=workers)
+    test = generate_highway(seed + HELD_OUT, held_out, 0, config, workers=workers)
+    args = (data.mdp, data.features, data.demos)
+    maxent = fit_maxent(*args)
+    start = time.perf_counter()
+    em = fit_em(jax.random.key(seed), *args, **em_kw)
+    em_s = time.perf_counter() - start
+    labels, two = data.labels, data.labels < 2
+    agg = _cluster_of(labels, em.assignments, 0)
+    eva = _cluster_of(labels, em.assignments, 1)
+    mix = predict_clusters(data.mdp, data.features, test.demos, em.weights, em.mixing,
+                           allow_impossible=True)
+    one = predict_clusters(data.mdp, data.features, test.demos, maxent.weights, [1.0],
+                           allow_impossible=True)
+    t_two = test.labels < 2
+    neither = em.responsibilities[labels == 2]
+    names = list(data.features.names)
+    return {
+        "seed": seed, "demos": data.demos.num_demos, "held_out": test.demos.num_demos,
+        "num_clusters": em.num_clusters,
+        "cluster_sizes": np.bincount(em.assignments, minlength=em.num_clusters).tolist(),
+        "ari": adjusted_rand_index(labels, em.assignments),
+        "ari_aggressive_evasive": adjusted_rand_index(labels[two], em.assignments[two]),
+        "held_out_ari_aggressive_evasive": adjusted_rand_index(test.labels[t_two],
+                                                               mix["assignments"][t_two]),
+        "neither_membership_of_the_two_big": float(neither[:, [agg, eva]].sum(1).mean())
+        if agg != eva else None,
+        "aggressive_weights": dict(zip(names, em.weights[agg].tolist(), strict=True)),
+        "evasive_weights": dict(zip(names, em.weights[eva].tolist(), strict=True)),
+        "log_likelihood": {"maxent": maxent.log_likelihood, "em": em.log_likelihood},
+        "held_out_log_likelihood": {"maxent": float(one["log_likelihood"].sum()),
+                                    "em": float(mix["log_likelihood"].sum())},
+        "em_seconds": round(em_s, 2),
+        "generation": {k: data.report[k] for k in ("steps", "seconds", "steps_per_second",
+                                                   "demonstration_crashes",
+                                                   "outside_neighbourhood")},
+        "_data": data, "_em": em,
+    }
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
+                                             "highway_env.json"))
+    args = parser.parse_args(argv)
+    if args.quick:
+        config, seeds, per, held, explore = SimulatorConfig(duration=4), SEEDS[:1], (2, 2, 1), \
+            (1, 1, 1), 2
+        em_kw = dict(HIGHWAY_EM, restarts=1, max_iterations=2, min_iterations=2,
+                     settle_iterations=1)
+        svi_kw = dict(num_steps=5, vi_steps=5)
+        episodes, workers = 3, 1
+    else:
+        config, seeds, per, held, explore = SimulatorConfig(), SEEDS, (20, 20, 10), \
+            (10, 10, 5), 100
+        em_kw, svi_kw, episodes, workers = HIGHWAY_EM, {}, 12, 2
+    speed = throughput(config, episodes, (1, 2) if workers == 2 else (1,))
+    rows = [run_seed(s, config, per, held, explore, em_kw, workers) for s in seeds]
+    first = rows[0]
+    start = time.perf_counter()
+    svi = fit_svi(jax.random.key(0), first["_data"].mdp, first["_data"].features,
+                  first["_data"].demos, max_clusters=HIGHWAY_EM["max_clusters"],
+                  prior_scale=HIGHWAY_EM["prior_scale"], init=first["_em"], **svi_kw)
+    svi_row = {"seed": first["seed"], "seconds": round(time.perf_counter() - start, 2),
+               "num_clusters": svi.num_clusters,
+               "ari": adjusted_rand_index(first["_data"].labels, svi.assignments)}
+    for row in rows:
+        row.pop("_data"), row.pop("_em")
+    result = {"benchmark": "highway_env", "quick": args.quick, "duration": config.duration,
+              "em_settings": em_kw, "throughput": speed, "rows": rows, "svi": svi_row,
+              "machine": f"{platform.machine()}, {jax.device_count()} {jax.default_backend()} "
+                         f"device(s), Python {sys.version.split()[0]}"}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=1))
+    for s in speed:
+        print(f"generation, {s['workers']} worker(s): {s['steps']} steps in {s['seconds']} s "
+              f"= {s['steps_per_second']} steps/s")
+    print(f"{'seed':>5s} {'K':>3s} {'ARI':>6s} {'ARI a/e':>8s} {'held a/e':>9s} "
+          f"{'LL maxent':>10s} {'LL em':>9s} {'held maxent':>12s} {'held em':>9s} {'EM s':>6s}")
+    for r in rows:
+        print(f"{r['seed']:5d} {r['num_clusters']:3d} {r['ari']:6.3f} "
+              f"{r['ari_aggressive_evasive']:8.3f} {r['held_out_ari_aggressive_evasive']:9.3f} "
+              f"{r['log_likelihood']['maxent']:10.1f} {r['log_likelihood']['em']:9.1f} "
+              f"{r['held_out_log_likelihood']['maxent']:12.1f} "
+              f"{r['held_out_log_likelihood']['em']:9.1f} {r['em_seconds']:6.1f}")
+    print(f"SVI (seed {svi_row['seed']}): {svi_row['num_clusters']} clusters, ARI "
+          f"{svi_row['ari']:.3f}, {svi_row['seconds']} s")
+    return result
+
+
+if __name__ == "__main__":
+    main()

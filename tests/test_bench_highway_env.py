@@ -1,0 +1,21 @@
+"""Smoke test for benchmarks/bench_highway_env.py (quick mode: 4-step episodes)."""
+
+import json
+
+import numpy as np
+
+
+def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
+    bench = load_benchmark("bench_highway_env")
+    out = tmp_path / "highway_env.json"
+    result = bench.main(["--quick", "--out", str(out)])
+    saved = json.loads(out.read_text())
+    assert saved["quick"] is True and saved["duration"] == 4
+    assert saved["throughput"][0]["workers"] == 1 and saved["throughput"][0]["steps"] > 0
+    row = saved["rows"][0]
+    assert row == result["rows"][0] and row["seed"] == 101 and row["demos"] == 5
+    assert sum(row["cluster_sizes"]) == 5 and -1 <= row["ari"] <= 1
+    assert np.isfinite(row["held_out_log_likelihood"]["em"])
+    assert set(row["aggressive_weights"]) == {"speed", "headway", "lane_change", "right_lane",
+                                              "collision"}
+    assert saved["svi"]["num_clusters"] >= 1 and saved["svi"]["seconds"] > 0

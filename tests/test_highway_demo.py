@@ -1,0 +1,109 @@
+"""`bcirl demo` (the main job: behaviour clustering of highway-env drivers) run as a user runs
+it, and its fits checked on freshly generated highway-env data.
+
+The fresh data uses seed 2027, chosen before it was ever run (the embedded data is seed 0,
+the one the drivers and features were developed on); `benchmarks/bench_highway_env.py`
+refits from scratch on seeds 101-103.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bcirl.demo import _data_path
+from bcirl.inference.metrics import adjusted_rand_index
+from bcirl.inference.prediction import predict_clusters
+from bcirl.models import load_mdp
+from bcirl.tasks.highway import episode_states, generate_highway, transition_counts
+
+BCIRL = os.path.join(os.path.dirname(sys.executable), "bcirl")
+FRESH_SEED = 2027
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("highway_demo")]
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """`bcirl demo` from a cold compilation cache, with no display."""
+    tmp = tmp_path_factory.mktemp("demo")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "SDL_VIDEODRIVER")}
+    env.update(JAX_PLATFORMS="cpu", BCIRL_CACHE_DIR=str(tmp / "cache"))
+    out = tmp / "demo"
+    proc = subprocess.run([BCIRL, "demo", "--out", str(out)], capture_output=True, text=True,
+                          env=env)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout, out
+
+
+@pytest.fixture(scope="module")
+def fresh():
+    return generate_highway(FRESH_SEED, per_behaviour=(10, 10, 5), exploration=0)
+
+
+def test_demo_prints_the_table_and_writes_the_report(demo):
+    stdout, out = demo
+    row = {line.split()[0]: line.split() for line in stdout.splitlines()
+           if line.startswith(("MaxEnt (one", "DP mixture"))}
+    maxent_ll, em_ll = float(row["MaxEnt"][4]), float(row["DP"][4])
+    assert em_ll > maxent_ll  # the mixture explains the demonstrations better
+    report = json.loads((out / "report.json").read_text())
+    assert report["log_likelihood"]["em"] == pytest.approx(em_ll, abs=0.06)
+    assert report["ari_aggressive_evasive"] >= 0.9 and "aggressive vs evasive" in stdout
+    for name in ("maxent/summary.json", "em/summary.json", "weights.png", "assignments.png",
+                 "assignments.csv", "trajectories.png", "likelihood.png"):
+        assert (out / name).stat().st_size > 0, name
+    em = json.loads((out / "em" / "summary.json").read_text())
+    assert em["num_clusters"] == len(report["clusters"]) and len(em["assignments"]) == 50
+    csv = np.loadtxt(out / "assignments.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(csv[:, 1:], np.array(em["responsibilities"]), atol=1e-6)
+
+
+def test_the_learned_weights_make_sense(demo):
+    report = json.loads((demo[1] / "report.json").read_text())
+    by_majority = {max(c["members"], key=c["members"].get): c for c in report["clusters"]}
+    aggressive, evasive = by_majority["aggressive"], by_majority["evasive"]
+    assert aggressive["weights"]["speed"] > evasive["weights"]["speed"]
+    assert aggressive["weights"]["headway"] < evasive["weights"]["headway"]
+    for cluster in report["clusters"]:
+        assert cluster["weights"]["collision"] < -5  # every behaviour avoids crashing
+
+
+def test_fresh_drivers_are_recognised_and_better_explained_by_the_mixture(demo, fresh):
+    mdp, features = load_mdp(_data_path("highway/mdp.npz"))
+    em = json.loads((demo[1] / "em" / "summary.json").read_text())
+    maxent = json.loads((demo[1] / "maxent" / "summary.json").read_text())
+    mixture = predict_clusters(mdp, features, fresh.demos, em["weights"], em["mixing"])
+    single = predict_clusters(mdp, features, fresh.demos, maxent["weights"], [1.0])
+    labels = fresh.labels
+    two = labels < 2
+    assert adjusted_rand_index(labels[two], mixture["assignments"][two]) >= 0.9
+    assert mixture["log_likelihood"].sum() > single["log_likelihood"].sum()  # held out
+    # The "neither" drivers: in their own cluster (not the aggressive or the evasive one),
+    # or with low membership of those two.
+    report = json.loads((demo[1] / "report.json").read_text())
+    majority = [max(c["members"], key=c["members"].get) for c in report["clusters"]]
+    big = [majority.index("aggressive"), majority.index("evasive")]
+    neither = mixture["responsibilities"][labels == 2]
+    assert (neither[:, big].sum(1) < 0.5).mean() >= 0.8
+
+
+def test_estimated_transitions_match_an_independent_rollout_set(fresh):
+    """The embedded MDP's transition estimate (from seed 0's rollouts) against the empirical
+    transitions of the fresh rollouts, on every (s, a) visited at least 15 times there: the
+    total-variation distance stays within 0.35 (a 15-sample empirical distribution over the
+    5-10 outcomes that occur is itself ~0.15-0.3 from its source)."""
+    mdp, _ = load_mdp(_data_path("highway/mdp.npz"))
+    counts = transition_counts(episode_states(fresh.abstraction, fresh.episodes),
+                               fresh.episodes)
+    S, A = mdp.num_states, mdp.num_actions
+    table = np.zeros((S, A, S))
+    np.add.at(table, (counts.states, counts.actions, counts.next_states), 1.0)
+    dense = np.asarray(mdp.to_dense())
+    n = table.sum(-1)
+    pairs = np.argwhere(n >= 15)
+    assert len(pairs) >= 5
+    tv = np.array([0.5 * np.abs(table[s, a] / n[s, a] - dense[s, a]).sum() for s, a in pairs])
+    assert tv.max() <= 0.35, (tv.round(3), pairs)
