@@ -18,8 +18,9 @@ import numpy as np
 from bcirl.inference.em import fit_em
 from bcirl.inference.margin import fit_margin
 from bcirl.inference.maxent import fit_maxent
-from bcirl.inference.metrics import adjusted_rand_index, contingency_table
+from bcirl.inference.metrics import adjusted_rand_index
 from bcirl.models import (
+    InputError,
     expected_return,
     load_demos,
     load_label_names,
@@ -29,7 +30,8 @@ from bcirl.models import (
 from bcirl.models.jsonio import read_json, write_json
 from bcirl.outputs import check_output, staged_output
 
-__all__ = ["HIGHWAY_EM", "TASKS", "run_demo", "highway_demo", "gridworld_demo"]
+__all__ = ["HIGHWAY_EM", "TASKS", "run_demo", "highway_demo", "gridworld_demo",
+           "membership_table"]
 
 #: the demo's EM budget: 2 restarts of 40 iterations with merges every 5 (the large-world
 #: budget), weights' prior sd 5 (collision weights are large). On the embedded data it
@@ -38,12 +40,24 @@ HIGHWAY_EM = dict(max_clusters=6, alpha=1.0, prior_scale=5.0, restarts=2, max_it
                   min_iterations=30, merge_every=5)
 
 
+def membership_table(labels, assignments, num_labels: int, num_clusters: int) -> np.ndarray:
+    """`(L, K)` counts of demonstrations of each true label assigned to each cluster (every
+    label and cluster keeps its own row and column, occupied or not)."""
+    table = np.zeros((num_labels, num_clusters), int)
+    np.add.at(table, (np.asarray(labels), np.asarray(assignments)), 1)
+    return table
+
+
 def _data_path(name: str) -> str:
     return str(resources.files("bcirl.data") / name)
 
 
 def highway_demo(out: str, seed: int = 0) -> int:
     """Cluster the embedded highway-env drivers (MaxEnt vs DP-mixture EM) and write a report.
+
+    Args:
+        out: the report folder (new, empty, or a previous `bcirl demo` output).
+        seed: the EM fit's PRNG seed.
 
     Writes under `out`: `maxent/summary.json`, `em/summary.json`, `report.json` (the table
     below as data), `weights.png`, `assignments.png` + `assignments.csv` (the `(N, K)`
@@ -57,7 +71,8 @@ def highway_demo(out: str, seed: int = 0) -> int:
     mdp, features = load_mdp(_data_path("highway/mdp.npz"))
     demos, labels = load_demos(_data_path("highway/demos.npz"))
     names = load_label_names(_data_path("highway/demos.npz"))
-    tracks = np.load(_data_path("highway/tracks.npz"))
+    with np.load(_data_path("highway/tracks.npz")) as archive:
+        tracks = {name: archive[name] for name in ("x", "y", "points")}
     made = read_json(_data_path("highway/report.json"))
     counts = np.bincount(labels, minlength=len(names))
     print(f"highway-env: {demos.num_demos} demonstrations of {demos.max_length} s "
@@ -68,8 +83,8 @@ def highway_demo(out: str, seed: int = 0) -> int:
     maxent = fit_maxent(mdp, features, demos)
     print("fitting the Dirichlet-process mixture by EM ...", flush=True)
     em = fit_em(jax.random.key(seed), mdp, features, demos, **HIGHWAY_EM)
-    table = contingency_table(labels, em.assignments)  # (L, K)
-    two = labels < 2  # aggressive and evasive
+    table = membership_table(labels, em.assignments, len(names), em.num_clusters)
+    two = np.isin(labels, [names.index("aggressive"), names.index("evasive")])
     report = {
         "log_likelihood": {"maxent": maxent.log_likelihood, "em": em.log_likelihood},
         "runtime_s": {"maxent": round(maxent.runtime_s, 2), "em": round(em.runtime_s, 2)},
@@ -118,7 +133,7 @@ def _write_figures(folder, maxent, em, labels, label_names, feature_names, track
     from bcirl import plots
 
     K = em.num_clusters
-    table = contingency_table(labels, em.assignments)
+    table = membership_table(labels, em.assignments, len(label_names), K)
     cluster_names = [f"cluster {k}: {em.responsibilities[:, k].sum():.0f} demos, mostly "
                      f"{label_names[int(np.argmax(table[:, k]))]}" for k in range(K)]
     plots.plot_cluster_weights(np.vstack([em.weights, maxent.weights]), feature_names,
@@ -184,5 +199,11 @@ TASKS = {"highway": highway_demo, "gridworld": gridworld_demo}
 
 
 def run_demo(out: str, task: str = "highway") -> int:
-    """Run the demo of `task` (`TASKS`), writing under `out`."""
+    """Run the demo of `task` (`TASKS`), writing under `out`.
+
+    Raises:
+        InputError: an unknown task, or the task's own errors.
+    """
+    if task not in TASKS:
+        raise InputError(f"unknown demo task {task!r}; expected one of {sorted(TASKS)}")
     return TASKS[task](out)

@@ -15,7 +15,7 @@
 3. SVI on the first seed's data (`fit_svi` from the EM fit), wall time and ARI.
 
     python benchmarks/bench_highway_env.py            # seeds 101-103 (about 15 min here)
-    python benchmarks/bench_highway_env.py --quick    # a tiny run (smoke test)
+    python benchmarks/bench_highway_env.py --quick    # a tiny run, no SVI (smoke test)
 
 Writes `benchmarks/results/highway_env.json` (or `--out`) and prints a table.
 """
@@ -65,14 +65,15 @@ def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, explor
     start = time.perf_counter()
     em = fit_em(jax.random.key(seed), *args, **em_kw)
     em_s = time.perf_counter() - start
-    labels, two = data.labels, data.labels < 2
+    pair = [BEHAVIOURS.index("aggressive"), BEHAVIOURS.index("evasive")]
+    labels, two = data.labels, np.isin(data.labels, pair)
     agg = _cluster_of(labels, em.assignments, 0)
     eva = _cluster_of(labels, em.assignments, 1)
     mix = predict_clusters(data.mdp, data.features, test.demos, em.weights, em.mixing,
                            allow_impossible=True)
     one = predict_clusters(data.mdp, data.features, test.demos, maxent.weights, [1.0],
                            allow_impossible=True)
-    t_two = test.labels < 2
+    t_two = np.isin(test.labels, pair)
     neither = em.responsibilities[labels == 2]
     names = list(data.features.names)
     return {
@@ -107,9 +108,9 @@ def main(argv=None) -> dict:
     if args.quick:
         config, seeds, per, held, explore = SimulatorConfig(duration=4), SEEDS[:1], (2, 2, 1), \
             (1, 1, 1), 2
-        em_kw = dict(HIGHWAY_EM, restarts=1, max_iterations=2, min_iterations=2,
-                     settle_iterations=1)
-        svi_kw = dict(num_steps=5, vi_steps=5)
+        em_kw = dict(HIGHWAY_EM, max_clusters=2, restarts=1, max_iterations=2,
+                     min_iterations=2, settle_iterations=1)
+        svi_kw = None  # the smoke test skips SVI (its compilation alone would double it)
         episodes, workers = 3, 1
     else:
         config, seeds, per, held, explore = SimulatorConfig(), SEEDS, (20, 20, 10), \
@@ -118,13 +119,15 @@ def main(argv=None) -> dict:
     speed = throughput(config, episodes, (1, 2) if workers == 2 else (1,))
     rows = [run_seed(s, config, per, held, explore, em_kw, workers) for s in seeds]
     first = rows[0]
-    start = time.perf_counter()
-    svi = fit_svi(jax.random.key(0), first["_data"].mdp, first["_data"].features,
-                  first["_data"].demos, max_clusters=HIGHWAY_EM["max_clusters"],
-                  prior_scale=HIGHWAY_EM["prior_scale"], init=first["_em"], **svi_kw)
-    svi_row = {"seed": first["seed"], "seconds": round(time.perf_counter() - start, 2),
-               "num_clusters": svi.num_clusters,
-               "ari": adjusted_rand_index(first["_data"].labels, svi.assignments)}
+    svi_row = None
+    if svi_kw is not None:
+        start = time.perf_counter()
+        svi = fit_svi(jax.random.key(0), first["_data"].mdp, first["_data"].features,
+                      first["_data"].demos, max_clusters=HIGHWAY_EM["max_clusters"],
+                      prior_scale=HIGHWAY_EM["prior_scale"], init=first["_em"], **svi_kw)
+        svi_row = {"seed": first["seed"], "seconds": round(time.perf_counter() - start, 2),
+                   "num_clusters": svi.num_clusters,
+                   "ari": adjusted_rand_index(first["_data"].labels, svi.assignments)}
     for row in rows:
         row.pop("_data"), row.pop("_em")
     result = {"benchmark": "highway_env", "quick": args.quick, "duration": config.duration,
@@ -144,8 +147,9 @@ def main(argv=None) -> dict:
               f"{r['log_likelihood']['maxent']:10.1f} {r['log_likelihood']['em']:9.1f} "
               f"{r['held_out_log_likelihood']['maxent']:12.1f} "
               f"{r['held_out_log_likelihood']['em']:9.1f} {r['em_seconds']:6.1f}")
-    print(f"SVI (seed {svi_row['seed']}): {svi_row['num_clusters']} clusters, ARI "
-          f"{svi_row['ari']:.3f}, {svi_row['seconds']} s")
+    if svi_row is not None:
+        print(f"SVI (seed {svi_row['seed']}): {svi_row['num_clusters']} clusters, ARI "
+              f"{svi_row['ari']:.3f}, {svi_row['seconds']} s")
     return result
 
 

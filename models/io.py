@@ -244,12 +244,16 @@ def load_label_names(path: str | os.PathLike) -> tuple[str, ...]:
         if "label_names" not in archive.members:
             return ()
         names = _names(archive, "label_names", "(L,)")
+        if not names or len(set(names)) != len(names):
+            raise InputError(f"{path}: label_names must be distinct and not empty, got "
+                             f"{names!r:.60}")
         if "labels" in archive.members:
             labels = _array(archive, "labels")
-            if labels.size and (labels.dtype.kind not in "iu" or labels.min() < 0
-                                or labels.max() >= len(names)):
-                raise InputError(f"{path}: labels must be integers in [0, {len(names)}) to "
-                                 f"index label_names")
+            if labels.ndim != 1 or (labels.size and (
+                    labels.dtype.kind not in "iu" or labels.min() < 0
+                    or labels.max() >= len(names))):
+                raise InputError(f"{path}: labels must be integers in [0, {len(names)}), shape "
+                                 f"(N,), to index label_names")
     return names
 
 

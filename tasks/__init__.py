@@ -1,6 +1,6 @@
 """Where data comes from: gridworlds, highway-env, temporal-logic specifications."""
 
-from . import ltl, ltl_experiment, ltl_gridworld, ltl_layout
+from . import highway, ltl, ltl_experiment, ltl_gridworld, ltl_layout
 from .choi_kim_highway import ChoiKimTask, choi_kim_mdp, choi_kim_task
 from .gridworld import (
     ACTIONS,
@@ -13,6 +13,7 @@ from .gridworld import (
 )
 
 __all__ = [
+    "highway",
     "ltl",
     "ltl_gridworld",
     "ltl_layout",

@@ -1,4 +1,4 @@
-"""Smoke test for benchmarks/bench_highway_env.py (quick mode: 4-step episodes)."""
+"""Smoke test for benchmarks/bench_highway_env.py (quick mode: 4-step episodes, no SVI)."""
 
 import json
 
@@ -18,4 +18,4 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     assert np.isfinite(row["held_out_log_likelihood"]["em"])
     assert set(row["aggressive_weights"]) == {"speed", "headway", "lane_change", "right_lane",
                                               "collision"}
-    assert saved["svi"]["num_clusters"] >= 1 and saved["svi"]["seconds"] > 0
+    assert saved["svi"] is None  # the quick run skips SVI

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from bcirl.cli import main
+from bcirl.demo import _data_path
 from bcirl.models import InputError, load_demos, load_label_names, load_mdp
 from bcirl.models.jsonio import read_json
 from bcirl.tasks.highway import (
@@ -73,6 +74,8 @@ def test_generated_data_fits_its_mdp():
     assert data.demos.num_demos == 4 and sorted(data.labels.tolist()) == [0, 0, 1, 2]
     assert data.label_names == BEHAVIOURS
     data.demos.check_mdp(data.mdp)  # every recorded step is possible under the estimate
+    embedded, _ = load_mdp(_data_path("highway/mdp.npz"))
+    data.demos.check_mdp(embedded)  # and under the embedded data's independent estimate
     assert data.features.names == ("speed", "headway", "lane_change", "right_lane",
                                    "collision")
     # every step of the 4 demonstrations and the 2 exploring episodes is one observed transition
@@ -89,7 +92,7 @@ def test_cli_generate_writes_the_contract(tmp_path, capsys):
     mdp, features = load_mdp(out / "mdp.npz")
     demos, labels = load_demos(out / "demos.npz")
     assert load_label_names(out / "demos.npz") == BEHAVIOURS
-    assert mdp.num_states == 301 and demos.num_demos == 3 and labels.tolist() != []
+    assert mdp.num_states == 301 and demos.num_demos == 3 and sorted(labels.tolist()) == [0, 1, 2]
     demos.check_mdp(mdp)
     assert read_json(out / "report.json")["seed"] == 4
     first = np.load(out / "demos.npz")["states"]
@@ -109,10 +112,38 @@ def test_label_names_round_trip_and_checks(tmp_path):
     demos = Demonstrations(states, states, np.array([3, 3], np.int32))
     demos.save(data_path, np.array([0, 1]), ("a", "b"))
     assert load_label_names(data_path) == ("a", "b")
-    demos.save(data_path, np.array([0, 2]), ("a", "b"))
-    with pytest.raises(InputError, match=r"labels must be integers in \[0, 2\)"):
-        load_label_names(data_path)
+    with pytest.raises(InputError, match=r"label index 2 at \(1,\), outside \[0, 2\)"):
+        demos.save(data_path, np.array([0, 2]), ("a", "b"))
     with pytest.raises(InputError, match="label_names need labels"):
         demos.save(data_path, None, ("a",))
+    for bad in ("ab", ("a", "a"), (), ("a", 1)):
+        with pytest.raises(InputError, match="label_names must"):
+            demos.save(data_path, np.array([0, 0]), bad)
+    np.savez(data_path, states=states, actions=states, lengths=np.array([3, 3]),
+             labels=np.array([0, 2]), label_names=np.array(["a", "b"]))  # written by hand
+    with pytest.raises(InputError, match=r"labels must be integers in \[0, 2\)"):
+        load_label_names(data_path)
     demos.save(data_path)
     assert load_label_names(data_path) == ()
+
+
+def test_crashes_end_demonstrations_inside_the_horizon_only():
+    """A crash after action t-1 < T-1 is step t in the crashed state (no-op action); a crash
+    on the last action falls beyond the horizon."""
+    from bcirl.tasks.highway import Abstraction, Episodes, demonstrations_of
+
+    ab = Abstraction.for_config(SHORT)
+    T = SHORT.duration
+    states = np.full((3, T + 1), -1)
+    states[0, :3] = [5, 6, ab.crashed]            # crashed after 2 actions
+    states[1, :T + 1] = [5, 6, 7, 8, ab.crashed]  # crashed on the last action
+    states[2, :T + 1] = [5, 6, 7, 8, 9]           # drove the whole episode
+    actions = np.array([[3, 0, 0, 0], [1, 2, 3, 4], [4, 4, 4, 4]])
+    episodes = Episodes(np.zeros((3, T + 1, len(VIEW_FIELDS))), actions,
+                        np.array([2, 4, 4]), ("a", "b", "c"), 1.0)
+    demos = demonstrations_of(states, episodes, ab)
+    np.testing.assert_array_equal(demos.lengths, [3, 4, 4])
+    np.testing.assert_array_equal(demos.states[0, :3], [5, 6, ab.crashed])
+    np.testing.assert_array_equal(demos.actions[0, :3], [3, 0, 1])  # the crash step: IDLE
+    np.testing.assert_array_equal(demos.states[1], [5, 6, 7, 8])
+    np.testing.assert_array_equal(demos.actions[1], [1, 2, 3, 4])

@@ -27,6 +27,7 @@ from bcirl.tasks.highway.simulator import (
 )
 
 AB = Abstraction.for_config(SimulatorConfig())
+SPEEDS = SimulatorConfig().target_speeds
 
 
 def view(**fields):
@@ -157,9 +158,9 @@ def test_every_driver_brakes_or_swerves_before_a_collision(behaviour):
     rng = np.random.default_rng(1)
     danger = view(front_gap=30.0, front_speed=10.0, left_exists=0, right_rear_gap=3.0)
     for _ in range(200):  # noise never overrides the safety rule
-        assert drive(danger, draw_style(behaviour, rng, 5), rng) == SLOWER
+        assert drive(rng, danger, draw_style(rng, behaviour, SPEEDS)) == SLOWER
     escape = view(front_gap=30.0, front_speed=10.0, right_exists=0)
-    actions = {drive(escape, draw_style(behaviour, rng, 5), rng) for _ in range(200)}
+    actions = {drive(rng, escape, draw_style(rng, behaviour, SPEEDS)) for _ in range(200)}
     assert actions == ({LANE_LEFT} if behaviour == "aggressive" else {SLOWER})
 
 
@@ -168,7 +169,7 @@ def test_drivers_differ_on_a_free_road():
     free = view(speed=20.0, speed_index=1)
 
     def frequencies(behaviour):
-        acts = [drive(free, draw_style(behaviour, rng, 5), rng) for _ in range(400)]
+        acts = [drive(rng, free, draw_style(rng, behaviour, SPEEDS)) for _ in range(400)]
         return np.bincount(acts, minlength=5) / len(acts)
 
     aggressive, evasive, neither = (frequencies(b) for b in ("aggressive", "evasive",
@@ -180,4 +181,4 @@ def test_drivers_differ_on_a_free_road():
 
 def test_unknown_behaviour():
     with pytest.raises(InputError, match="unknown behaviour 'calm'"):
-        draw_style("calm", np.random.default_rng(0), 5)
+        draw_style(np.random.default_rng(0), "calm", SPEEDS)

@@ -13,8 +13,10 @@ state (the last index, terminal):
 
 S = lanes * speeds * (len(HEADWAY_EDGES) + 1) * 2 * 2 + 1 (301 for 3 lanes, 5 speeds).
 
-Transitions. The meta-action sets the next (lane, speed) (measured: 0 of 918 observed
-transitions of a 50-episode run went elsewhere); the traffic part of the next state
+Transitions. The meta-action sets the next (lane, speed) (highway-env's FASTER / SLOWER step
+from the index nearest the *current* speed, which its speed controller brings within half a
+step of the target in the 1 s between decisions; measured: 0 of the 2,639 transitions of the
+embedded run went elsewhere, `report["outside_neighbourhood"]`); the traffic part of the next state
 (headway, free sides, crashing) is what the simulator decides. It is estimated from
 observed transitions as the posterior mean of a Dirichlet over the *neighbourhood* of
 `(s, a)`: the nominal lane and speed with every traffic outcome, and the crash; the base
@@ -115,6 +117,14 @@ class Abstraction(NamedTuple):
         return int(self.encode(lane, index, headway, int(side_is_safe(view, "left")),
                                int(side_is_safe(view, "right"))))
 
+    def feasible(self) -> np.ndarray:
+        """`(S,)` whether a state can occur: not crashed, and no free side beyond the road's
+        edge (left of lane 0, right of the last lane)."""
+        lane, _, _, left, right = self.decode(np.arange(self.num_states))
+        ok = ((left == 0) | (lane > 0)) & ((right == 0) | (lane < self.lanes - 1))
+        ok[self.crashed] = False
+        return ok
+
     def nominal(self, states, actions) -> tuple[np.ndarray, np.ndarray]:
         """The next (lane, speed index) the meta-action sets, for non-crashed states."""
         lane, speed, *_ = self.decode(states)
@@ -214,7 +224,8 @@ class Abstraction(NamedTuple):
         probs = (n + smoothing * base) / (total + smoothing)
         probs[self.crashed] = base[self.crashed]
         initial = np.bincount(counts.starts, minlength=S).astype(float)
-        initial[:-1] += 1.0 / (S - 1)  # every non-crashed start stays possible
+        feasible = self.feasible()
+        initial[feasible] += 1.0 / feasible.sum()  # every start that can occur stays possible
         initial /= initial.sum()
         terminal = np.zeros(S, bool)
         terminal[self.crashed] = True

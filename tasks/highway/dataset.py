@@ -13,7 +13,7 @@ from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
 from .abstraction import Abstraction, TransitionCounts
 from .drivers import BEHAVIOURS
-from .rollouts import EXPLORER, Episodes, run_episodes
+from .rollouts import EXPLORER, Episodes, check_seed, run_episodes
 from .simulator import IDLE, VIEW_FIELDS, SimulatorConfig
 
 __all__ = ["HighwayData", "episode_states", "transition_counts", "demonstrations_of",
@@ -114,17 +114,23 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
         InputError: a bad seed or count.
     """
     config = SimulatorConfig() if config is None else config
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-        raise InputError(f"seed must be an integer in [0, 2**32 - 1], got {seed!r}")
+    seed = check_seed(seed)
+    if isinstance(per_behaviour, str) or not np.iterable(per_behaviour):
+        raise InputError(f"per_behaviour must be {len(BEHAVIOURS)} counts, got {per_behaviour!r}")
     per_behaviour = tuple(per_behaviour)
     if len(per_behaviour) != len(BEHAVIOURS) or any(
-            not isinstance(n, (int, np.integer)) or n < 0 for n in per_behaviour):
+            isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0
+            for n in per_behaviour):
         raise InputError(f"per_behaviour must be {len(BEHAVIOURS)} counts >= 0 "
                          f"({', '.join(BEHAVIOURS)}), got {per_behaviour!r}")
     if sum(per_behaviour) == 0:
         raise InputError("per_behaviour asks for no demonstrations")
-    if not isinstance(exploration, (int, np.integer)) or exploration < 0:
+    if isinstance(exploration, bool) or not isinstance(exploration, (int, np.integer)) or (
+            exploration < 0):
         raise InputError(f"exploration must be an integer >= 0, got {exploration!r}")
+    if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float, np.number)) or not (
+            np.isfinite(smoothing) and smoothing > 0):
+        raise InputError(f"smoothing must be a finite number > 0, got {smoothing!r}")
     order = np.random.default_rng(np.random.SeedSequence([seed, 2**31])).permutation(
         sum(per_behaviour))
     labels = np.repeat(np.arange(len(BEHAVIOURS)), per_behaviour)[order]

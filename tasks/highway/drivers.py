@@ -35,11 +35,11 @@ BEHAVIOURS = ("aggressive", "evasive", "neither")
 
 #: rule 1: brake when the gap to the car ahead is below `safe_distance` of the closing
 #: speed: a standstill margin, one decision step of reaction, and the braking distance at
-#: the deceleration one SLOWER a step gives (5 m/s per 1 s step; 4 m/s^2 keeps a margin).
+#: the deceleration one SLOWER a step gives (5 m/s per 1 s step with the default target
+#: speeds; 4 m/s^2 keeps a margin).
 SAFE_GAP = 10.0
 REACTION = 1.0
 BRAKING = 4.0
-SAFE_TTC = 3.0
 
 
 class DriverStyle(NamedTuple):
@@ -54,6 +54,7 @@ class DriverStyle(NamedTuple):
         yields: whether it moves right for a car closing from behind.
         noise: probability per step of a random (safe) action instead of the rule's.
         lane_noise: whether those random actions include lane changes.
+        speed_step: the spacing of the simulator's target speeds (m/s): what one FASTER adds.
     """
 
     target_speed: int
@@ -64,27 +65,38 @@ class DriverStyle(NamedTuple):
     yields: bool
     noise: float
     lane_noise: bool
+    speed_step: float
 
 
-def draw_style(behaviour: str, rng: np.random.Generator, num_speeds: int) -> DriverStyle:
+def draw_style(rng: np.random.Generator, behaviour: str, target_speeds) -> DriverStyle:
     """A driver of `behaviour` (one of `BEHAVIOURS`), its parameters drawn with `rng`.
+
+    Args:
+        rng: the driver's random stream.
+        behaviour: aggressive, evasive or neither.
+        target_speeds: the simulator's target speeds (uniformly spaced, increasing).
 
     The ranges are narrow on purpose: the drivers of one behaviour share one reward (up to
     the noise of their actions), so a clustering of them has a right answer.
+
+    Raises:
+        InputError: an unknown behaviour.
     """
+    speeds = np.asarray(target_speeds, float)
+    num_speeds, step = speeds.size, float(speeds[1] - speeds[0])
     top = num_speeds - 1
     if behaviour == "aggressive":
         return DriverStyle(target_speed=top, headway=float(rng.uniform(0.8, 1.0)),
                            overtake=0.9, weave=0.1, keep_right=0.0, yields=False,
-                           noise=0.05, lane_noise=True)
+                           noise=0.05, lane_noise=True, speed_step=step)
     if behaviour == "evasive":
         return DriverStyle(target_speed=0, headway=float(rng.uniform(3.0, 3.5)), overtake=0.0,
                            weave=0.0, keep_right=0.8, yields=True, noise=0.05,
-                           lane_noise=True)
+                           lane_noise=True, speed_step=step)
     if behaviour == "neither":
         return DriverStyle(target_speed=num_speeds // 2, headway=float(rng.uniform(1.8, 2.2)),
                            overtake=0.0, weave=0.0, keep_right=0.0, yields=False, noise=0.3,
-                           lane_noise=False)
+                           lane_noise=False, speed_step=step)
     raise InputError(f"unknown behaviour {behaviour!r}; expected one of {BEHAVIOURS}")
 
 
@@ -117,7 +129,7 @@ def _may_accelerate(view: np.ndarray, style: DriverStyle) -> bool:
     """Whether one more speed step keeps the style's headway and a safe gap."""
     speed = max(view[FIELD["speed"]], 1.0)
     gap = view[FIELD["front_gap"]]
-    faster = speed + 5.0
+    faster = speed + style.speed_step
     return bool(gap / faster > style.headway
                 and gap >= safe_distance(faster - view[FIELD["front_speed"]]))
 
@@ -133,8 +145,9 @@ def _safe_actions(view: np.ndarray, style: DriverStyle) -> list[int]:
     return allowed
 
 
-def drive(view: np.ndarray, style: DriverStyle, rng: np.random.Generator) -> int:
-    """The meta-action of a driver of `style` in the situation `view` (`(len(VIEW_FIELDS),)`).
+def drive(rng: np.random.Generator, view: np.ndarray, style: DriverStyle) -> int:
+    """The meta-action of a driver of `style` in the situation `view` (`(len(VIEW_FIELDS),)`),
+    its noise drawn from `rng`.
 
     Returns:
         an action index of `simulator.META_ACTIONS`.

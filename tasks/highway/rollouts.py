@@ -17,7 +17,7 @@ from bcirl.models import InputError
 from .drivers import BEHAVIOURS, draw_style, drive
 from .simulator import IDLE, VIEW_FIELDS, SimulatorConfig, env_factory, make_env
 
-__all__ = ["EXPLORER", "Episodes", "run_episodes"]
+__all__ = ["EXPLORER", "Episodes", "run_episodes", "check_seed"]
 
 #: a driver name for exploration: a driver of a random behaviour that takes a uniformly
 #: random meta-action, with no safety rule, on `EXPLORATION_RATE` of its steps; so the
@@ -36,7 +36,8 @@ class Episodes(NamedTuple):
         actions: `(E, T)` meta-actions (0 beyond `steps`).
         steps: `(E,)` actions taken (an episode ends early on a crash).
         drivers: `(E,)` the driver names.
-        seconds: wall time of the run; steps_per_second: sum(steps) / seconds.
+        seconds: wall time of the run, from the moment the environments exist (worker
+            start-up excluded); steps_per_second: sum(steps) / seconds.
     """
 
     views: np.ndarray
@@ -71,7 +72,7 @@ class _Slot:
         self.sim_seed, self.rng = _episode_streams(seed, episode)
         self.explores = driver == EXPLORER
         behaviour = BEHAVIOURS[self.rng.integers(len(BEHAVIOURS))] if self.explores else driver
-        self.style = draw_style(behaviour, self.rng, len(config.target_speeds))
+        self.style = draw_style(self.rng, behaviour, config.target_speeds)
         self.views: list[np.ndarray] = []
         self.actions: list[int] = []
 
@@ -79,18 +80,28 @@ class _Slot:
         if self.explores and self.rng.random() < EXPLORATION_RATE:
             action = int(self.rng.integers(5))
         else:
-            action = drive(self.views[-1], self.style, self.rng)
+            action = drive(self.rng, self.views[-1], self.style)
         self.actions.append(action)
         return action
 
 
+def check_seed(seed) -> int:
+    """`seed` as an int, if it is an integer in [0, 2^32 - 1]."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+        raise InputError(f"seed must be an integer in [0, 2**32 - 1], got {seed!r}")
+    return int(seed)
+
+
 def _check(drivers, config, workers) -> None:
+    if not isinstance(config, SimulatorConfig):
+        raise InputError(f"config must be a SimulatorConfig, got {type(config).__name__}")
     unknown = sorted(set(drivers) - set(BEHAVIOURS) - {EXPLORER})
     if unknown:
         raise InputError(f"unknown driver(s) {unknown}; expected {BEHAVIOURS} or {EXPLORER!r}")
     if not drivers:
         raise InputError("no episodes to run (an empty list of drivers)")
-    if not isinstance(workers, int) or not 1 <= workers <= 64:
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not (
+            1 <= workers <= 64):
         raise InputError(f"workers must be an integer in [1, 64], got {workers!r}")
 
 
@@ -110,11 +121,13 @@ def run_episodes(drivers, seed: int, config: SimulatorConfig | None = None, *,
         the recorded `Episodes`.
     """
     config = SimulatorConfig() if config is None else config
+    if isinstance(drivers, str):
+        raise InputError(f"drivers must be a sequence of driver names, got the string {drivers!r}")
     drivers = tuple(drivers)
+    seed = check_seed(seed)
     _check(drivers, config, workers)
-    workers = min(workers, len(drivers))
+    workers = min(int(workers), len(drivers))
     T = config.duration
-    start = time.perf_counter()
     if workers == 1:
         envs = _Single(make_env(config))
     else:
@@ -123,6 +136,8 @@ def run_episodes(drivers, seed: int, config: SimulatorConfig | None = None, *,
         envs = gym.vector.AsyncVectorEnv([env_factory(config)] * workers, context="spawn",
                                          autoreset_mode=gym.vector.AutoresetMode.DISABLED)
     from tqdm.auto import tqdm
+
+    start = time.perf_counter()  # after the workers started: steps per second of driving
 
     bar = tqdm(total=len(drivers), desc="episodes", unit="ep", disable=not progress)
     done: dict[int, _Slot] = {}

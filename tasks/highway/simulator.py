@@ -15,8 +15,6 @@ import os
 
 import numpy as np
 
-from bcirl.models import InputError
-
 __all__ = [
     "META_ACTIONS",
     "VIEW_FIELDS",
@@ -66,17 +64,27 @@ class SimulatorConfig:
     view_range: float = 100.0
 
     def __post_init__(self):
-        if not 2 <= self.lanes <= 6:
-            raise InputError(f"lanes must be in [2, 6], got {self.lanes}")
-        if not 1 <= self.duration <= 1000:
-            raise InputError(f"duration must be in [1, 1000] steps, got {self.duration}")
-        if not 0 <= self.vehicles <= 200:
-            raise InputError(f"vehicles must be in [0, 200], got {self.vehicles}")
-        speeds = np.asarray(self.target_speeds, float)
-        steps = np.diff(speeds)
-        if speeds.size < 2 or np.any(steps <= 0) or not np.allclose(steps, steps[0]):
-            raise InputError("target_speeds must be at least 2 increasing, uniformly spaced "
-                             f"speeds, got {self.target_speeds}")
+        from bcirl.models import InputError  # here: workers unpickle configs without it
+
+        for name, low, high in (("lanes", 2, 6), ("vehicles", 0, 200), ("duration", 1, 1000)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not (
+                    low <= value <= high):
+                raise InputError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+        for name in ("density", "view_range"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not (
+                    np.isfinite(value) and value > 0):
+                raise InputError(f"{name} must be a finite number > 0, got {value!r}")
+        try:
+            speeds = np.asarray(self.target_speeds, float)
+        except (TypeError, ValueError):
+            speeds = np.zeros(0)
+        steps = np.diff(speeds) if speeds.ndim == 1 else np.zeros(0)
+        if (speeds.ndim != 1 or speeds.size < 2 or not np.isfinite(speeds).all()
+                or speeds[0] <= 0 or np.any(steps <= 0) or not np.allclose(steps, steps[0])):
+            raise InputError("target_speeds must be at least 2 positive, increasing, uniformly "
+                             f"spaced speeds, got {self.target_speeds!r}")
 
     def env_config(self) -> dict:
         """The highway-env `config` dict this set-up stands for."""
