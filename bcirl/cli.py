@@ -135,8 +135,28 @@ def _cmd_fit(args) -> int:
     return 0
 
 
+def _read_posterior(path: str, num_clusters: int):
+    """The draws of `posterior.nc` (`PosteriorDraws`), checked against the summary's K."""
+    import arviz
+
+    from bcirl.inference.prediction import posterior_draws
+
+    try:
+        tree = arviz.from_netcdf(path)
+    except Exception as err:  # netCDF/HDF5 raise many kinds; all mean "not a posterior file"
+        raise InputError(f"{path} is not a readable posterior (netCDF): "
+                         f"{type(err).__name__}") from None
+    draws = posterior_draws(tree)
+    if draws.weights.shape[1] != num_clusters:
+        raise InputError(f"{path} has {draws.weights.shape[1]} cluster(s) but summary.json has "
+                         f"{num_clusters}; the fit folder is inconsistent")
+    return draws
+
+
 def _cmd_predict(args) -> int:
-    from bcirl.inference.prediction import predict_clusters
+    import jax
+
+    from bcirl.inference.prediction import posterior_draws, predict_behaviours, prediction_model
     from bcirl.inference.results import load_summary
     from bcirl.models import load_demos, load_mdp
 
@@ -148,17 +168,42 @@ def _cmd_predict(args) -> int:
     summary = load_summary(summary_path, features)
     demos, _ = load_demos(args.demos)
     demos.check_mdp(mdp, allow_impossible=args.allow_impossible)
-    prediction = predict_clusters(mdp, features, demos, summary["weights"], summary["mixing"],
-                                  allow_impossible=args.allow_impossible)
+    posterior_path = os.path.join(args.fit, "posterior.nc")
+    if os.path.isfile(posterior_path):
+        draws = _read_posterior(posterior_path, summary["weights"].shape[0])
+    else:
+        draws = posterior_draws((summary["weights"], summary["mixing"]))
+    model = prediction_model(summary)
+    pred = predict_behaviours(jax.random.key(args.seed), mdp, features, demos, draws, model,
+                              allow_impossible=args.allow_impossible)
+    prediction = {name: getattr(pred, name) for name in (
+        "responsibilities", "assignments", "log_likelihood", "cluster_log_likelihood")}
+    prediction["inference"] = pred.inference
+    if pred.interval is None:
+        prediction["interval"] = None
+        prediction["interval_note"] = (f"point estimate ({summary.get('method', 'fit')}, no "
+                                       f"posterior.nc): no credible intervals")
+    else:
+        prediction["interval"] = list(pred.interval)
+        prediction["responsibilities_low"] = pred.responsibilities_low
+        prediction["responsibilities_high"] = pred.responsibilities_high
+    if pred.new_behaviour_probability is not None:
+        prediction["new_behaviour_probability"] = pred.new_behaviour_probability
+        if pred.interval is not None:
+            prediction["new_behaviour_low"] = pred.new_behaviour_low
+            prediction["new_behaviour_high"] = pred.new_behaviour_high
+        prediction["new_behaviour_log_evidence"] = pred.evidence.log_evidence
+        prediction["new_behaviour_evidence_ess"] = pred.evidence.ess
+        prediction["new_behaviour_evidence_relative_se"] = pred.evidence.relative_se
     for name, value in prediction.items():
-        if not np.all(np.isfinite(value)):
+        if isinstance(value, np.ndarray) and not np.all(np.isfinite(value)):
             raise InputError(f"the prediction produced non-finite {name}: the fit's weights "
-                             f"(largest |w| {np.max(np.abs(summary['weights'])):.3g}) are too "
+                             f"(largest |w| {np.max(np.abs(draws.weights)):.3g}) are too "
                              f"large for this MDP; nothing was written")
     with staged_output(args.out, "predict") as folder:
         write_json(os.path.join(folder, "prediction.json"), prediction)
-    print(f"predicted {len(prediction['assignments'])} demonstration(s) -> "
-          f"{args.out}/prediction.json")
+    print(f"predicted {len(prediction['assignments'])} demonstration(s) "
+          f"({pred.inference}) -> {args.out}/prediction.json")
     return 0
 
 
@@ -216,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--allow-impossible", action="store_true",
                          help="accept demonstrations with moves of probability 0 under the MDP "
                               "(refused by default)")
+    predict.add_argument("--seed", type=_seed, default=0,
+                         help="PRNG seed of the new-behaviour evidence's importance sampler, "
+                              "in [0, 2^32 - 1] (default 0)")
     predict.add_argument("--out", required=True)
     predict.set_defaults(run=_cmd_predict)
 

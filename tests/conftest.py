@@ -102,6 +102,68 @@ class SmallEM:
         return task, demos, labels
 
 
+class ThreeBehaviours:
+    """The world of the prediction tests (tests/test_predictive.py, tests/test_cli_predict.py):
+    a 4x4 grid (S = 16, slip 0.1, horizon 8, starts in the middle four cells), D = 3 features
+    (closeness to the NW, NE and SW corners), three behaviours that go to those corners
+    (weights 8 e_k) and a fourth, unseen one (weights -6 * 1: the SE corner).
+
+    `posterior` is a fixed synthetic posterior in the common DataTree layout (2 chains x 30
+    draws: the true weights plus N(0, 0.3^2) noise, mixing ~ Dirichlet(10, 10, 10)) "fitted"
+    on 10 demonstrations of each behaviour, so no test pays for NUTS; `queries` are 10 fresh
+    demonstrations of each of the four behaviours (`labels` 0-3). Both modules share the
+    xdist group "three_behaviours", so one process compiles each program once for both.
+    """
+
+    prior_scale = 5.0
+    per = 10  # demonstrations per behaviour and sampler call (one sampler shape)
+
+    def __init__(self):
+        import jax.numpy as jnp
+        import numpy as np
+        from scipy.special import logsumexp
+
+        from bcirl.inference.posterior_tree import posterior_tree
+        from bcirl.inference.prediction import PosteriorDraws, draw_log_likelihoods
+        from bcirl.models import Demonstrations, Features
+        from bcirl.tasks.gridworld import grid_mdp
+
+        self._jnp = jnp
+        initial = np.zeros(16)
+        initial[[5, 6, 9, 10]] = 0.25  # start in the middle, so behaviours diverge at once
+        self.mdp = grid_mdp(4, 4, horizon=8, slip=0.1, initial=initial)
+        rows, cols = np.divmod(np.arange(16), 4)
+        self.values = np.stack([1 - (np.abs(rows - r) + np.abs(cols - c)) / 6
+                                for r, c in ((0, 0), (0, 3), (3, 0))], axis=1)
+        self.features = Features.from_state(self.values, 5, ("nw", "ne", "sw"))
+        self.true = np.vstack([8.0 * np.eye(3), [[-6.0, -6.0, -6.0]]])
+        self.train = Demonstrations.concatenate([self.demos(10 + e, e) for e in range(3)])
+        rng = np.random.default_rng(0)
+        weights = self.true[:3][None, None] + 0.3 * rng.standard_normal((2, 30, 3, 3))
+        mixing = rng.dirichlet([10.0, 10.0, 10.0], size=(2, 30))
+        flat = PosteriorDraws(weights.reshape(60, 3, 3), mixing.reshape(60, 3), "mcmc")
+        ll = draw_log_likelihoods(self.mdp, self.features, self.train, flat)
+        pointwise = logsumexp(np.log(flat.mixing)[:, None] + ll, axis=-1).reshape(2, 30, -1)
+        self.posterior = posterior_tree(
+            weights=weights, log_likelihood=pointwise, feature_names=self.features.names,
+            demos=self.train, inference="mcmc", mixing=mixing,
+            attrs={"method": "nuts", "model": "dp"})
+        self.queries = Demonstrations.concatenate([self.demos(20 + e, e) for e in range(4)])
+        self.labels = np.repeat(np.arange(4), self.per)
+
+    def demos(self, seed, behaviour):
+        """`per` soft-optimal demonstrations of a behaviour (0-3) from key `seed`."""
+        from bcirl.tasks.gridworld import expert_demonstrations
+
+        reward = self._jnp.asarray(self.values @ self.true[behaviour], self._jnp.float32)
+        return expert_demonstrations(jax.random.key(seed), self.mdp, reward, self.per)
+
+
+@pytest.fixture(scope="session")
+def three_behaviours():
+    return ThreeBehaviours()
+
+
 @pytest.fixture(scope="session")
 def small_em():
     return SmallEM()

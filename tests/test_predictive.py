@@ -1,10 +1,10 @@
 """Uncertainty-aware prediction (issue 11, items 5-6) on a tiny three-behaviour world.
 
 The posteriors here are fixed synthetic draws (known weights plus noise, put in the common
-DataTree layout), or exact posteriors by sampling-importance-resampling from the prior, so
-no test pays for NUTS: the tests are about prediction, not sampling. One world (4x4 grid,
-S = 16, D = 3, horizon 8) and one set of shapes throughout, so each compiled program is
-built once for the module.
+DataTree layout: `conftest.ThreeBehaviours`), or exact posteriors by
+sampling-importance-resampling from the prior, so no test pays for NUTS: the tests are about
+prediction, not sampling. One world (4x4 grid, S = 16, D = 3, horizon 8) and one set of
+shapes throughout, so each compiled program is built once.
 """
 
 import jax
@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from bcirl.inference.posterior_tree import posterior_tree
 from bcirl.inference.prediction import (
     PosteriorDraws,
     PredictionModel,
@@ -29,60 +28,30 @@ from bcirl.inference.predictive import (
     predict_occupancy,
 )
 from bcirl.inference.results import IRLResult
-from bcirl.models import Demonstrations, Features, InputError, log_policy
-from bcirl.tasks.gridworld import expert_demonstrations, grid_mdp
+from bcirl.models import Demonstrations, InputError, log_policy
+from bcirl.tasks.gridworld import expert_demonstrations
 
-PER = 10  # demonstrations per behaviour and call (one sampler shape for the module)
-PRIOR_SCALE = 5.0
+pytestmark = pytest.mark.xdist_group("three_behaviours")
+
+PER = 10  # demonstrations per behaviour (conftest.ThreeBehaviours.per)
+PRIOR_SCALE = 5.0  # conftest.ThreeBehaviours.prior_scale
 SPACING = 1.0  # of the brute-force grid
 
 
-class World:
-    """Three behaviours (go to the NW, NE, SW corners) and a fourth, unseen (SE)."""
-
-    def __init__(self):
-        initial = np.zeros(16)
-        initial[[5, 6, 9, 10]] = 0.25  # start in the middle, so behaviours diverge at once
-        self.mdp = grid_mdp(4, 4, horizon=8, slip=0.1, initial=initial)
-        rows, cols = np.divmod(np.arange(16), 4)
-        self.values = np.stack([1 - (np.abs(rows - r) + np.abs(cols - c)) / 6
-                                for r, c in ((0, 0), (0, 3), (3, 0))], axis=1)
-        self.features = Features.from_state(self.values, 5, ("nw", "ne", "sw"))
-        self.true = np.vstack([8.0 * np.eye(3), [[-6.0, -6.0, -6.0]]])
-
-    def demos(self, seed, behaviour, length=None):
-        reward = jnp.asarray(self.values @ self.true[behaviour], jnp.float32)
-        return expert_demonstrations(jax.random.key(seed), self.mdp, reward, PER,
-                                     length=length)
-
-
 @pytest.fixture(scope="module")
-def world():
-    return World()
+def world(three_behaviours):
+    return three_behaviours
 
 
 @pytest.fixture(scope="module")
 def fitted(world):
-    """A DataTree posterior from the true weights plus noise (2 chains x 30 draws), and the
-    prediction for 10 held-out demonstrations of each learned behaviour and 10 of the
-    unseen one."""
-    train = Demonstrations.concatenate([world.demos(10 + e, e) for e in range(3)])
-    rng = np.random.default_rng(0)
-    weights = world.true[:3][None, None] + 0.3 * rng.standard_normal((2, 30, 3, 3))
-    mixing = rng.dirichlet([10.0, 10.0, 10.0], size=(2, 30))
-    flat = PosteriorDraws(weights.reshape(60, 3, 3), mixing.reshape(60, 3), "mcmc")
-    ll = draw_log_likelihoods(world.mdp, world.features, train, flat)
-    pointwise = logsumexp(np.log(flat.mixing)[:, None] + ll, axis=-1).reshape(2, 30, -1)
-    tree = posterior_tree(weights=weights, log_likelihood=pointwise,
-                          feature_names=world.features.names, demos=train, inference="mcmc",
-                          mixing=mixing, attrs={"method": "nuts", "model": "dp"})
-    queries = Demonstrations.concatenate([world.demos(20 + e, e) for e in range(4)])
-    labels = np.repeat(np.arange(4), PER)
-    draws = posterior_draws(tree)
-    model = PredictionModel(alpha=1.0, num_demos=train.num_demos, prior_scale=PRIOR_SCALE)
-    pred = predict_behaviours(jax.random.key(0), world.mdp, world.features, queries, draws,
-                              model)
-    return tree, draws, model, queries, labels, pred
+    """The synthetic posterior's prediction for the 40 query demonstrations."""
+    draws = posterior_draws(world.posterior)
+    model = PredictionModel(alpha=1.0, num_demos=world.train.num_demos,
+                            prior_scale=PRIOR_SCALE)
+    pred = predict_behaviours(jax.random.key(0), world.mdp, world.features, world.queries,
+                              draws, model)
+    return world.posterior, draws, model, world.queries, world.labels, pred
 
 
 def test_held_out_demos_get_their_behaviour_and_unseen_ones_a_new_behaviour(fitted):
