@@ -132,8 +132,10 @@ def test_next_action_and_occupancy_intervals_cover_the_truth(world):
         tight = draws._replace(weights=mean + 0.2 * (draws.weights - mean))
         truth_pi = np.exp(np.asarray(log_policy(world.mdp, reward)))[4, np.asarray(
             full.states[:, 4])]  # (N, A)
-        one = PosteriorDraws(np.asarray(w_true)[None, None], np.ones((1, 1)), "point")
-        truth_occ = predict_occupancy(world.mdp, world.features, prefixes, one, 3).occupancy
+        # the truth as 100 identical draws: the same shapes as the posterior, so the same
+        # compiled program
+        same = draws._replace(weights=np.broadcast_to(w_true, draws.weights.shape))
+        truth_occ = predict_occupancy(world.mdp, world.features, prefixes, same, 3).occupancy
         for name, d in (("", draws), ("_tight", tight)):
             act = predict_next_action(world.mdp, world.features, prefixes, d)
             occ = predict_occupancy(world.mdp, world.features, prefixes, d, 3)
