@@ -177,8 +177,8 @@ def fit_em(
         (K', D)`, `mixing (K',)`, `responsibilities (N, K')`, per-demonstration marginal
         log-likelihood; `history` = log-likelihood per iteration of the chosen run; `extras`
         holds `score`, `restart_scores`, `num_clusters_history`, `iterations`, `alpha`,
-        `nonparametric` and `max_clusters`. Every cluster's weights are polished by L-BFGS
-        on its final responsibilities.
+        `nonparametric`, `max_clusters`, `prior_mean`, `prior_scale` and `temperature`.
+        Every cluster's weights are polished by L-BFGS on its final responsibilities.
 
     Raises:
         InputError: `max_clusters < 1`, `alpha <= 0`, bad hyperparameters, or demonstrations
@@ -240,6 +240,9 @@ def fit_em(
         runtime_s=time.perf_counter() - start,
         extras={"iterations": int(active.sum()), "nonparametric": bool(nonparametric),
                 "alpha": float(alpha), "max_clusters": k, "score": float(scores[best]),
+                # the model's settings, so prediction (`prediction_model`) uses the same prior
+                "prior_mean": float(prior_mean), "prior_scale": float(prior_scale),
+                "temperature": float(temperature),
                 "restart_scores": scores.tolist(),
                 "num_clusters_history": clusters.astype(int).tolist(),
                 "min_mass": threshold},

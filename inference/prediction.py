@@ -280,7 +280,8 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
         n = np.shape(fit.responsibilities)[0]
     elif isinstance(fit, dict):
         method, extras = fit.get("method"), fit
-        n = len(fit.get("responsibilities") or [])
+        resp = fit.get("responsibilities")
+        n = len(resp) if isinstance(resp, list) else 0
     else:
         raise InputError(f"fit must be an IRLResult or a summary dict, got "
                          f"{type(fit).__name__}")

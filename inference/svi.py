@@ -275,6 +275,8 @@ def fit_svi(
                    "expected_mass": np.asarray(r["resp"].sum(axis=0)).tolist()}
                   for r in runs]
     extras = {"init": run["init"], "guide": guide, "max_clusters": k, "alpha": float(alpha),
+              "prior_mean": float(prior_mean), "prior_scale": float(prior_scale),
+              "temperature": float(temperature),
               "expected_mass": expected_mass.tolist(), "min_mass": threshold,
               "elbo": float(history[-1]), "restart_losses": run["restart_losses"],
               "candidates": candidates}

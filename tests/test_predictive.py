@@ -7,6 +7,8 @@ prediction, not sampling. One world (4x4 grid, S = 16, D = 3, horizon 8) and one
 shapes throughout, so each compiled program is built once.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -157,13 +159,17 @@ def test_point_estimate_has_no_interval_and_matches_predict_clusters(world, fitt
     fit = IRLResult(method="em", weights=world.true[:3], mixing=np.ones(3) / 3,
                     responsibilities=np.ones((30, 3)) / 3, per_demo_log_likelihood=np.zeros(30),
                     feature_names=world.features.names,
-                    extras={"alpha": 1.0, "nonparametric": True})
+                    extras={"alpha": 1.0, "nonparametric": True, "prior_scale": PRIOR_SCALE})
     draws = posterior_draws(fit)
     assert draws.inference == "point" and draws.weights.shape == (1, 3, 3)
     model = prediction_model(fit)
-    assert model == PredictionModel(alpha=1.0, num_demos=30)
+    assert model == PredictionModel(alpha=1.0, num_demos=30, prior_scale=PRIOR_SCALE)
+    # no DP/CRP prior (a finite EM mixture, one reward): no new-behaviour option
+    assert prediction_model(dataclasses.replace(fit, extras={"alpha": 1.0, "nonparametric":
+                                                             False})).alpha is None
+    assert prediction_model(dataclasses.replace(fit, method="maxent")).alpha is None
     pred = predict_behaviours(jax.random.key(0), world.mdp, world.features, queries, draws,
-                              model._replace(prior_scale=PRIOR_SCALE))
+                              model)
     old = predict_clusters(world.mdp, world.features, queries, fit.weights, fit.mixing)
     for name in ("responsibilities", "log_likelihood", "cluster_log_likelihood"):
         np.testing.assert_allclose(getattr(pred, name), old[name], rtol=1e-5, atol=1e-6)
