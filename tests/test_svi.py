@@ -19,8 +19,10 @@ from bcirl.inference.svi import SVISettings, annealing_schedule
 from bcirl.models import Demonstrations, InputError
 from bcirl.models.mixture import log_stick_breaking
 
-# The session fixture `block_world` caches EM fits: keep these tests on one xdist worker.
-pytestmark = pytest.mark.xdist_group("block_world")
+# The session fixture `block_world` caches EM fits: the tests that use it stay on one xdist
+# worker (group "block_world"; a module-level mark would add its group to the small EM test's,
+# which xdist then schedules as a third group "block_world_small_em").
+block_world_group = pytest.mark.xdist_group("block_world")
 
 def test_annealing_schedule_is_geometric_then_flat():
     beta = np.asarray(annealing_schedule(10, 0.5, 0.01))
@@ -59,6 +61,7 @@ def svi_fits(block_world):
     return get
 
 
+@block_world_group
 @pytest.mark.slow
 def test_svi_finds_the_three_behaviours(svi_fits, block_world, block_seed):
     labels, task, demos, result = svi_fits(block_seed)
@@ -73,6 +76,7 @@ def test_svi_finds_the_three_behaviours(svi_fits, block_world, block_seed):
         assert result.log_likelihood > single.log_likelihood
 
 
+@block_world_group
 @pytest.mark.slow
 def test_svi_posterior_goes_to_arviz(svi_fits):
     import arviz
@@ -86,6 +90,7 @@ def test_svi_posterior_goes_to_arviz(svi_fits):
         assert np.isfinite(float(arviz.loo(data).elpd))
 
 
+@block_world_group
 @pytest.mark.slow
 def test_one_behaviour_gives_one_cluster_with_the_map_guide(block_world):
     task, demos, _ = block_world.data(0, num_experts=1, n=3 * block_world.per_expert)
@@ -113,6 +118,7 @@ def test_two_starts_are_deterministic_per_key(small_em):
                                                                             rel=1e-5)
 
 
+@block_world_group
 def test_bad_input_raises_named_errors(block_world):
     task, demos, _ = block_world.data(0, n=2)
     args = (jax.random.key(0), task.mdp, task.features, demos)
