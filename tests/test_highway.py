@@ -147,3 +147,15 @@ def test_crashes_end_demonstrations_inside_the_horizon_only():
     np.testing.assert_array_equal(demos.actions[0, :3], [3, 0, 1])  # the crash step: IDLE
     np.testing.assert_array_equal(demos.states[1], [5, 6, 7, 8])
     np.testing.assert_array_equal(demos.actions[1], [1, 2, 3, 4])
+
+
+def test_rendered_frames_are_drawn_headless(monkeypatch):
+    from bcirl.tasks.highway import make_env
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # what CI sets; it would draw black frames
+    env = make_env(SHORT, render=True)
+    env.reset(seed=1)
+    env.step(1)
+    frame = env.render()
+    env.close()
+    assert frame.shape == (150, 600, 3) and frame.mean() > 50  # road, lanes and cars drawn

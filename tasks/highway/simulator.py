@@ -173,7 +173,13 @@ def make_env(config: SimulatorConfig, render: bool = False):
         config: the set-up.
         render: build it with `render_mode="rgb_array"` (for pictures of a frame).
     """
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # no display here or in CI
+    if render:
+        # SDL's "dummy" video driver draws black rgb_array frames (pygame 2.5, SDL 2);
+        # "offscreen" draws them, headless too. It must be chosen before pygame's display
+        # starts, so the first environment a process renders decides.
+        os.environ["SDL_VIDEODRIVER"] = "offscreen"
+    else:
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # no display here or in CI
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers the environments)
 
