@@ -8,7 +8,6 @@ Outputs are written atomically (`bcirl.outputs`) as strict JSON (no NaN).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import shutil
 import sys
@@ -16,6 +15,8 @@ import time
 
 import numpy as np
 
+from bcirl.argtypes import number as _number
+from bcirl.argtypes import seed as _seed
 from bcirl.inference.methods import METHODS
 from bcirl.models import InputError
 from bcirl.outputs import check_output, staged_output, write_json
@@ -30,27 +31,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())} "
                      f"(see {self.prog} --help)\n")
-
-
-def _number(integer: bool, low: float, high: float, *, open_low: bool = False):
-    """An argparse `type=`: a finite int or float in `[low, high]` (`(low, high]` with
-    `open_low`), so NaN, infinity and out-of-range values are refused at parse time."""
-    kind = "an integer" if integer else "a finite number"
-    interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
-
-    def parse(text: str):
-        try:
-            value = int(text) if integer else float(text)
-        except ValueError:
-            value = None
-        # ints are compared exactly (math.isfinite(10**400) would overflow)
-        if value is None or (not integer and not math.isfinite(value)) or not (
-                low < value <= high if open_low else low <= value <= high):
-            raise argparse.ArgumentTypeError(f"must be {kind} in {interval}, got {text!r:.40}")
-        return value + 0  # -0.0 -> 0.0
-
-    parse.__name__ = "integer" if integer else "number"  # argparse names it in messages
-    return parse
 
 
 def _enable_compilation_cache(args) -> None:
@@ -74,24 +54,8 @@ def _enable_compilation_cache(args) -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-SEED_MAX = 2**32 - 1
-
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
 _METHOD_OPTIONS = ("prior_scale", "temperature", "num_chains", "num_warmup", "num_samples")
-
-
-def _seed(text: str) -> int:
-    """argparse `type=` of every `--seed`: an integer in [0, 2^32 - 1]. `jax.random.key`
-    folds other seeds onto these (2^32 gives the key of 0, -1 that of 2^32 - 1), which would
-    repeat a run silently, and overflows beyond 64 bits."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = None
-    if value is None or not 0 <= value <= SEED_MAX:
-        raise argparse.ArgumentTypeError(f"must be an integer in [0, {SEED_MAX}], "
-                                         f"got {text!r:.40}")
-    return value
 
 
 def _cmd_fit(args) -> int:
@@ -287,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     highway = tasks.add_parser("highway", help="highway-env drivers").add_subparsers(
         dest="action", required=True)
     generate = highway.add_parser("generate", help="record demonstrations and the MDP")
-    highway_command.add_arguments(generate, _number, _seed)
+    highway_command.add_arguments(generate)
     generate.set_defaults(run=highway_command.run)
     return parser
 

@@ -10,6 +10,8 @@ import os
 
 import numpy as np
 
+from bcirl.argtypes import number, seed
+
 __all__ = ["add_arguments", "run", "split_episodes"]
 
 
@@ -23,9 +25,8 @@ def split_episodes(episodes: int) -> tuple[int, int, int]:
     return tuple(counts)
 
 
-def add_arguments(parser: argparse.ArgumentParser, number, seed) -> None:
-    """The options of `bcirl tasks highway generate` (`number`, `seed`: the CLI's checked
-    argparse types)."""
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `bcirl tasks highway generate`."""
     parser.add_argument("--episodes", type=number(True, 1, 100_000), default=50,
                         help="demonstrations, split 2:2:1 over aggressive, evasive, neither, "
                              "in [1, 100000] (default 50)")

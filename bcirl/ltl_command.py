@@ -18,7 +18,7 @@ import os
 import jax
 
 from bcirl import experiments
-from bcirl.cli import _seed
+from bcirl.argtypes import number, seed
 from bcirl.models import InputError
 from bcirl.outputs import check_output, staged_output, write_json
 from bcirl.plots import plot_curves
@@ -34,23 +34,6 @@ MAX_SEEDS = 1024
 MAX_ENVS = 4096
 
 
-def _count(low: int, high: int):
-    """An argparse `type=`: an integer in [low, high] (huge values once overflowed later)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = None
-        if value is None or not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be an integer in [{low}, {high}], "
-                                             f"got {text!r:.40}")
-        return value
-
-    parse.__name__ = "integer"  # argparse names the type in some messages
-    return parse
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the `ltl` command's arguments to `parser`."""
     parser.add_argument("--spec", default=THESIS_SPEC,
@@ -58,17 +41,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grid", default=None, metavar="FILE",
                         help="grid layout JSON: {shape, start, regions {atom: [[r, c], ...]}, "
                              "slip?, max_steps?} (default: the thesis grid)")
-    parser.add_argument("--steps", type=_count(1, MAX_STEPS), default=1_000_000, metavar="N",
+    parser.add_argument("--steps", type=number(True, 1, MAX_STEPS), default=1_000_000, metavar="N",
                         help=f"environment steps per seed and variant, in [1, {MAX_STEPS:.0e}] "
                              "(default 1000000)")
-    parser.add_argument("--seeds", type=_count(1, MAX_SEEDS), default=16, metavar="K",
+    parser.add_argument("--seeds", type=number(True, 1, MAX_SEEDS), default=16, metavar="K",
                         help=f"independent seeds per variant, in [1, {MAX_SEEDS}] (default 16)")
-    parser.add_argument("--envs", type=_count(1, MAX_ENVS), default=64,
+    parser.add_argument("--envs", type=number(True, 1, MAX_ENVS), default=64,
                         help=f"environments per seed, in [1, {MAX_ENVS}] (default 64)")
     parser.add_argument("--network", choices=("tabular", "mlp"), default="tabular")
     parser.add_argument("--prior-mode", choices=("init", "shaping"), default="init",
                         help="critic initialisation (init) or potential-based shaping")
-    parser.add_argument("--seed", type=_seed, default=0, help="PRNG seed, in [0, 2^32 - 1]")
+    parser.add_argument("--seed", type=seed, default=0, help="PRNG seed, in [0, 2^32 - 1]")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
 
 
