@@ -188,6 +188,16 @@ def positive_int(name: str, value, *, cap: int | None = None, hint: str = "") ->
     return value
 
 
+def integer_in(name: str, value, low: int, high: int | None = None) -> int:
+    """`value` as an int in `[low, high]` (`>= low` without `high`). Strict: an int or NumPy
+    integer only (no bools, no whole floats: a count of 2.0 lanes is a mistake to report)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (
+            high is not None and value > high):
+        bounds = f"in [{low}, {high}]" if high is not None else f">= {low}"
+        raise InputError(f"{name} must be an integer {bounds}, got {value!r}")
+    return int(value)
+
+
 def real_scalar(name: str, value, *, low: float | None = None, high: float | None = None,
                 open_interval: bool = True, expected: str = "be a finite real number") -> float:
     """`value` as a finite float, optionally inside `(low, high)` (or `[low, high]`);

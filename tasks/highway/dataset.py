@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models._validation import integer_in
 
 from .abstraction import Abstraction, TransitionCounts
 from .drivers import BEHAVIOURS
@@ -125,9 +126,7 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
                          f"({', '.join(BEHAVIOURS)}), got {per_behaviour!r}")
     if sum(per_behaviour) == 0:
         raise InputError("per_behaviour asks for no demonstrations")
-    if isinstance(exploration, bool) or not isinstance(exploration, (int, np.integer)) or (
-            exploration < 0):
-        raise InputError(f"exploration must be an integer >= 0, got {exploration!r}")
+    integer_in("exploration", exploration, 0)
     if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float, np.number)) or not (
             np.isfinite(smoothing) and smoothing > 0):
         raise InputError(f"smoothing must be a finite number > 0, got {smoothing!r}")

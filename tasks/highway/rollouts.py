@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bcirl.models import InputError
+from bcirl.models._validation import integer_in
 
 from .drivers import BEHAVIOURS, draw_style, drive
 from .simulator import IDLE, VIEW_FIELDS, SimulatorConfig, env_factory, make_env
@@ -87,9 +88,7 @@ class _Slot:
 
 def check_seed(seed) -> int:
     """`seed` as an int, if it is an integer in [0, 2^32 - 1]."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-        raise InputError(f"seed must be an integer in [0, 2**32 - 1], got {seed!r}")
-    return int(seed)
+    return integer_in("seed", seed, 0, 2**32 - 1)
 
 
 def _check(drivers, config, workers) -> None:
@@ -100,9 +99,7 @@ def _check(drivers, config, workers) -> None:
         raise InputError(f"unknown driver(s) {unknown}; expected {BEHAVIOURS} or {EXPLORER!r}")
     if not drivers:
         raise InputError("no episodes to run (an empty list of drivers)")
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not (
-            1 <= workers <= 64):
-        raise InputError(f"workers must be an integer in [1, 64], got {workers!r}")
+    integer_in("workers", workers, 1, 64)
 
 
 def run_episodes(drivers, seed: int, config: SimulatorConfig | None = None, *,

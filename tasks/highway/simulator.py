@@ -64,13 +64,12 @@ class SimulatorConfig:
     view_range: float = 100.0
 
     def __post_init__(self):
-        from bcirl.models import InputError  # here: workers unpickle configs without it
+        # imported here: workers unpickle configs without running this
+        from bcirl.models import InputError
+        from bcirl.models._validation import integer_in
 
         for name, low, high in (("lanes", 2, 6), ("vehicles", 0, 200), ("duration", 1, 1000)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not (
-                    low <= value <= high):
-                raise InputError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+            integer_in(name, getattr(self, name), low, high)
         for name in ("density", "view_range"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not (
