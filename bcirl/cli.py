@@ -55,7 +55,8 @@ def _enable_compilation_cache(args) -> None:
 
 
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
-_METHOD_OPTIONS = ("prior_scale", "temperature", "num_chains", "num_warmup", "num_samples")
+_METHOD_OPTIONS = ("max_iterations", "restarts", "prior_scale", "temperature", "num_chains",
+                   "num_warmup", "num_samples")
 
 
 def _cmd_fit(args) -> int:
@@ -196,8 +197,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="DP concentration, in (0, 1e6] (default 1)")
     fit.add_argument("--l2", type=_number(False, 0, 1e6), default=0.0,
                      help="Gaussian prior precision (maxent), in [0, 1e6] (default 0)")
-    fit.add_argument("--max-iterations", type=_number(True, 1, 10**5), default=200,
-                     help="optimiser steps (maxent), in [1, 100000] (default 200)")
+    fit.add_argument("--max-iterations", type=_number(True, 1, 10**5), default=None,
+                     help="optimiser steps (maxent, default 200) or EM iterations (em, "
+                          "default 100), in [1, 100000]")
+    fit.add_argument("--restarts", type=_number(True, 1, 1024), default=None,
+                     help="EM restarts, the best kept (em), in [1, 1024] (default 4)")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
                      help="sd of the Gaussian prior over each cluster's weights (bayes, nuts), "
                           "in (0, 1e6] (default 1)")

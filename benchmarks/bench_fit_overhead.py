@@ -82,7 +82,9 @@ def per_method(quick: bool) -> list[dict]:
     mixed, _ = blocks.labelled_demonstrations(jax.random.key(1), 4 if quick else 15)
     em_kw = dict(max_clusters=4 if quick else 10, prior_scale=3.0)
     if quick:
-        em_kw.update(max_iterations=10, min_iterations=5, settle_iterations=2)
+        # The settings (and shapes: 12 demonstrations of 8 steps, 16 states, 4 features) of
+        # the test suite's `small_em` fits, so its smoke test reuses their compiled programs.
+        em_kw.update(restarts=2, max_iterations=10, min_iterations=10, settle_iterations=5)
     svi_kw = dict(max_clusters=10, prior_scale=3.0)
     rows = [
         _first_and_second("maxent", lambda: fit_maxent(colour.mdp, colour.features, demos)),
@@ -202,7 +204,8 @@ def cli_cache(quick: bool) -> list[dict]:
                     "4" if quick else "10", "--out", os.path.join(tmp, f"out_{method}")]
             cold = _cli(args, cache)
             warm = _cli(args, cache)
-            no_cache = _cli(["--no-cache", *args], cache)
+            # The smoke test skips this third run: like the cold one, it compiles everything.
+            no_cache = None if quick else _cli(["--no-cache", *args], cache)
             rows.append({"method": method, "cold_s": cold, "warm_s": warm,
                          "no_cache_s": no_cache})
     return rows
@@ -231,8 +234,9 @@ def main(argv=None) -> int:
               f"than irl-maxent (first call {row['speedup_first_call']:.2f}x)")
     cli = cli_cache(args.quick)
     for r in cli:
+        no_cache = "" if r["no_cache_s"] is None else f"  --no-cache {r['no_cache_s']:6.2f}s"
         print(f"bcirl fit --method {r['method']:<7} cold {r['cold_s']:6.2f}s  warm "
-              f"{r['warm_s']:6.2f}s  --no-cache {r['no_cache_s']:6.2f}s")
+              f"{r['warm_s']:6.2f}s{no_cache}")
     out = {"machine": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__,
            "quick": args.quick, "targets": {"second_call_compile_share": TARGET_COMPILE_SHARE,
                                             "speedup_vs_irl_maxent": TARGET_SPEEDUP,

@@ -23,7 +23,8 @@ from bcirl.models.mixture import (
 
 __all__ = ["demo_log_likelihood", "cluster_loglik", "total_log_likelihood", "log_mixing",
            "refresh", "crp_log_prior", "demo_gradients", "log_evidence", "refit_one",
-           "propose_cluster", "split_side", "merge_test", "reassign_test", "polish"]
+           "propose_cluster", "split_side", "split_by_gradients", "merge_test", "reassign_test",
+           "polish"]
 
 
 def demo_log_likelihood(problem, temperature):
@@ -166,9 +167,12 @@ def split_side(w, r, problem, config) -> jax.Array:
     log-likelihood gradients at `w`, weighted by the responsibilities `r (N,)` (the top
     eigenvector of the cluster's centred empirical Fisher information)."""
 
-    ll_of = demo_log_likelihood(problem, config.temperature)
+    return split_by_gradients(jax.jacfwd(demo_log_likelihood(problem, config.temperature))(w),
+                              r)
 
-    g = jax.jacfwd(ll_of)(w)  # (N, D)
+
+def split_by_gradients(g, r) -> jax.Array:
+    """`split_side` from the gradients `g (N, D)` at the cluster's weights."""
     g = g - (r @ g / jnp.maximum(r.sum(), 1e-12))[None, :]
     _, vecs = jnp.linalg.eigh(jnp.einsum("n,nd,ne->de", r, g, g))
     return (g @ vecs[:, -1]) > 0
@@ -203,15 +207,21 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
 
     ll_of = demo_log_likelihood(problem, config.temperature)
 
+    def refit(args):
+        w0, r = args
+        w = refit_one(w0, r, problem, config)
+        return w, ll_of(w), jax.jacfwd(ll_of)(w)
+
     def propose(k, j, f):
-        side = split_side(weights[k], resp[:, k], problem, config) ^ f
+        side = split_by_gradients(grads[k], resp[:, k]) ^ f
         r_k = jnp.where(side, 0.0, resp[:, k])
         r_j = resp[:, j] + jnp.where(side, resp[:, k], 0.0)
-        w_k = refit_one(weights[k], r_k, problem, config)
-        w_j = refit_one(weights[j], r_j, problem, config)
+        # Both refits through one lax.map: one compiled L-BFGS instead of two.
+        (w_k, w_j), (l_k, l_j), (g_k, g_j) = jax.lax.map(
+            refit, (jnp.stack([weights[k], weights[j]]), jnp.stack([r_k, r_j])))
         w2 = weights.at[k].set(w_k).at[j].set(w_j)
-        l2 = loglik.at[:, k].set(ll_of(w_k)).at[:, j].set(ll_of(w_j))
-        g2 = grads.at[k].set(jax.jacfwd(ll_of)(w_k)).at[j].set(jax.jacfwd(ll_of)(w_j))
+        l2 = loglik.at[:, k].set(l_k).at[:, j].set(l_j)
+        g2 = grads.at[k].set(g_k).at[j].set(g_j)
         r2, m2 = refresh(l2, mass.at[k].set(r_k.sum()).at[j].set(r_j.sum()), alive,
                          problem.demo_mask)
         s2, ll2 = log_evidence(w2, m2, alive, l2, g2, r2, config, problem.demo_mask)

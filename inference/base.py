@@ -201,12 +201,23 @@ def _share_clock(state, clock: str | None):
     return state
 
 
+def _strong(state):
+    """The state with every weak-typed leaf made strong (its own dtype, explicitly). Optimiser
+    states start with weak-typed scalars (optax's line-search info) that a step returns
+    strong; left weak, the second chunk would see new input types and compile again."""
+    return jax.tree.map(lambda x: jax.lax.convert_element_type(x, jnp.result_type(x))
+                        if getattr(x, "weak_type", False) else x, state)
+
+
 @functools.partial(jax.jit, static_argnames=("algorithm", "batched"))
 def _init(algorithm: Algorithm, keys, problem, *, batched: bool):
     if not batched:
-        return algorithm.init(keys, problem)
-    return _share_clock(jax.vmap(algorithm.init, in_axes=(0, None),
-                                 axis_name=RUNS_AXIS)(keys, problem), algorithm.clock)
+        return _strong(algorithm.init(keys, problem))
+    return _strong(_share_clock(jax.vmap(algorithm.init, in_axes=(0, None),
+                                         axis_name=RUNS_AXIS)(keys, problem), algorithm.clock))
+
+
+_strengthen = jax.jit(_strong)
 
 
 @functools.partial(jax.jit, static_argnames=("algorithm", "chunk", "batched"))
@@ -312,6 +323,8 @@ def run(
                      else jax.random.split(key))
     if state is None:
         state = _init(algorithm, k_init, problem, batched=batched)
+    elif any(getattr(x, "weak_type", False) for x in jax.tree.leaves(state)):
+        state = _strengthen(state)
     if progress is None:
         progress = sys.stderr.isatty()
     bar = None

@@ -50,9 +50,10 @@ def _margin(key, mdp, features, demos, *, allow_impossible: bool = False):
 
 
 def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
-        allow_impossible: bool = False):
+        max_iterations: int = 100, restarts: int = 4, allow_impossible: bool = False):
     return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
-                  allow_impossible=allow_impossible)
+                  max_iterations=max_iterations, restarts=restarts,
+                  min_iterations=min(30, max_iterations), allow_impossible=allow_impossible)
 
 
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
@@ -96,7 +97,8 @@ METHODS: dict[str, Method] = {
                      "maximum causal entropy IRL, one reward (L-BFGS)"),
     "margin": Method(_margin, ("allow_impossible",),
                      "projection-method apprenticeship learning (baseline)"),
-    "em": Method(_em, ("max_clusters", "alpha", "allow_impossible"),
+    "em": Method(_em, ("max_clusters", "alpha", "max_iterations", "restarts",
+                       "allow_impossible"),
                  "behaviour clustering, Dirichlet-process mixture by EM"),
     "svi": Method(_svi, ("max_clusters", "alpha", "allow_impossible"),
                   "behaviour clustering, Dirichlet-process mixture by SVI (posterior), started "

@@ -206,6 +206,19 @@ def test_second_fits_of_the_same_shapes_compile_nothing():
     assert counter.compiles > 0
 
 
+def test_a_fit_of_many_chunks_compiles_its_chunk_once():
+    # L-BFGS starts with weak-typed scalars in its line-search state that a step returns
+    # strong; the driver makes them strong at the start, or the second chunk compiled again.
+    from bcirl.inference import base
+
+    task = colour_gridworld(3, 5, horizon=7)  # a shape no other test uses
+    demos = task.demonstrations(jax.random.key(0), 7)
+    before = base._run_chunk._cache_size()
+    fit = fit_maxent(task.mdp, task.features, demos, gtol=1e-9, ftol=0.0, max_iterations=30)
+    assert len(fit.history) > 10  # more than one chunk of 10 steps ran
+    assert base._run_chunk._cache_size() - before == 1
+
+
 @pytest.mark.slow
 @pytest.mark.xdist_group("small_em")
 def test_second_em_fit_of_the_same_shapes_compiles_nothing(small_em):

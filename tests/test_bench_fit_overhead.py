@@ -6,6 +6,7 @@ import pytest
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("small_em")  # its EM fit is the small_em fixture's program
 def test_quick_benchmark_splits_compile_from_execute(tmp_path, load_benchmark):
     bench = load_benchmark("bench_fit_overhead")
     out = tmp_path / "fit_overhead.json"
@@ -15,7 +16,9 @@ def test_quick_benchmark_splits_compile_from_execute(tmp_path, load_benchmark):
     assert set(methods) == {"maxent", "margin", "em"}
     for row in methods.values():
         assert 0 <= row["second_compile_s"] <= row["second_wall_s"]
-        assert row["first_compiles"] > 0
+    # The quick EM fit is the small_em fixture's program, which an earlier test in this
+    # process may have compiled already; the MaxEnt and margin shapes are the benchmark's own.
+    assert methods["maxent"]["first_compiles"] > 0 and methods["margin"]["first_compiles"] > 0
     # A second fit of the same shapes compiles nothing.
     for name in methods:
         assert methods[name]["second_compiles"] == 0, name

@@ -25,7 +25,8 @@ def test_fit_em_writes_the_clusters(tmp_path):
     out = tmp_path / "fit"
     proc = subprocess.run([BCIRL, "fit", "--mdp", str(tmp_path / "mdp.npz"), "--demos",
                            str(tmp_path / "demos.npz"), "--method", "em", "--max-clusters",
-                           "6", "--alpha", "1.0", "--out", str(out)],
+                           "6", "--alpha", "1.0", "--restarts", "2", "--max-iterations", "40",
+                           "--out", str(out)],
                           capture_output=True, text=True,
                           env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert proc.returncode == 0, proc.stderr

@@ -59,7 +59,7 @@ def test_a_diverged_fit_is_an_error_not_a_file(capsys, tmp_path, monkeypatch):
         return IRLResult("maxent", np.full((1, 2), np.nan), np.ones(1), np.ones((n, 1)),
                          np.full(n, np.nan), features.names)
 
-    monkeypatch.setitem(METHODS, "maxent", Method(diverged, (), "diverges"))
+    monkeypatch.setitem(METHODS, "maxent", Method(diverged, ("max_iterations",), "diverges"))
     line = one_line_error(capsys, [*FIT, "--out", str(tmp_path / "o")])
     assert "the fit produced non-finite weights" in line
     assert not (tmp_path / "o").exists()
@@ -155,6 +155,14 @@ def test_sampler_options_are_refused_for_methods_that_ignore_them(capsys, tmp_pa
     line = one_line_error(capsys, [*FIT, "--num-chains", "2", "--out", str(tmp_path / "o")])
     assert line == ("bcirl fit: error: --num-chains is not an option of --method maxent (it "
                     "applies to: bayes, nuts)")
+    assert not (tmp_path / "o").exists()
+    # --max-iterations and --restarts reach maxent and em only (margin used to ignore them).
+    margin = [a if a != "maxent" else "margin" for a in FIT]
+    line = one_line_error(capsys, [*margin, "--out", str(tmp_path / "o")])
+    assert line == ("bcirl fit: error: --max-iterations is not an option of --method margin "
+                    "(it applies to: maxent, em)")
+    line = one_line_error(capsys, [*FIT, "--restarts", "2", "--out", str(tmp_path / "o")])
+    assert line.endswith("--restarts is not an option of --method maxent (it applies to: em)")
     assert not (tmp_path / "o").exists()
 
 
