@@ -2,6 +2,7 @@
 
 from .actor_critic import ActorCriticConfig, make_train
 from .base import Algorithm, IRLProblem, RunOutput, make_problem, run, static_partial
+from .comparison import KFold, compare, kfold
 from .em import EMConfig, EMInfo, EMState, em_algorithm, fit_em
 from .margin import MarginConfig, fit_margin, margin
 from .maxent import MaxEntConfig, fit_maxent, maxent
@@ -45,6 +46,9 @@ __all__: list[str] = [
     "EMInfo",
     "fit_svi",
     "fit_nuts",
+    "kfold",
+    "KFold",
+    "compare",
     "relabel_draws",
     "posterior_tree",
     "adjusted_rand_index",
