@@ -53,6 +53,7 @@ class NUTSConfig:
         num_chains, num_warmup, num_samples: C chains, warmup and kept iterations each.
         target_accept_prob, max_tree_depth: NUTS settings.
         progress: report progress to a tqdm bar through a host callback.
+        likelihood_scale: power of the likelihood (1: the posterior).
     """
 
     model: str
@@ -67,6 +68,7 @@ class NUTSConfig:
     target_accept_prob: float = 0.8
     max_tree_depth: int = 10
     progress: bool = False
+    likelihood_scale: float = 1.0
 
 
 class Draws(NamedTuple):
@@ -111,7 +113,8 @@ def _program(problem, config: NUTSConfig):
     """The NumPyro program of `config.model` on the padded problem; the padding's factor
     terms are multiplied by its `demo_mask` of 0, so they are exactly zero."""
     kw = dict(prior_mean=config.prior_mean, prior_scale=config.prior_scale,
-              temperature=config.temperature, likelihood_scale=problem.demo_mask)
+              temperature=config.temperature,
+              likelihood_scale=problem.demo_mask * config.likelihood_scale)
     mdp, features, demos = problem.mdp, problem.features, problem.demos
     if config.model == "bayes":
         return bayesian_irl(mdp, features, demos, **kw)

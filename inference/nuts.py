@@ -99,7 +99,8 @@ def _diagnostics(weights: np.ndarray) -> tuple[float, float]:
         warnings.simplefilter("ignore", RuntimeWarning)
         rhat = np.asarray(arviz.rhat(flat))
         ess = np.asarray(arviz.ess(flat))
-    return float(np.nanmax(rhat)), float(np.nanmin(ess))
+        # All NaN (r_hat of one chain): NaN, without numpy's all-NaN warning.
+        return float(np.nanmax(rhat)), float(np.nanmin(ess))
 
 
 def fit_nuts(
@@ -122,6 +123,7 @@ def fit_nuts(
     init_spread: float | None = None,
     target_accept_prob: float = 0.8,
     max_tree_depth: int = 10,
+    likelihood_scale: float = 1.0,
     relabel_by: str = "responsibilities",
     min_mass: float | None = None,
     progress_bar: bool | None = None,
@@ -149,6 +151,9 @@ def fit_nuts(
             unconstrained space (default 0.1 from `init`, 2 from the prior mean, as NumPyro's
             `init_to_uniform`).
         target_accept_prob, max_tree_depth: NUTS settings.
+        likelihood_scale: samples `p(demos | w)^s p(w)` (a power posterior); 1, the
+            default, is the posterior. Below 1 it tempers an over-confident likelihood;
+            the calibration test uses 2 as a deliberately miscalibrated posterior.
         relabel_by: mixtures: match draws by `"responsibilities"` or `"weights"`.
         min_mass: a mixture cluster is kept when its posterior mean mass reaches this many
             demonstrations (default 5% of N, at least 1).
@@ -195,7 +200,8 @@ def fit_nuts(
                         temperature=float(temperature), num_chains=int(num_chains),
                         num_warmup=int(num_warmup), num_samples=int(num_samples),
                         target_accept_prob=float(target_accept_prob),
-                        max_tree_depth=int(max_tree_depth), progress=bool(progress_bar))
+                        max_tree_depth=int(max_tree_depth), progress=bool(progress_bar),
+                        likelihood_scale=check_positive("likelihood_scale", likelihood_scale))
     centre = _centre(init, config, features.num_features)
     spread = float(init_spread) if init_spread is not None else (2.0 if init is None else 0.1)
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
@@ -216,6 +222,7 @@ def fit_nuts(
               "num_warmup": config.num_warmup, "num_samples": config.num_samples,
               "chain_method": chain_method, "prior_mean": config.prior_mean,
               "prior_scale": config.prior_scale, "temperature": config.temperature,
+              "likelihood_scale": config.likelihood_scale,
               "init": None if init is None else init.method, "init_spread": spread,
               "divergences": int(draws.diverging.sum()),
               "warmup_divergences": int(draws.warmup_divergences.sum()),
