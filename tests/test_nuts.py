@@ -239,3 +239,22 @@ def test_bad_input_raises_named_errors(one_reward):
                         ("a", "b", "c"))
     with pytest.raises(InputError, match="features have D=2"):
         fit_nuts(*args, model="dp", init=wrong_d)
+
+
+@pytest.mark.slow
+def test_four_chains_mix_with_r_hat_below_1_01_and_ess_above_400(one_reward, two_behaviours):
+    # Key 31 was fixed before this test's first run.
+    kw = dict(num_chains=4, num_warmup=500, num_samples=500, prior_scale=3.0,
+              progress_bar=False)
+    task, demos = one_reward
+    one = fit_nuts(jax.random.key(31), task.mdp, task.features, demos, model="bayes", **kw)
+    draws = one.posterior["posterior"]["weights"].values  # (4, 500, 1, 2)
+    mean, sd = draws.mean(axis=(0, 1))[0], draws.std(axis=(0, 1))[0]
+    assert one.extras["r_hat_max"] < 1.01 and one.extras["ess_bulk_min"] > 400, one.extras
+    assert np.all(np.abs(mean - task.true_weights) < 2.5 * sd), (mean, sd)
+    task, demos, labels = two_behaviours
+    mix = fit_nuts(jax.random.key(31), task.mdp, task.features, demos, model="mixture",
+                   max_clusters=2, **kw)
+    # After relabelling (the chains' labellings are matched first).
+    assert mix.extras["r_hat_max"] < 1.01 and mix.extras["ess_bulk_min"] > 400, mix.extras
+    assert adjusted_rand_index(labels, mix.assignments) == 1.0
