@@ -31,7 +31,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from . import _validation as v
 from .errors import InputError
@@ -240,8 +239,9 @@ def check_scenes(scenes: Scene, *, batched: bool = True) -> Scene:
     if off.any():
         raise InputError(f"scenes.others_mask must hold 0 or 1, got {mask[off][0]} at index "
                          f"{v.first_index(off)}")
+    # `device_put` of NumPy, not `jnp.asarray`, which compiles a small program per new shape.
     dtype = jnp.result_type(float)
-    return Scene(*(jnp.asarray(a, dtype) for a in (start, goal, others, mask)))
+    return Scene(*(jax.device_put(a.astype(dtype)) for a in (start, goal, others, mask)))
 
 
 def check_controls(name: str, controls, num_scenes: int, horizon: int) -> jax.Array:
@@ -255,4 +255,4 @@ def check_controls(name: str, controls, num_scenes: int, horizon: int) -> jax.Ar
     if array.shape != shape:
         raise InputError(f"{name} must have shape (N, T, 2) = {shape} for {num_scenes} "
                          f"scenes of {horizon} steps, got {array.shape}")
-    return jnp.asarray(np.asarray(array), jnp.result_type(float))
+    return jax.device_put(array.astype(jnp.result_type(float)))
