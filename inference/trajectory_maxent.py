@@ -204,7 +204,9 @@ def step(key: jax.Array, state: TrajectoryMaxEntState, problem: TrajectoryProble
 
 
 def _done(state: TrajectoryMaxEntState) -> jax.Array:
-    return state.converged
+    # An infinite objective at the current weights (the line search only accepts decreases,
+    # so it started there: no weights tried make every -H positive definite) cannot improve.
+    return state.converged | (state.iteration > 0) & ~jnp.isfinite(state.objective)
 
 
 def trajectory_maxent(config: TrajectoryMaxEntConfig = TrajectoryMaxEntConfig()) -> Algorithm:
@@ -235,8 +237,11 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
     Returns:
         `IRLResult` (method `"trajectory_maxent"`, K = 1): `weights (1, D)`, the Laplace
         per-demonstration log-likelihood, `history` = the objective (mean NLL) per step, and
-        `extras["weight_history"]` `(steps, D)`, `iterations`, `grad_norm`, `features`.
-        `converged` is False where the objective is infinite (no positive-definite `-H`).
+        `extras["weight_history"]` `(steps, D)`, `iterations`, `grad_norm`, `features`,
+        `status`. `converged` is False, and the fit stops after one step with `status`
+        `"improper"`, where the objective is infinite: `-H` is not positive definite at some
+        demonstration for any start tried, i.e. `exp(w . Phi)` has no finite integral along
+        some control direction (e.g. a control channel no feature penalises).
 
     Raises:
         InputError: bad inputs or hyperparameters.
@@ -262,6 +267,8 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
     n = int(np.asarray(scenes.start).shape[0])
     ll = np.asarray(_log_likelihoods(final.weights, problem.expansion))[:n]
     objective = float(final.objective)
+    status = "converged" if bool(final.converged) else (
+        "improper" if not np.isfinite(objective) else "max_iterations")
     return IRLResult(
         method="trajectory_maxent",
         weights=np.asarray(final.weights)[None, :],
@@ -275,5 +282,5 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         extras={"iterations": steps, "grad_norm": float(final.grad_norm),
                 "weight_history": np.asarray(out.info.weights)[:steps].tolist(),
                 "features": list(model.features), "dynamics": model.dynamics,
-                "partition": "laplace_at_demonstration", "l2": l2},
+                "partition": "laplace_at_demonstration", "l2": l2, "status": status},
     )
