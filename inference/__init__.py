@@ -15,10 +15,14 @@ from .metrics import (
     normalized_mutual_info,
 )
 from .nuts import fit_nuts
+from .planning_metric import score_predictions
 from .posterior_tree import posterior_tree
 from .relabel import relabel_draws
+from .relent import fit_relent
 from .results import IRLResult
 from .svi import fit_svi
+from .trajectory_maxent import fit_trajectory_maxent
+from .trajectory_study import feature_set_study
 
 __all__: list[str] = [
     "Algorithm",
@@ -53,4 +57,8 @@ __all__: list[str] = [
     "expected_value_difference",
     "evd_per_cluster",
     "demos_log_likelihood",
+    "fit_relent",
+    "score_predictions",
+    "fit_trajectory_maxent",
+    "feature_set_study",
 ]

@@ -17,6 +17,7 @@ from .mixture import (
 from .planning import OptimalSolution, greedy_policy, value_iteration
 from .sampling import sample_demonstrations
 from .soft_bellman import SoftSolution, log_likelihood, log_policy, soft_value_iteration
+from .trajectory import Scene, TrajectoryModel, trajectory_features
 from .visitation import expected_return, feature_expectations, state_action_visitation
 
 __all__ = [
@@ -49,4 +50,7 @@ __all__ = [
     "cluster_responsibilities",
     "mixture_log_likelihood",
     "log_stick_breaking",
+    "Scene",
+    "TrajectoryModel",
+    "trajectory_features",
 ]

@@ -1,7 +1,8 @@
 """Where data comes from: gridworlds, highway-env, temporal-logic specifications."""
 
-from . import highway, ltl, ltl_experiment, ltl_gridworld, ltl_layout
+from . import crossing, highway, ltl, ltl_experiment, ltl_gridworld, ltl_layout
 from .choi_kim_highway import ChoiKimTask, choi_kim_mdp, choi_kim_task
+from .crossing import CrossingTask, crossing_scenes, crossing_task
 from .gridworld import (
     ACTIONS,
     GridTask,
@@ -13,6 +14,7 @@ from .gridworld import (
 )
 
 __all__ = [
+    "crossing",
     "highway",
     "ltl",
     "ltl_gridworld",
@@ -28,4 +30,7 @@ __all__ = [
     "ChoiKimTask",
     "choi_kim_task",
     "choi_kim_mdp",
+    "CrossingTask",
+    "crossing_scenes",
+    "crossing_task",
 ]
