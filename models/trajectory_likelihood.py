@@ -33,7 +33,7 @@ from .trajectory import Scene, TrajectoryModel, trajectory_features
 __all__ = ["Expansion", "LaplaceResult", "ISEstimate", "expand", "laplace_log_partition",
            "laplace_log_likelihood", "reward_hessian", "optimal_controls",
            "laplace_at_optimum", "sample_laplace", "importance_log_partition",
-           "importance_estimate"]
+           "importance_estimate", "trajectory_bayes"]
 
 
 class Expansion(NamedTuple):
@@ -242,3 +242,25 @@ def importance_estimate(log_weights: jax.Array) -> ISEstimate:
     # Var(a) / (K mean(a)^2) = (K sum(w^2) - 1) / K with w the normalised weights.
     variance = (k * jnp.sum(normalised**2) - 1.0) / k
     return ISEstimate(log_z, variance, ess, log_weights)
+
+
+def trajectory_bayes(expansion: Expansion, mask: jax.Array, *, prior_mean: float = 0.0,
+                     prior_scale: float = 10.0) -> None:
+    """NumPyro program of Bayesian trajectory IRL: `w ~ N(prior_mean, prior_scale^2 I)` and
+    one factor per demonstration, its Laplace log-likelihood (approximate, exact in the
+    linear-quadratic case; `-inf` outside the weights where `-H` is positive definite, which
+    the posterior therefore excludes).
+
+    Args:
+        expansion: `Expansion` batch, leading axis N.
+        mask: `(N,)` 1 for a demonstration, 0 for padding (its factor is exactly 0).
+        prior_mean, prior_scale: the Gaussian prior on each weight.
+    """
+    import numpyro
+    import numpyro.distributions as dist
+
+    d = expansion.features.shape[-1]
+    weights = numpyro.sample("weights", dist.Normal(jnp.full(d, prior_mean), prior_scale)
+                             .to_event(1))
+    ll = jax.vmap(laplace_log_likelihood, in_axes=(None, 0))(weights, expansion)
+    numpyro.factor("demonstrations", jnp.sum(jnp.where(mask > 0, ll, 0.0)))
