@@ -21,6 +21,7 @@ from .relabel import relabel_draws
 from .relent import fit_relent
 from .results import IRLResult
 from .svi import fit_svi
+from .trajectory_bayes import fit_trajectory_nuts
 from .trajectory_maxent import fit_trajectory_maxent
 from .trajectory_study import feature_set_study
 
@@ -61,4 +62,5 @@ __all__: list[str] = [
     "score_predictions",
     "fit_trajectory_maxent",
     "feature_set_study",
+    "fit_trajectory_nuts",
 ]
