@@ -5,7 +5,9 @@ Measured in this one process:
 1. Fit time against the number of scenes N (3 agents) and the number of agents (N = 16):
    `fit_trajectory_maxent` called first (compiles) and then on other data of the same shapes
    (compiles nothing), each split into compilation (`bcirl.profiling.CompileCounter`) and the
-   rest; the log-log slope of the second-call time against N says whether it is linear.
+   rest (the second call is the fastest of 3, the objective rate the fastest of 5 batches:
+   the machine is shared); the log-log slope of the second-call time against N says whether
+   it is linear.
 2. Gradient evaluations per second of the fit's objective (the Laplace NLL and its gradient,
    jitted) for each N, and the run time (compiled) of the one-off expansion (features,
    Jacobian, Hessians) per scene.
@@ -44,6 +46,7 @@ from bcirl.profiling import CompileCounter
 from bcirl.tasks.crossing import crossing_task
 
 RESULTS = Path(__file__).resolve().parent / "results"
+SECOND_REPEATS = 3
 
 
 def _measure(fn) -> dict:
@@ -64,8 +67,15 @@ def _fit_row(task_a, task_b, n, agents) -> dict:
     scenes_a, controls_a = _slice(task_a, n)
     scenes_b, controls_b = _slice(task_b, n)
     first = _measure(lambda: fit_trajectory_maxent(task_a.model, scenes_a, controls_a))
-    second = _measure(lambda: fit_trajectory_maxent(task_b.model, scenes_b, controls_b))
+    # The machine is shared: the second call is the fastest of `SECOND_REPEATS`.
+    seconds = [_measure(lambda: fit_trajectory_maxent(task_b.model, scenes_b, controls_b))
+               for _ in range(SECOND_REPEATS)]
+    second = min(seconds, key=lambda m: m["wall_s"])
+    second["all_wall_s"] = [m["wall_s"] for m in seconds]
+    second["compiles"] = max(m["compiles"] for m in seconds)
     fit = second.pop("out")
+    for m in seconds:
+        m.pop("out", None)
     first.pop("out")
     w, truth = fit.weights[0], np.asarray(task_b.weights)
     return {"scenes": n, "agents": agents, "first": first, "second": second,
@@ -83,11 +93,14 @@ def _gradient_rate(task, n, repeats) -> dict:
     value_and_grad = jax.jit(jax.value_and_grad(trajectory_objective))
     w = task.weights
     jax.block_until_ready(value_and_grad(w, problem))
-    start = time.perf_counter()
-    for _ in range(repeats):
-        out = value_and_grad(w, problem)
-    jax.block_until_ready(out)
-    per_call = (time.perf_counter() - start) / repeats
+    batches = []
+    for _ in range(5):  # the fastest of 5 batches (the machine is shared)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            out = value_and_grad(w, problem)
+        jax.block_until_ready(out)
+        batches.append((time.perf_counter() - start) / repeats)
+    per_call = min(batches)
     return {"scenes": n, "gradients_per_s": 1.0 / per_call,
             "scene_gradients_per_s": n / per_call,
             "expansion_s": again["wall_s"],
@@ -128,7 +141,7 @@ def main(argv=None) -> dict:
     sizes = [4, 8] if quick else [8, 16, 32, 64]
     agent_counts = [2, 3] if quick else [2, 3, 4]
     agent_n = 4 if quick else 16
-    repeats = 5 if quick else 50
+    repeats = 5 if quick else 20
 
     key_a, key_b = jax.random.key(0), jax.random.key(1)
     by_scenes, by_agents, rates = [], [], []
