@@ -6,8 +6,9 @@ Written to the algorithm protocol of `base`: `trajectory_maxent(config)` returns
 `Algorithm` over a `TrajectoryProblem` pytree, which the shared driver `base.run` scans in
 jitted chunks (the driver only passes the problem through to `init` and `step`). The
 problem holds each demonstration's feature expansion (values, Jacobian, Hessians; computed
-once by `make_trajectory_problem`), so a step costs one batched Cholesky of `(N, d, d)` and a
-second fit of the same (bucketed) shapes compiles nothing.
+once by `make_trajectory_problem`), so an objective evaluation costs batched Choleskies of
+`(N, d, d)` (no inner optimisation), and a second fit of the same (bucketed) shapes compiles
+nothing.
 
 What is approximate: the Laplace partition function is exact only when the reward is
 quadratic in the controls (linear dynamics, quadratic features); where `-H` at a
