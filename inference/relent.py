@@ -229,7 +229,8 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
         learning_rate=v.real_scalar("learning_rate", learning_rate, low=0.0,
                                     expected="be a positive number"),
         l1=l1, l2=l2, gtol=float(gtol), ftol=float(ftol))
-    problem = make_trajectory_problem(model, scenes, controls)
+    # Model-free: only the demonstrations' features, no derivatives of the dynamics.
+    problem = make_trajectory_problem(model, scenes, controls, derivatives=False)
     out = run(relent(config), key, problem,
               max_iterations=v.integer_in("max_iterations", max_iterations, 1),
               progress=progress, description="relent", metric=lambda i: float(i.objective))

@@ -30,7 +30,13 @@ import optax
 
 from bcirl.models import InputError
 from bcirl.models import _validation as v
-from bcirl.models.trajectory import Scene, TrajectoryModel, check_controls, check_scenes
+from bcirl.models.trajectory import (
+    Scene,
+    TrajectoryModel,
+    check_controls,
+    check_scenes,
+    trajectory_features,
+)
 from bcirl.models.trajectory_likelihood import Expansion, expand, laplace_log_likelihood
 
 from .base import Algorithm, bucket_size, run, static_partial
@@ -62,13 +68,17 @@ class TrajectoryProblem(NamedTuple):
         return jnp.sum(self.mask)
 
 
-@functools.partial(jax.jit, static_argnames=("model",))
-def _expand_all(scenes, controls, *, model):
-    return jax.vmap(functools.partial(expand, model))(scenes, controls)
+@functools.partial(jax.jit, static_argnames=("model", "derivatives"))
+def _expand_all(scenes, controls, *, model, derivatives):
+    if derivatives:
+        return jax.vmap(functools.partial(expand, model))(scenes, controls)
+    phi = jax.vmap(functools.partial(trajectory_features, model))(scenes, controls)
+    n, d = phi.shape
+    return Expansion(phi, jnp.zeros((n, d, 0), phi.dtype), jnp.zeros((n, d, 0, 0), phi.dtype))
 
 
 def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
-                            bucket: bool = True) -> TrajectoryProblem:
+                            bucket: bool = True, derivatives: bool = True) -> TrajectoryProblem:
     """Validate scenes and demonstrations, pad N to a bucketed size and expand the features.
 
     Args:
@@ -76,6 +86,9 @@ def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
         scenes: `Scene` batch, leading axis N.
         controls: `(N, T, 2)` one demonstration per scene.
         bucket: pad N up to `base.bucket_size(N)` (padding has mask 0).
+        derivatives: compute the features' Jacobian and Hessians (the Laplace likelihood
+            needs them); False keeps only the features (`jacobian (N, D, 0)`, `hessians
+            (N, D, 0, 0)`), which is all the model-free `relent` reads.
 
     Returns:
         `TrajectoryProblem`.
@@ -97,7 +110,7 @@ def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
             return jax.device_put(np.concatenate([x, np.repeat(x[:1], n_b - n, axis=0)]))
 
         scenes, controls = jax.tree.map(pad, scenes), pad(controls)
-    expansion = _expand_all(scenes, controls, model=model)
+    expansion = _expand_all(scenes, controls, model=model, derivatives=bool(derivatives))
     return TrajectoryProblem(scenes, controls, expansion,
                              jax.device_put(mask.astype(jnp.result_type(float))))
 

@@ -90,3 +90,12 @@ def test_bad_input_is_refused():
         fit_trajectory_maxent(model, scenes, controls, max_iterations=0)
     with pytest.raises(InputError, match="l2"):
         fit_trajectory_maxent(model, scenes, controls, l2=-1.0)
+
+
+def test_problem_without_derivatives_keeps_the_features():
+    task = crossing_task(jax.random.key(0), 2, num_agents=2, horizon=10)
+    full = make_trajectory_problem(task.model, task.scenes, task.controls)
+    bare = make_trajectory_problem(task.model, task.scenes, task.controls, derivatives=False)
+    np.testing.assert_array_equal(bare.expansion.features, full.expansion.features)
+    assert bare.expansion.jacobian.shape == (2, 4, 0)
+    assert full.expansion.hessians.shape == (2, 4, 20, 20)
