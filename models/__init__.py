@@ -2,6 +2,7 @@
 
 from .environment import Environment
 from .errors import InputError
+from .hierarchical import demo_log_likelihoods, hierarchical_irl
 from .io import load_demos, load_label_names, load_mdp, save_demos, save_mdp
 from .mdp import Demonstrations, Features, TabularMDP
 from .mixture import (
@@ -21,6 +22,8 @@ from .trajectory import Scene, TrajectoryModel, trajectory_features
 from .visitation import expected_return, feature_expectations, state_action_visitation
 
 __all__ = [
+    "demo_log_likelihoods",
+    "hierarchical_irl",
     "InputError",
     "TabularMDP",
     "Features",
