@@ -21,6 +21,7 @@ from .posterior_tree import posterior_tree
 from .relabel import relabel_draws
 from .relent import fit_relent
 from .results import IRLResult
+from .sharding import demo_mesh, shard_problem
 from .svi import fit_svi
 from .trajectory_bayes import fit_trajectory_nuts
 from .trajectory_maxent import fit_trajectory_maxent
@@ -50,6 +51,8 @@ __all__: list[str] = [
     "EMState",
     "EMInfo",
     "fit_svi",
+    "shard_problem",
+    "demo_mesh",
     "fit_nuts",
     "kfold",
     "KFold",

@@ -1,0 +1,63 @@
+"""Demonstrations split across devices (inference/sharding.py): the same numbers as on one.
+
+Two CPU devices need XLA_FLAGS before JAX starts, so that check runs in a subprocess."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+from jax.sharding import Mesh
+
+from bcirl.inference.base import make_problem
+from bcirl.inference.sharding import shard_problem
+from bcirl.models import InputError
+from bcirl.tasks import colour_gridworld
+
+TWO_DEVICES = textwrap.dedent("""
+    import jax, numpy as np
+    from bcirl.inference.base import make_problem, run
+    from bcirl.inference.maxent import MaxEntConfig, maxent
+    from bcirl.inference.sharding import shard_problem
+    from bcirl.models.mixture import cluster_log_likelihoods
+    from bcirl.tasks import colour_gridworld
+
+    assert len(jax.devices()) == 2, jax.devices()
+    task = colour_gridworld(4, 4, horizon=6)
+    plain = make_problem(task.mdp, task.features, task.demonstrations(jax.random.key(0), 5))
+    split = shard_problem(plain)  # 5 demonstrations -> bucket 6 -> 3 per device
+    assert split.demos.states.shape[0] == 6
+    assert split.demos.states.sharding.shard_shape((6, 6)) == (3, 6)
+    weights = jax.random.normal(jax.random.key(1), (3, task.features.num_features))
+    matrix = jax.jit(lambda p, w: cluster_log_likelihoods(p.mdp, p.features, p.demos, w))
+    a, b = np.asarray(matrix(plain, weights)), np.asarray(matrix(split, weights))
+    assert len(matrix(split, weights).sharding.device_set) == 2
+    np.testing.assert_allclose(a, b, rtol=1e-6)
+    fit = maxent(MaxEntConfig(l2=1.0))
+    one = run(fit, jax.random.key(0), plain, max_iterations=50).state
+    two = run(fit, jax.random.key(0), split, max_iterations=50).state
+    np.testing.assert_allclose(one.weights, two.weights, rtol=1e-5)
+    assert bool(one.converged) and bool(two.converged)
+    print("ok")
+""")
+
+
+def test_two_devices_give_the_numbers_of_one():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", TWO_DEVICES], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-2000:]
+
+
+def test_one_device_and_bad_mesh():
+    task = colour_gridworld(4, 4, horizon=6)
+    plain = make_problem(task.mdp, task.features, task.demonstrations(jax.random.key(0), 5))
+    split = shard_problem(plain, Mesh(np.asarray(jax.devices()[:1]), ("demos",)))
+    for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(split), strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(InputError, match="axis named 'demos'"):
+        shard_problem(plain, Mesh(np.asarray(jax.devices()[:1]), ("chains",)))
