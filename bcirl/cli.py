@@ -198,8 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--l2", type=_number(False, 0, 1e6), default=0.0,
                      help="Gaussian prior precision (maxent), in [0, 1e6] (default 0)")
     fit.add_argument("--max-iterations", type=_number(True, 1, 10**5), default=None,
-                     help="optimiser steps (maxent, default 200) or EM iterations (em, "
-                          "default 100), in [1, 100000]")
+                     help="optimiser steps (maxent, default 200) or EM iterations before "
+                          "EM's 10 settling ones (em, default 100), in [1, 100000]")
     fit.add_argument("--restarts", type=_number(True, 1, 1024), default=None,
                      help="EM restarts, the best kept (em), in [1, 1024] (default 4)")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),

@@ -3,6 +3,7 @@ seeding and M-step are in `_em_seed`.)"""
 
 from __future__ import annotations
 
+import numbers
 import warnings
 
 import jax.numpy as jnp
@@ -66,9 +67,13 @@ def check_counts(minimum: int = 1, **counts) -> None:
 
 
 def check_positive(name: str, value) -> float:
-    """`value` as a float; `InputError` unless it is a finite positive number."""
-    if not np.isfinite(float(value)) or float(value) <= 0:
-        raise InputError(f"{name} must be positive, got {value!r}")
+    """`value` as a float; `InputError` unless it is a finite positive real number (a Python
+    or NumPy number or a 0-d numeric array; not a bool or a string)."""
+    real = isinstance(value, numbers.Real) or (
+        np.ndim(value) == 0 and np.asarray(value).dtype.kind in "iuf")
+    if isinstance(value, bool | str) or not real or not np.isfinite(float(value)) \
+            or float(value) <= 0:
+        raise InputError(f"{name} must be positive (a finite number > 0), got {value!r:.40}")
     return float(value)
 
 

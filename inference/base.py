@@ -323,7 +323,7 @@ def run(
                      else jax.random.split(key))
     if state is None:
         state = _init(algorithm, k_init, problem, batched=batched)
-    elif any(getattr(x, "weak_type", False) for x in jax.tree.leaves(state)):
+    else:  # Python scalars and weak-typed leaves would each recompile the second chunk
         state = _strengthen(state)
     if progress is None:
         progress = sys.stderr.isatty()

@@ -25,10 +25,12 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
+from .base import as_typed_key
 from .prediction import draw_log_likelihoods, posterior_draws
 from .results import IRLResult
 
@@ -84,19 +86,27 @@ def make_folds(key: jax.Array, num_demos: int, num_folds: int, *,
     Raises:
         InputError: `num_folds` not an integer in `[2, N]`, or `stratify` of another length.
     """
+    if isinstance(num_demos, bool) or not isinstance(num_demos, int | np.integer) \
+            or num_demos < 2:
+        raise InputError(f"num_demos must be an integer >= 2, got {num_demos!r}")
     if isinstance(num_folds, bool) or not isinstance(num_folds, int | np.integer) \
             or not 2 <= num_folds <= num_demos:
         raise InputError(f"num_folds must be an integer in [2, {num_demos}] (the number of "
                          f"demonstrations), got {num_folds!r}")
     # A NumPy generator seeded by the key's bits: no JAX program per N.
-    key = key if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key) else \
-        jax.random.wrap_key_data(key)
+    key = as_typed_key(key)
+    if jnp.ndim(key) != 0:
+        raise InputError(f"key must be one PRNG key, got a batch of shape {jnp.shape(key)}")
     order = np.random.default_rng(np.asarray(jax.random.key_data(key))).permutation(num_demos)
     if stratify is not None:
         stratify = np.asarray(stratify)
         if stratify.shape != (num_demos,):
             raise InputError(f"stratify must have shape ({num_demos},), got {stratify.shape}")
-        order = order[np.argsort(stratify[order], kind="stable")]
+        try:
+            order = order[np.argsort(stratify[order], kind="stable")]
+        except TypeError:
+            raise InputError("stratify must be labels of one sortable kind (e.g. integers), "
+                             f"got {stratify[:5].tolist()!r:.60}") from None
     folds = np.empty(num_demos, np.int64)
     folds[order] = np.arange(num_demos) % num_folds
     return folds
@@ -120,14 +130,18 @@ def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
     return np.squeeze(top, axis) + np.log(np.sum(np.exp(x - top), axis=axis))
 
 
-def _method(method: str | Callable) -> tuple[str, Callable]:
+def _method(method: str | Callable, options: dict) -> tuple[str, Callable]:
     from .methods import METHODS
 
     if callable(method):
         return getattr(method, "__name__", "method"), method
-    if method not in METHODS:
+    if not isinstance(method, str) or method not in METHODS:
         raise InputError(f"method must be one of {', '.join(METHODS)} or a fit function, "
                          f"got {method!r}")
+    unknown = sorted(set(options) - set(METHODS[method].options))
+    if unknown:  # before any refit
+        raise InputError(f"{unknown[0]} is not an option of method {method!r} (it takes: "
+                         f"{', '.join(METHODS[method].options)})")
     return method, METHODS[method].fit
 
 
@@ -157,7 +171,7 @@ def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Fea
     Raises:
         InputError: bad folds, an unknown method, or a fold whose training set is empty.
     """
-    name, fit = _method(method)
+    name, fit = _method(method, options)
     n = demos.num_demos
     k_folds, k_fit = jax.random.split(key)
     if folds is None:
@@ -170,6 +184,10 @@ def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Fea
     num_folds = int(folds.max()) + 1
     if num_folds < 2:
         raise InputError("folds must name at least two folds")
+    empty = sorted(set(range(num_folds)) - set(folds.tolist()))
+    if empty:
+        raise InputError(f"folds must number the folds 0..{num_folds - 1} without gaps; "
+                         f"fold {empty[0]} holds no demonstration")
     pointwise = np.full(n, np.nan)
     fits = []
     for j in range(num_folds):

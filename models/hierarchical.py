@@ -16,8 +16,11 @@ demonstration says little about its own reward (Betancourt & Girolami 2015).
 
 from __future__ import annotations
 
+import numbers
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
@@ -48,6 +51,7 @@ def demo_log_likelihoods(mdp: TabularMDP, features: Features, demos: Demonstrati
         InputError: `weights` not `(N, D)`, or demonstrations that do not fit the MDP.
     """
     n, d = demos.num_demos, features.num_features
+    weights = jnp.asarray(weights)
     if tuple(jnp.shape(weights)) != (n, d):
         raise InputError(f"weights must be (N={n}, D={d}), one row per demonstration, got "
                          f"shape {tuple(jnp.shape(weights))}")
@@ -64,6 +68,16 @@ def demo_log_likelihoods(mdp: TabularMDP, features: Features, demos: Demonstrati
                                max_iterations=max_iterations, causal=True)[0]
 
     return jax.vmap(one)(weights, demos.states, demos.actions, demos.lengths)
+
+
+def _finite_real(value) -> bool:
+    """A Python or NumPy real number or 0-d numeric array (not bool), finite."""
+    if isinstance(value, bool | str):
+        return False
+    if not (isinstance(value, numbers.Real) or (np.ndim(value) == 0
+                                                and np.asarray(value).dtype.kind in "iuf")):
+        return False
+    return bool(np.isfinite(float(value)))
 
 
 def hierarchical_irl(
@@ -86,11 +100,14 @@ def hierarchical_irl(
     Returns:
         `(N,)` per-demonstration log-likelihood.
     """
-    for name, value in (("prior_scale", prior_scale), ("spread_scale", spread_scale),
-                        ("temperature", temperature)):
-        if not isinstance(value, int | float) or isinstance(value, bool) or not value > 0 \
-                or value == float("inf"):
-            raise InputError(f"{name} must be a positive number, got {value!r}")
+    for name, value, low in (("prior_scale", prior_scale, 0), ("spread_scale", spread_scale, 0),
+                             ("temperature", temperature, 0), ("prior_mean", prior_mean, None),
+                             ("likelihood_scale", likelihood_scale, 0)):
+        if name == "likelihood_scale" and isinstance(value, jax.core.Tracer):
+            continue  # traced (e.g. a mask inside a fit): checked by whoever made it
+        if not _finite_real(value) or (low is not None and float(value) <= low):
+            kind = "a finite number" if low is None else "a positive number"
+            raise InputError(f"{name} must be {kind}, got {value!r:.40}")
     d = features.num_features
     mean = numpyro.sample("mean", dist.Normal(prior_mean, prior_scale).expand([d]).to_event(1))
     spread = numpyro.sample("spread", dist.HalfNormal(spread_scale).expand([d]).to_event(1))

@@ -217,6 +217,16 @@ def test_a_fit_of_many_chunks_compiles_its_chunk_once():
     fit = fit_maxent(task.mdp, task.features, demos, gtol=1e-9, ftol=0.0, max_iterations=30)
     assert len(fit.history) > 10  # more than one chunk of 10 steps ran
     assert base._run_chunk._cache_size() - before == 1
+    # A start the user writes with Python scalars is made strong too: no second program.
+    from bcirl.inference.maxent import MaxEntConfig, maxent
+
+    algorithm = maxent(MaxEntConfig(gtol=1e-9, ftol=0.0))
+    problem = make_problem(task.mdp, task.features, demos)
+    start = base._init(algorithm, jax.random.key(0), problem, batched=False)
+    start = start._replace(iteration=0, converged=False)
+    before = base._run_chunk._cache_size()
+    run(algorithm, jax.random.key(0), problem, max_iterations=30, state=start)
+    assert base._run_chunk._cache_size() - before == 0  # the fit above compiled it
 
 
 @pytest.mark.slow

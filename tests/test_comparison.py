@@ -104,5 +104,13 @@ def test_bad_input_is_named():
         kfold(jax.random.key(0), "nope", *args)
     with pytest.raises(InputError, match="stratify must have shape"):
         make_folds(jax.random.key(0), 4, 2, stratify=[0, 1])
+    with pytest.raises(InputError, match="fold 1 holds no demonstration"):
+        kfold(jax.random.key(0), "maxent", *args, folds=[0, 0, 2, 2])
+    with pytest.raises(InputError, match="max_clusters is not an option of method 'margin'"):
+        kfold(jax.random.key(0), "margin", *args, num_folds=2, max_clusters=3)
+    with pytest.raises(InputError, match="one PRNG key"):
+        make_folds(jax.random.split(jax.random.key(0), 3), 4, 2)
+    with pytest.raises(InputError, match="sortable"):
+        make_folds(jax.random.key(0), 4, 2, stratify=["a", None, "b", "a"])
     with pytest.raises(InputError, match="at least two named"):
         compare({"one": None})

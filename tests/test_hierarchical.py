@@ -55,6 +55,19 @@ def test_bad_input_is_named(world):
     task, demos = world
     with pytest.raises(InputError, match=r"weights must be \(N=5, D=2\)"):
         demo_log_likelihoods(task.mdp, task.features, demos, np.zeros((4, 2)))
+    # Nested lists and NumPy scalars are numbers too.
+    rows = np.zeros((5, 2))
+    np.testing.assert_array_equal(demo_log_likelihoods(task.mdp, task.features, demos,
+                                                       rows.tolist()),
+                                  demo_log_likelihoods(task.mdp, task.features, demos, rows))
+    sites = {"mean": np.zeros(2), "spread": np.ones(2), "z": rows}
+    args = (task.mdp, task.features, demos)
+    assert np.isfinite(float(log_density(hierarchical_irl, args,
+                                         {"prior_scale": np.float32(2.0)}, sites)[0]))
+    for bad, match in (({"likelihood_scale": -1.0}, "likelihood_scale must be a positive"),
+                       ({"prior_mean": float("nan")}, "prior_mean must be a finite number")):
+        with pytest.raises(InputError, match=match):
+            log_density(hierarchical_irl, args, bad, sites)
     with pytest.raises(InputError, match="spread_scale must be a positive number"):
         log_density(hierarchical_irl, (task.mdp, task.features, demos), {"spread_scale": 0.0},
                     {})

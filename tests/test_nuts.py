@@ -228,7 +228,9 @@ def test_bad_input_raises_named_errors(one_reward):
                         (dict(target_accept_prob=1.0), "target_accept_prob must lie"),
                         (dict(prior_scale=0.0), "prior_scale must be a positive"),
                         (dict(init="em"), "init must be a fitted IRLResult"),
-                        (dict(init_spread=-1.0), "init_spread must be positive")):
+                        (dict(init_spread=-1.0), "init_spread must be positive"),
+                        (dict(likelihood_scale="2"), "likelihood_scale must be positive"),
+                        (dict(likelihood_scale=True), "likelihood_scale must be positive")):
         with pytest.raises(InputError, match=message):
             fit_nuts(*args, **kw)
     two = IRLResult("em", np.zeros((2, 2)), np.full(2, 0.5), np.full((20, 2), 0.5),
