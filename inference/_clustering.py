@@ -3,7 +3,6 @@ seeding and M-step are in `_em_seed`.)"""
 
 from __future__ import annotations
 
-import numbers
 import warnings
 
 import jax.numpy as jnp
@@ -11,6 +10,7 @@ import numpy as np
 import scipy.special
 
 from bcirl.models import InputError
+from bcirl.models._validation import real_scalar
 from bcirl.models.mixture import check_problem, cluster_log_likelihoods
 
 __all__ = [
@@ -69,12 +69,7 @@ def check_counts(minimum: int = 1, **counts) -> None:
 def check_positive(name: str, value) -> float:
     """`value` as a float; `InputError` unless it is a finite positive real number (a Python
     or NumPy number or a 0-d numeric array; not a bool or a string)."""
-    real = isinstance(value, numbers.Real) or (
-        np.ndim(value) == 0 and np.asarray(value).dtype.kind in "iuf")
-    if isinstance(value, bool | str) or not real or not np.isfinite(float(value)) \
-            or float(value) <= 0:
-        raise InputError(f"{name} must be positive (a finite number > 0), got {value!r:.40}")
-    return float(value)
+    return real_scalar(name, value, low=0.0, expected="be positive (a finite number > 0)")
 
 
 def default_min_mass(num_demos: int, min_mass: float | None) -> float:

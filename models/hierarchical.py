@@ -16,15 +16,13 @@ demonstration says little about its own reward (Betancourt & Girolami 2015).
 
 from __future__ import annotations
 
-import numbers
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
 from . import _arguments as args
+from . import _validation as v
 from .errors import InputError
 from .mdp import Demonstrations, Features, TabularMDP
 from .soft_bellman import _log_likelihood, as_state_action_reward, default_max_iterations
@@ -70,16 +68,6 @@ def demo_log_likelihoods(mdp: TabularMDP, features: Features, demos: Demonstrati
     return jax.vmap(one)(weights, demos.states, demos.actions, demos.lengths)
 
 
-def _finite_real(value) -> bool:
-    """A Python or NumPy real number or 0-d numeric array (not bool), finite."""
-    if isinstance(value, bool | str):
-        return False
-    if not (isinstance(value, numbers.Real) or (np.ndim(value) == 0
-                                                and np.asarray(value).dtype.kind in "iuf")):
-        return False
-    return bool(np.isfinite(float(value)))
-
-
 def hierarchical_irl(
     mdp: TabularMDP,
     features: Features,
@@ -100,14 +88,19 @@ def hierarchical_irl(
     Returns:
         `(N,)` per-demonstration log-likelihood.
     """
-    for name, value, low in (("prior_scale", prior_scale, 0), ("spread_scale", spread_scale, 0),
-                             ("temperature", temperature, 0), ("prior_mean", prior_mean, None),
-                             ("likelihood_scale", likelihood_scale, 0)):
+    for name, value, low in (("prior_scale", prior_scale, 0.0),
+                             ("spread_scale", spread_scale, 0.0),
+                             ("temperature", temperature, 0.0), ("prior_mean", prior_mean, None),
+                             ("likelihood_scale", likelihood_scale, 0.0)):
         if name == "likelihood_scale" and isinstance(value, jax.core.Tracer):
             continue  # traced (e.g. a mask inside a fit): checked by whoever made it
-        if not _finite_real(value) or (low is not None and float(value) <= low):
-            kind = "a finite number" if low is None else "a positive number"
-            raise InputError(f"{name} must be {kind}, got {value!r:.40}")
+        if name == "likelihood_scale" and jnp.ndim(value) > 0:  # per-demonstration weights
+            scale = v.real_array(name, value, allow_bool=False)  # finite, real
+            if (scale < 0).any():
+                raise InputError(f"{name} must be non-negative, got {scale.min()}")
+            continue
+        v.real_scalar(name, value, low=low, expected="be a finite number" if low is None
+                      else "be a positive number")
     d = features.num_features
     mean = numpyro.sample("mean", dist.Normal(prior_mean, prior_scale).expand([d]).to_event(1))
     spread = numpyro.sample("spread", dist.HalfNormal(spread_scale).expand([d]).to_event(1))

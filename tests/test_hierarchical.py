@@ -64,7 +64,12 @@ def test_bad_input_is_named(world):
     args = (task.mdp, task.features, demos)
     assert np.isfinite(float(log_density(hierarchical_irl, args,
                                          {"prior_scale": np.float32(2.0)}, sites)[0]))
-    for bad, match in (({"likelihood_scale": -1.0}, "likelihood_scale must be a positive"),
+    # Per-demonstration weights (a mask) are a likelihood scale too; negative ones are not.
+    mask = np.array([1.0, 1.0, 1.0, 1.0, 0.0])
+    assert np.isfinite(float(log_density(hierarchical_irl, args, {"likelihood_scale": mask},
+                                         sites)[0]))
+    for bad, match in (({"likelihood_scale": -mask}, "likelihood_scale must be non-negative"),
+                       ({"likelihood_scale": -1.0}, "likelihood_scale must be a positive"),
                        ({"prior_mean": float("nan")}, "prior_mean must be a finite number")):
         with pytest.raises(InputError, match=match):
             log_density(hierarchical_irl, args, bad, sites)
