@@ -45,7 +45,7 @@ def posterior_tree(
     weights: np.ndarray,
     log_likelihood: np.ndarray,
     feature_names,
-    demos: Demonstrations,
+    demos: Demonstrations | dict[str, np.ndarray],
     inference: str,
     mixing: np.ndarray | None = None,
     sample_stats: dict[str, np.ndarray] | None = None,
@@ -58,7 +58,10 @@ def posterior_tree(
         weights: `(C, S, K, D)` draws (C chains, S draws per chain, K clusters).
         log_likelihood: `(C, S, N)` per-demonstration marginal log-likelihood of each draw.
         feature_names: D names.
-        demos: the N (unpadded) demonstrations, stored in `observed_data`.
+        demos: the N (unpadded) demonstrations, stored in `observed_data`: `Demonstrations`
+            (`states`, `actions`, `lengths`), or a mapping of named arrays whose axes are
+            `(demo, step, ...)` (e.g. continuous `controls (N, T, 2)`; further axes are
+            `{name}_component`).
         inference: `"mcmc"` or `"variational"`.
         mixing: `(C, S, K)` draws, or None (one reward).
         sample_stats: name -> `(C, S, ...)` per-draw statistics (MCMC).
@@ -82,7 +85,16 @@ def posterior_tree(
     if weights.ndim != 4 or weights.shape[-1] != len(names):
         raise InputError(f"weights must be (chain, draw, cluster, feature={len(names)}), got "
                          f"shape {weights.shape}")
-    n = demos.num_demos
+    if isinstance(demos, Demonstrations):
+        observed = {"states": np.asarray(demos.states), "actions": np.asarray(demos.actions),
+                    "lengths": np.asarray(demos.lengths)}
+    else:
+        observed = {str(k): np.asarray(x) for k, x in dict(demos).items()}
+        if not observed or any(x.ndim < 1 for x in observed.values()) or len(
+                {x.shape[0] for x in observed.values()}) != 1:
+            raise InputError("demos must be Demonstrations or named arrays sharing a leading "
+                             "demo axis")
+    n = next(iter(observed.values())).shape[0]
     if log_likelihood.shape != weights.shape[:2] + (n,):
         raise InputError(f"log_likelihood must be (chain, draw, demo) = "
                          f"{weights.shape[:2] + (n,)}, got {log_likelihood.shape}")
@@ -96,16 +108,19 @@ def posterior_tree(
     data = {
         "posterior": posterior,
         "log_likelihood": {"demonstrations": log_likelihood},
-        "observed_data": {"states": np.asarray(demos.states),
-                          "actions": np.asarray(demos.actions),
-                          "lengths": np.asarray(demos.lengths)},
+        "observed_data": observed,
     }
     dims = dict(_DIMS)
+    for name, x in observed.items():
+        dims.setdefault(name, ["demo", "step", *(f"{name}_component",) * (x.ndim > 2)][:x.ndim])
     if sample_stats:
         data["sample_stats"] = {k: np.asarray(v) for k, v in sample_stats.items()}
         dims.update(sample_stats_dims or {})
     coords = {"cluster": np.arange(weights.shape[2]), "feature": names,
-              "demo": np.arange(n), "step": np.arange(np.shape(demos.states)[1])}
+              "demo": np.arange(n)}
+    steps = [x.shape[1] for x in observed.values() if x.ndim > 1]
+    if steps:
+        coords["step"] = np.arange(steps[0])
     labels = {"inference": inference, **(attrs or {})}
     group_attrs = {"/": labels, "posterior": labels}
     return arviz.from_dict(data, coords=coords, dims=dims, attrs=group_attrs)

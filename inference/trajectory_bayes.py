@@ -30,6 +30,7 @@ from bcirl.models.trajectory import Scene, TrajectoryModel
 from bcirl.models.trajectory_likelihood import trajectory_bayes
 
 from .nuts import RHAT_CONVERGED, _diagnostics
+from .posterior_tree import posterior_tree
 from .results import IRLResult
 from .trajectory_maxent import (
     _log_likelihoods,
@@ -97,8 +98,9 @@ def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, c
 
     Returns:
         `IRLResult` (method `"trajectory_nuts"`): `weights (1, D)` the posterior mean,
-        per-demonstration log-likelihood at it, `posterior` (for `to_arviz()`: `weights
-        (chain, draw, 1, D)`, `log_likelihood.demonstrations (chain, draw, N)`), extras
+        per-demonstration log-likelihood at it, `posterior` (the `posterior_tree` DataTree:
+        `weights (chain, draw, 1, D)`, `log_likelihood.demonstrations (chain, draw, N)`,
+        `observed_data.controls (demo, step, controls_component)`), extras
         `r_hat`, `ess`, `divergences`, `weights_sd`, `map_weights`; `converged` when every
         weight's r_hat is below 1.01.
 
@@ -147,6 +149,8 @@ def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, c
                 "weights_sd": weights.reshape(-1, weights.shape[-1]).std(0).tolist(),
                 "map_weights": centre.tolist(), "num_chains": num_chains,
                 "num_samples": num_samples},
-        posterior={"posterior": {"weights": weights[:, :, None, :]},
-                   "log_likelihood": {"demonstrations": ll}},
+        posterior=posterior_tree(
+            weights=weights[:, :, None, :], log_likelihood=ll, feature_names=model.features,
+            demos={"controls": np.asarray(controls)[:n]}, inference="mcmc",
+            sample_stats={"diverging": diverging}, attrs={"method": "trajectory_nuts"}),
     )

@@ -61,3 +61,17 @@ def test_bad_parts_are_named(parts):
                        inference="mcmc")
     with pytest.raises(InputError, match="mixing must be"):
         posterior_tree(**{**parts, "mixing": parts["mixing"][..., :2]}, inference="mcmc")
+
+
+def test_continuous_demonstrations_as_named_arrays(parts):
+    controls = np.arange(2 * 4 * 2, dtype=float).reshape(2, 4, 2)  # (demo, step, control)
+    tree = posterior_tree(**{**parts, "demos": {"controls": controls}}, inference="mcmc")
+    observed = tree["observed_data"]["controls"]
+    assert observed.dims == ("demo", "step", "controls_component")
+    np.testing.assert_array_equal(observed.values, controls)
+    assert list(tree["observed_data"]["step"].values) == [0, 1, 2, 3]
+    with pytest.raises(InputError, match="leading demo axis"):
+        posterior_tree(**{**parts, "demos": {"a": np.zeros((2, 3)), "b": np.zeros(3)}},
+                       inference="mcmc")
+    with pytest.raises(InputError, match="log_likelihood must be"):
+        posterior_tree(**{**parts, "demos": {"controls": controls[:1]}}, inference="mcmc")

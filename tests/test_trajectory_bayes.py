@@ -53,6 +53,11 @@ def test_arviz_form(fitted):
     tree = fit.to_arviz()
     assert tree.posterior["weights"].shape == (2, 300, 1, 2)
     assert tree.log_likelihood["demonstrations"].shape == (2, 300, 24)
+    # The common layout of every posterior (posterior_tree): named dims and feature names.
+    assert tree.posterior["weights"].dims == ("chain", "draw", "cluster", "feature")
+    assert list(tree.posterior["feature"].values) == list(fit.feature_names)
+    assert tree.observed_data["controls"].dims[:2] == ("demo", "step")
+    assert tree.attrs["inference"] == "mcmc"
 
 
 def test_bad_input_is_refused(task):
