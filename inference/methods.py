@@ -53,7 +53,7 @@ def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0
         max_iterations: int = 100, restarts: int = 4, allow_impossible: bool = False):
     return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
                   max_iterations=max_iterations, restarts=restarts,
-                  min_iterations=min(30, max_iterations), allow_impossible=allow_impossible)
+                  allow_impossible=allow_impossible)
 
 
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
