@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.special import logsumexp
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
@@ -121,13 +122,7 @@ def held_out_log_density(fit: IRLResult, mdp: TabularMDP, features: Features,
     ll = draw_log_likelihoods(mdp, features, demos, draws, temperature)  # (M, N, K)
     with np.errstate(divide="ignore"):
         joint = np.log(draws.mixing)[:, None, :] + ll
-    return _logsumexp(_logsumexp(joint, axis=-1), axis=0) - np.log(len(draws.weights))
-
-
-def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
-    top = np.max(x, axis=axis, keepdims=True)
-    top = np.where(np.isfinite(top), top, 0.0)
-    return np.squeeze(top, axis) + np.log(np.sum(np.exp(x - top), axis=axis))
+    return logsumexp(logsumexp(joint, axis=-1), axis=0) - np.log(len(draws.weights))
 
 
 def _method(method: str | Callable, options: dict) -> tuple[str, Callable]:
@@ -169,7 +164,8 @@ def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Fea
         `KFold`.
 
     Raises:
-        InputError: bad folds, an unknown method, or a fold whose training set is empty.
+        InputError: bad folds (fewer than two, or a gap), an unknown method or an option
+            it does not take.
     """
     name, fit = _method(method, options)
     n = demos.num_demos
@@ -191,9 +187,7 @@ def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Fea
     pointwise = np.full(n, np.nan)
     fits = []
     for j in range(num_folds):
-        held = folds == j
-        if held.all():
-            raise InputError(f"fold {j} holds every demonstration: nothing to fit on")
+        held = folds == j  # never all: there are >= 2 non-empty folds
         refit = fit(jax.random.fold_in(k_fit, j), mdp, features, demos.take(~held), **options)
         fits.append(refit)
         density = held_out_log_density(refit, mdp, features, demos, temperature=temperature)
