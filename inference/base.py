@@ -55,6 +55,7 @@ __all__ = [
     "any_run",
     "as_typed_key",
     "RUNS_AXIS",
+    "padded_leaves",
 ]
 
 #: The `vmap` axis name of the driver's side-by-side runs.
@@ -134,6 +135,18 @@ def bucket_size(n: int) -> int:
     return 3 * 2 ** (k - 2) if 3 * 2 ** (k - 2) >= n else 2**k
 
 
+def padded_leaves(demos: Demonstrations, num_demos: int, length: int) -> list[np.ndarray]:
+    """The `states, actions (num_demos, length)` and `lengths (num_demos,)` int32 NumPy arrays
+    of `demos` padded with rows of length 0 (which weigh nothing); rebuild a `Demonstrations`
+    from them with `jax.tree.unflatten`, which skips validation of the zero lengths. NumPy,
+    not jnp: padding a new input shape eagerly would compile a program."""
+    n, t = np.shape(demos.states)
+    pad = ((0, num_demos - n), (0, length - t))
+    return [np.pad(np.asarray(demos.states), pad).astype(np.int32),
+            np.pad(np.asarray(demos.actions), pad).astype(np.int32),
+            np.pad(np.asarray(demos.lengths), pad[0]).astype(np.int32)]
+
+
 def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
                  bucket: bool = True, allow_impossible: bool = False) -> IRLProblem:
     """Validate the data and pad the demonstrations to bucketed shapes.
@@ -159,14 +172,9 @@ def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
     mask = np.zeros(n_b, np.float32)
     mask[:n] = 1.0
     if (n_b, t_b) != (n, t):
-        pad = ((0, n_b - n), (0, t_b - t))
-        # NumPy, not jnp: padding a new input shape eagerly would compile a program.
         # `device_put`, not `jnp.asarray`, which compiles a small program per new shape.
-        leaves = [jax.device_put(np.pad(np.asarray(demos.states), pad).astype(np.int32)),
-                  jax.device_put(np.pad(np.asarray(demos.actions), pad).astype(np.int32)),
-                  jax.device_put(np.pad(np.asarray(demos.lengths), pad[0]).astype(np.int32))]
-        # Rebuilt through the pytree so the zero lengths of the padding skip validation.
-        demos = jax.tree.unflatten(jax.tree.structure(demos), leaves)
+        demos = jax.tree.unflatten(jax.tree.structure(demos),
+                                   [jax.device_put(x) for x in padded_leaves(demos, n_b, t_b)])
     return IRLProblem(mdp, features, demos,
                       jax.device_put(mask.astype(jnp.result_type(float))))
 

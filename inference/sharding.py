@@ -20,7 +20,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from bcirl.models import InputError
 
-from .base import IRLProblem
+from .base import IRLProblem, padded_leaves
 
 __all__ = ["DEMO_AXIS", "demo_mesh", "shard_problem"]
 
@@ -51,13 +51,10 @@ def shard_problem(problem: IRLProblem, mesh: Mesh | None = None) -> IRLProblem:
                          f"{mesh.axis_names}")
     devices = mesh.shape[DEMO_AXIS]
     demos = problem.demos
-    n = demos.states.shape[0]
+    n, t = np.shape(demos.states)
     extra = -n % devices
-    leaves = [np.asarray(x) for x in jax.tree.leaves(demos)]  # states, actions, lengths
-    mask = np.asarray(problem.demo_mask)
-    if extra:
-        leaves = [np.pad(x, ((0, extra),) + ((0, 0),) * (x.ndim - 1)) for x in leaves]
-        mask = np.pad(mask, (0, extra))
+    leaves = padded_leaves(demos, n + extra, t)
+    mask = np.pad(np.asarray(problem.demo_mask), (0, extra))
     split = NamedSharding(mesh, PartitionSpec(DEMO_AXIS))
     whole = NamedSharding(mesh, PartitionSpec())
     demos = jax.tree.unflatten(jax.tree.structure(demos),
