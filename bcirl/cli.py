@@ -8,6 +8,7 @@ Outputs are written atomically (`bcirl.outputs`) as strict JSON (no NaN).
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import shutil
 import sys
@@ -55,8 +56,13 @@ def _enable_compilation_cache(args) -> None:
 
 
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
-_METHOD_OPTIONS = ("max_iterations", "restarts", "prior_scale", "temperature", "num_chains",
-                   "num_warmup", "num_samples")
+_METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "prior_scale",
+                   "temperature", "num_chains", "num_warmup", "num_samples")
+
+
+def _default(method, name: str):
+    """The default of option `name` in `method.fit`'s signature."""
+    return inspect.signature(method.fit).parameters[name].default
 
 
 def _cmd_fit(args) -> int:
@@ -79,11 +85,13 @@ def _cmd_fit(args) -> int:
     options = {name: getattr(args, name) for name in method.options
                if getattr(args, name, None) is not None}
     notes = {}
-    if options.get("max_clusters", 0) > demos.num_demos:  # the library caps it too, warning
-        notes["max_clusters_requested"] = options["max_clusters"]
-        options["max_clusters"] = demos.num_demos
-        print(f"bcirl fit: note: --max-clusters {args.max_clusters} capped to "
-              f"{demos.num_demos}, the number of demonstrations", file=sys.stderr)
+    if "max_clusters" in method.options:  # the library caps it too, with a warning
+        requested = options.get("max_clusters", _default(method, "max_clusters"))
+        if isinstance(requested, int) and requested > demos.num_demos:
+            notes["max_clusters_requested"] = requested
+            options["max_clusters"] = demos.num_demos
+            print(f"bcirl fit: note: --max-clusters {requested} capped to "
+                  f"{demos.num_demos}, the number of demonstrations", file=sys.stderr)
     start = time.perf_counter()
     result = method.fit(jax.random.key(args.seed), mdp, features, demos, **options)
     runtime = time.perf_counter() - start
@@ -190,12 +198,12 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--demos", required=True, help="demos.npz")
     fit.add_argument("--method", required=True, choices=list(METHODS),
                      help="; ".join(f"{name}: {m.description}" for name, m in METHODS.items()))
-    fit.add_argument("--max-clusters", type=_number(True, 1, 10**6), default=10,
-                     help="truncation / number of clusters for mixtures, in [1, 1e6], capped "
-                          "at the number of demonstrations (default 10)")
-    fit.add_argument("--alpha", type=_number(False, 0, 1e6, open_low=True), default=1.0,
-                     help="DP concentration, in (0, 1e6] (default 1)")
-    fit.add_argument("--l2", type=_number(False, 0, 1e6), default=0.0,
+    fit.add_argument("--max-clusters", type=_number(True, 1, 10**6),
+                     help="truncation / number of clusters (em, svi, nuts), in [1, 1e6], "
+                          "capped at the number of demonstrations (default 10)")
+    fit.add_argument("--alpha", type=_number(False, 0, 1e6, open_low=True),
+                     help="DP concentration (em, svi, nuts), in (0, 1e6] (default 1)")
+    fit.add_argument("--l2", type=_number(False, 0, 1e6),
                      help="Gaussian prior precision (maxent), in [0, 1e6] (default 0)")
     fit.add_argument("--max-iterations", type=_number(True, 1, 10**5), default=None,
                      help="optimiser steps (maxent, default 200) or EM iterations before "

@@ -200,8 +200,9 @@ def cli_cache(quick: bool) -> list[dict]:
         cache = os.path.join(tmp, "cache")
         for method in ("maxent",) if quick else ("maxent", "em"):
             args = ["fit", "--mdp", os.path.join(tmp, "mdp.npz"), "--demos",
-                    os.path.join(tmp, "demos.npz"), "--method", method, "--max-clusters",
-                    "4" if quick else "10", "--out", os.path.join(tmp, f"out_{method}")]
+                    os.path.join(tmp, "demos.npz"), "--method", method,
+                    *(["--max-clusters", "4" if quick else "10"] if method == "em" else []),
+                    "--out", os.path.join(tmp, f"out_{method}")]
             cold = _cli(args, cache)
             warm = _cli(args, cache)
             # The smoke test skips this third run: like the cold one, it compiles everything.

@@ -133,7 +133,7 @@ def test_predict_names_the_broken_summary_field(capsys, tmp_path, fit_folder, su
 def test_max_clusters_is_capped_with_a_notice(capsys, tmp_path, monkeypatch):
     seen = {}
 
-    def record(key, mdp, features, demos, *, max_clusters, alpha):
+    def record(key, mdp, features, demos, *, max_clusters, alpha=1.0):
         seen["max_clusters"] = max_clusters
         n = demos.num_demos
         return IRLResult("em", np.zeros((1, 2)), np.ones(1), np.ones((n, 1)), np.zeros(n),
@@ -163,6 +163,16 @@ def test_sampler_options_are_refused_for_methods_that_ignore_them(capsys, tmp_pa
                     "(it applies to: maxent, em)")
     line = one_line_error(capsys, [*FIT, "--restarts", "2", "--out", str(tmp_path / "o")])
     assert line.endswith("--restarts is not an option of --method maxent (it applies to: em)")
+    assert not (tmp_path / "o").exists()
+    # The mixtures' options used to have defaults and were silently ignored by maxent.
+    line = one_line_error(capsys, [*FIT, "--alpha", "2", "--out", str(tmp_path / "o")])
+    assert line.endswith("--alpha is not an option of --method maxent (it applies to: em, svi, "
+                         "nuts)")
+    line = one_line_error(capsys, [*FIT, "--max-clusters", "3", "--out", str(tmp_path / "o")])
+    assert line.endswith("--max-clusters is not an option of --method maxent (it applies to: "
+                         "em, svi, nuts)")
+    line = one_line_error(capsys, [*margin, "--l2", "0.5", "--out", str(tmp_path / "o")])
+    assert "--l2 is not an option of --method margin (it applies to: maxent)" in line
     assert not (tmp_path / "o").exists()
 
 

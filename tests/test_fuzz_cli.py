@@ -71,10 +71,13 @@ def run_cli(argv):
     return status, out.getvalue(), err.getvalue()
 
 
-def check_run(argv, scratch, out, command):
-    """Run `argv` and assert the contract; returns the exit status."""
+def check_run(argv, scratch, out, command, *, errors=None):
+    """Run `argv` and assert the contract; returns the exit status (and appends stderr to
+    `errors` when given)."""
     before = snapshot(scratch)
     status, _, err = run_cli(argv)
+    if errors is not None:
+        errors.append(err)
     assert status in (0, 2), (status, err)
     assert "Traceback" not in err
     event(f"exit {status}")  # --hypothesis-show-statistics: how many runs got through
@@ -153,13 +156,16 @@ RANGES = {"--l2": (float, lambda v: 0 <= v <= 1e6), "--alpha": (float, lambda v:
           "--max-iterations": (int, lambda v: 1 <= v <= 10**5)}
 
 
+NOT_MAXENT = {"--alpha", "--max-clusters"}  # options of the mixture methods only
+
+
 def _valid(option, text):
     kind, ok = RANGES[option]
     try:
         value = kind(text)
     except ValueError:
         return False
-    return math.isfinite(value) and ok(value)
+    return (kind is int or math.isfinite(value)) and ok(value)  # huge ints overflow floats
 
 
 @given(fit_options())
@@ -167,8 +173,16 @@ def test_fit_options(scratch_root, options):
     scratch = tempfile.mkdtemp(dir=scratch_root)
     out = os.path.join(scratch, "out")
     argv = [*FIT, *[f"{k}={v}" for k, v in options.items()], "--out", out]
-    expected = 0 if all(_valid(k, v) for k, v in options.items()) else 2
-    assert check_run(argv, scratch, out, "fit") == expected, options
+    valid = all(_valid(k, v) for k, v in options.items())
+    # FIT is maxent: a valid option of the mixtures is refused, not silently ignored.
+    foreign = sorted(set(options) & NOT_MAXENT)
+    errors = []
+    status = check_run(argv, scratch, out, "fit", errors=errors)
+    assert status == (0 if valid and not foreign else 2), options
+    if not valid:
+        assert "argument --" in errors[0], (options, errors[0])  # the range check's line
+    elif foreign:
+        assert "is not an option of --method maxent" in errors[0], (options, errors[0])
 
 
 NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
