@@ -4,9 +4,16 @@ Everything here is pure and works on K cluster slots with an `active (K,)` mask,
 `IRLProblem` whose padded rows (`demo_mask == 0`, added by `make_problem` to reach a bucketed
 shape) weigh nothing: every `(N, K)` responsibility matrix has zero rows there. `config` is an
 `em.EMConfig` (any object with its attributes).
+
+The tests that change the clustering (`merge_test`, `reassign_test`) are
+`(key, Clustering, problem, config) -> (Clustering, MoveInfo)`: they score candidate
+clusterings by the Laplace evidence and keep the best one iff it beats the current one, with
+one `tree.map(where)` over the named state (`accept`).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,10 +28,56 @@ from bcirl.models.mixture import (
     mixture_log_likelihood,
 )
 
-__all__ = ["demo_log_likelihood", "cluster_loglik", "total_log_likelihood", "log_mixing",
-           "refresh", "crp_log_prior", "demo_gradients", "log_evidence", "refit_one",
+__all__ = ["Clustering", "MoveInfo", "accept", "demo_log_likelihood", "cluster_loglik",
+           "total_log_likelihood", "log_mixing", "refresh", "crp_log_prior", "demo_gradients",
+           "log_evidence", "refit_one",
            "propose_cluster", "split_side", "split_by_gradients", "merge_test", "reassign_test",
            "polish"]
+
+
+class Clustering(NamedTuple):
+    """A soft clustering of N demonstrations over K cluster slots, the state the moves act on.
+
+    Attributes:
+        weights: `(K, D)` reward weights (rows of inactive slots are ignored).
+        mass: `(K,)` soft assignment mass `sum_n r_nk` (0 for inactive slots).
+        active: `(K,)` bool, slots holding a cluster.
+        loglik: `(N, K)` log-likelihood of every demonstration under every slot's weights.
+        resp: `(N, K)` responsibilities (zero rows for padding, zero columns where inactive).
+        log_likelihood: scalar, the marginal log-likelihood `sum_n log sum_k pi_k p_nk`.
+        score: scalar, the Laplace log evidence (`log_evidence`).
+    """
+
+    weights: jax.Array
+    mass: jax.Array
+    active: jax.Array
+    loglik: jax.Array
+    resp: jax.Array
+    log_likelihood: jax.Array
+    score: jax.Array
+
+
+class MoveInfo(NamedTuple):
+    """What a move did.
+
+    Attributes:
+        accepted: scalar bool, whether the clustering changed.
+        best_score: scalar, the evidence of the best candidate (accepted or not).
+    """
+
+    accepted: jax.Array
+    best_score: jax.Array
+
+
+def accept(candidates: Clustering, current: Clustering, score: jax.Array,
+           alive: jax.Array) -> tuple[Clustering, MoveInfo]:
+    """Keep the best of `candidates` (each leaf with a leading candidate axis) iff its score
+    beats `score`, the current clustering's, and there is more than one cluster to move."""
+    best = jnp.argmax(candidates.score)
+    accepted = (candidates.score[best] > score) & (jnp.sum(alive) > 1)
+    kept = jax.tree.map(lambda new, old: jnp.where(accepted, new[best], old), candidates,
+                        current)
+    return kept, MoveInfo(accepted, candidates.score[best])
 
 
 def demo_log_likelihood(problem, temperature):
@@ -178,7 +231,7 @@ def split_by_gradients(g, r) -> jax.Array:
     return (g @ vecs[:, -1]) > 0
 
 
-def reassign_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
+def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Clustering, MoveInfo]:
     """Move one side of a cluster's split to another cluster; keep the best iff the evidence
     rises (a split-and-merge in one move).
 
@@ -191,8 +244,10 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
     new responsibilities, one proposal after another (`lax.map`).
 
     Returns:
-        `(weights, mass, score, log_likelihood, moved)`.
+        `(Clustering, MoveInfo)`: the clustering kept (the given one if no candidate's
+        evidence beats it) and whether it moved.
     """
+    weights, mass, alive, loglik, resp = clustering[:5]
     k_first, k_second, k_side = jax.random.split(key, 3)
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
@@ -225,23 +280,17 @@ def reassign_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
         r2, m2 = refresh(l2, mass.at[k].set(r_k.sum()).at[j].set(r_j.sum()), alive,
                          problem.demo_mask)
         s2, ll2 = log_evidence(w2, m2, alive, l2, g2, r2, config, problem.demo_mask)
-        return w2, m2, s2, ll2
+        return Clustering(w2, m2, alive, l2, r2, ll2, s2)
 
     # lax.map, not vmap: each refit is an L-BFGS whose zoom line search is a while loop, and
     # batched while loops run every candidate to the slowest one's count, with selects
     # (measured 3x slower for 4 candidates on CPU). The arithmetic is the same; the rounding
     # may differ.
-    w2, m2, s2, ll2 = jax.lax.map(lambda args: propose(*args), (first, second, flip))
-    best = jnp.argmax(s2)
-    moved = (s2[best] > score) & (jnp.sum(alive) > 1)
-
-    def pick(a, b):
-        return jnp.where(moved, a[best], b)
-
-    return pick(w2, weights), pick(m2, mass), pick(s2, score), pick(ll2, ll), moved
+    candidates = jax.lax.map(lambda args: propose(*args), (first, second, flip))
+    return accept(candidates, clustering._replace(score=score), score, alive)
 
 
-def merge_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
+def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering, MoveInfo]:
     """Propose `merge_candidates` pair merges at once; keep the best iff the evidence rises.
 
     Each candidate pair (k, j) is drawn with k proportional to 1 / mass (small clusters are
@@ -252,8 +301,10 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
     Laplace log evidence (`log_evidence`) of the merged clustering beats the current one.
 
     Returns:
-        `(weights, mass, alive, score, log_likelihood, merged)`.
+        `(Clustering, MoveInfo)`: the clustering kept (slot k inactive after a merge) and
+        whether a merge was accepted.
     """
+    weights, mass, alive, loglik, resp = clustering[:5]
     k_first, k_second = jax.random.split(key)
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
@@ -265,30 +316,22 @@ def merge_test(key, weights, mass, alive, loglik, resp, ll, problem, config):
     others = alive[None, :] & (slots[None, :] != first[:, None])
     second = jax.random.categorical(k_second, jnp.where(others, 0.0, -jnp.inf), axis=1)
 
+    ll_of = demo_log_likelihood(problem, config.temperature)
+
     def propose(k, j):
         w0 = (mass[j] * weights[j] + mass[k] * weights[k]) / jnp.maximum(mass[j] + mass[k],
                                                                           1e-12)
         w = refit_one(w0, resp[:, j] + resp[:, k], problem, config)
-
-        ll_of = demo_log_likelihood(problem, config.temperature)
-
         keep = alive & (slots != k)
         w2, l2 = weights.at[j].set(w), loglik.at[:, j].set(ll_of(w))
         g2 = grads.at[j].set(jax.jacfwd(ll_of)(w))
         r2, m2 = refresh(l2, mass.at[j].add(mass[k]).at[k].set(0.0), keep, problem.demo_mask)
         s2, ll2 = log_evidence(w2, m2, keep, l2, g2, r2, config, problem.demo_mask)
-        return w2, m2, keep, s2, ll2
+        return Clustering(w2, m2, keep, l2, r2, ll2, s2)
 
     # lax.map, not vmap (see reassign_test).
-    w2, m2, keep, s2, ll2 = jax.lax.map(lambda args: propose(*args), (first, second))
-    best = jnp.argmax(s2)
-    merged = (s2[best] > score) & (jnp.sum(alive) > 1)
-
-    def pick(a, b):
-        return jnp.where(merged, a[best], b)
-
-    return (pick(w2, weights), pick(m2, mass), pick(keep, alive), pick(s2, score),
-            pick(ll2, ll), merged)
+    candidates = jax.lax.map(lambda args: propose(*args), (first, second))
+    return accept(candidates, clustering._replace(score=score), score, alive)
 
 
 def polish(state, problem, config):

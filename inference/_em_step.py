@@ -20,6 +20,7 @@ import optax
 from bcirl.models.mixture import cluster_responsibilities
 
 from ._em_moves import (
+    Clustering,
     cluster_loglik,
     crp_log_prior,
     log_mixing,
@@ -57,8 +58,9 @@ class EMConfig:
         init_steps: Adam steps fitting each seed cluster to its k-means group.
         check_every, min_iterations, tol: convergence (`done`): at the end of every window of
             `check_every` iterations, after `min_iterations`, the run has converged when the
-            number of clusters did not change within the window and the log-likelihood
-            changed by at most `tol * |log-likelihood|` per iteration.
+            number of clusters is the same at both ends of the window and the log-likelihood
+            changed by at most `tol * |log-likelihood|` per iteration between them (a
+            candidate cluster opened and merged away inside the window does not count).
     """
 
     nonparametric: bool = True
@@ -97,7 +99,6 @@ class EMState(NamedTuple):
             for its final settling iterations).
         window_log_likelihood: scalar, log-likelihood at the start of the current window.
         window_clusters: scalar int, clusters at the start of the window.
-        window_stable: scalar bool, cluster count unchanged so far within the window.
         converged: scalar bool (see `EMConfig`).
     """
 
@@ -111,7 +112,6 @@ class EMState(NamedTuple):
     explore: jax.Array
     window_log_likelihood: jax.Array
     window_clusters: jax.Array
-    window_stable: jax.Array
     converged: jax.Array
 
 
@@ -170,7 +170,7 @@ def init(key: jax.Array, problem: IRLProblem, *, config: EMConfig = EMConfig()) 
     ll = total_log_likelihood(problem.demo_mask, log_mixing(mass, active), loglik)
     return EMState(weights, mass, active, jax.vmap(opt.init)(weights), ll, ll,
                    jnp.array(0, jnp.int32), jnp.array(config.nonparametric), ll,
-                   jnp.sum(active), jnp.array(True), jnp.array(False))
+                   jnp.sum(active), jnp.array(False))
 
 
 def _convergence(state: EMState, new: EMState, config: EMConfig) -> EMState:
@@ -180,13 +180,16 @@ def _convergence(state: EMState, new: EMState, config: EMConfig) -> EMState:
     starts = position == 0
     ref_ll = jnp.where(starts, new.log_likelihood, state.window_log_likelihood)
     ref_k = jnp.where(starts, clusters, state.window_clusters)
-    stable = jnp.where(starts, True, state.window_stable & (clusters == ref_k))
     change = jnp.abs(new.log_likelihood - ref_ll) / max(config.check_every - 1, 1)
     ends = position == config.check_every - 1
-    converged = ends & (new.iteration >= config.min_iterations) & stable & (
+    # The ends of the window, not every iteration in it: the CRP keeps proposing candidate
+    # clusters that a merge closes an iteration or two later, and requiring a constant count
+    # throughout kept most runs going to `max_iterations`. No candidate is reported: the
+    # settling iterations (no exploration) come before a fit is returned.
+    converged = ends & (new.iteration >= config.min_iterations) & (clusters == ref_k) & (
         change <= config.tol * jnp.abs(new.log_likelihood))
     return new._replace(window_log_likelihood=ref_ll, window_clusters=ref_k,
-                        window_stable=stable, converged=converged)
+                        converged=converged)
 
 
 def done(state: EMState) -> jax.Array:
@@ -210,6 +213,19 @@ def em_algorithm(config: EMConfig = EMConfig()) -> Algorithm:
 def _fit_kw(config: EMConfig):
     return dict(optimizer=make_adam(config.learning_rate), prior_mean=config.prior_mean,
                 prior_scale=config.prior_scale, temperature=config.temperature)
+
+
+def _every(period, phase, iteration, move, key, clustering, problem, config):
+    """`move(key, clustering, problem, config)` at iterations `phase (mod period)`, else
+    nothing; returns `(clustering, accepted)`. A real branch (`lax.cond`): under the driver's
+    `vmap` over restarts the clock, and so the predicate, is shared."""
+
+    def run(c):
+        c, info = move(key, c, problem, config)
+        return c, info.accepted
+
+    return jax.lax.cond(iteration % period == phase, run,
+                        lambda c: (c, jnp.array(False)), clustering)
 
 
 def _parametric(key, state, problem, config):
@@ -266,37 +282,24 @@ def _nonparametric(key, state, problem, config):
     loglik = cluster_loglik(problem, weights, config.temperature)
     resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
     ll = total_log_likelihood(mask, log_mixing(mass, alive), loglik)
-    score, merged = state.score, jnp.array(False)
+    clustering = Clustering(weights, mass, alive, loglik, resp, ll, state.score)
+    merged = moved = jnp.array(False)
     if config.merge:
         # 4. Merge test every `merge_every` iterations (Occam's razor). The clock is shared
         # by vmapped restarts, so this stays a real branch under `vmap`.
-        def test(args):
-            return merge_test(k_merge, *args, problem, config)
-
-        def skip(args):
-            return args[0], args[1], args[2], score, ll, jnp.array(False)
-
-        weights, mass, alive, score, ll, merged = jax.lax.cond(
-            state.iteration % config.merge_every == 0, test, skip,
-            (weights, mass, alive, loglik, resp, ll))
-    mass = jnp.where(alive, mass, 0.0)
-    moved = jnp.array(False)
+        clustering, merged = _every(config.merge_every, 0, state.iteration, merge_test,
+                                    k_merge, clustering, problem, config)
     if config.merge and config.reassign_every > 0:
-        # 5. Split-and-merge test every `reassign_every` iterations.
-        def move(args):
-            w, m, s, l = args
-            lik = cluster_loglik(problem, w, config.temperature)
-            r, _ = refresh(lik, m, alive, mask)
-            return reassign_test(jax.random.fold_in(k_merge, 1), w, m, alive, lik, r, l,
-                                 problem, config)
-
-        def stay(args):
-            return (*args, jnp.array(False))
-
-        weights, mass, score, ll, moved = jax.lax.cond(
-            state.iteration % config.reassign_every == config.reassign_every - 1, move,
-            stay, (weights, mass, score, ll))
-        mass = jnp.where(alive, mass, 0.0)
+        # 5. Split-and-merge test every `reassign_every` iterations, from one more E-step
+        # under the current mass.
+        clustering = clustering._replace(resp=refresh(clustering.loglik, clustering.mass,
+                                                      clustering.active, mask)[0])
+        clustering, moved = _every(config.reassign_every, config.reassign_every - 1,
+                                   state.iteration, reassign_test,
+                                   jax.random.fold_in(k_merge, 1), clustering, problem, config)
+    weights, alive, ll, score = (clustering.weights, clustering.active,
+                                 clustering.log_likelihood, clustering.score)
+    mass = jnp.where(alive, clustering.mass, 0.0)
     new = state._replace(weights=weights, mass=mass, active=alive, opt_state=opt_state,
                          log_likelihood=ll, score=score, iteration=state.iteration + 1)
     return new, EMInfo(ll, score, jnp.sum(alive), opened, merged, moved)

@@ -21,6 +21,8 @@ from scipy.special import gammaln, logsumexp
 
 from bcirl.inference import adjusted_rand_index, fit_em
 from bcirl.inference._em_moves import (
+    Clustering,
+    accept,
     crp_log_prior,
     demo_gradients,
     log_evidence,
@@ -220,9 +222,15 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
     grads = demo_gradients(problem, weights, 1.0)
     before, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config, mask)
-    w2, m2, score, ll2, moved = jax.jit(reassign_test, static_argnames="config")(
-        jax.random.key(0), weights, mass, alive, loglik, resp, ll, problem, config=config)
-    assert bool(moved) and float(score) > float(before)
+    start = Clustering(weights, mass, alive, loglik, resp, ll, before)
+    moved, info = jax.jit(reassign_test, static_argnames="config")(
+        jax.random.key(0), start, problem, config=config)
+    w2, m2, score = moved.weights, moved.mass, moved.score
+    assert bool(info.accepted) and float(score) > float(before)
+    assert float(info.best_score) == float(score)
+    # The kept clustering is self-consistent: its log-likelihood matrix is that of its weights.
+    np.testing.assert_allclose(
+        moved.loglik, cluster_log_likelihoods(task.mdp, task.features, demos, w2), rtol=1e-4)
     l2 = cluster_log_likelihoods(task.mdp, task.features, demos, w2)
     r2, _ = refresh(l2, m2, alive, mask)
     assert adjusted_rand_index(labels, np.argmax(np.asarray(r2)[:, :2], axis=1)) == 1.0
@@ -231,3 +239,27 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     again, _ = log_evidence(w2, m2, alive, l2, demo_gradients(problem, w2, 1.0), r2, config,
                             mask)
     assert float(again) == pytest.approx(float(score), abs=0.1)
+
+
+def test_accept_keeps_the_best_candidate_only_when_it_beats_the_current_score():
+    def clustering(tag, score):  # every leaf marked with `tag`, so the pick is visible
+        k, n = 3, 2
+        return Clustering(jnp.full((k, 2), tag), jnp.full(k, tag), jnp.ones(k, bool),
+                          jnp.full((n, k), tag), jnp.full((n, k), tag), jnp.asarray(tag),
+                          jnp.asarray(score))
+
+    current = clustering(0.0, -10.0)
+    candidates = jax.tree.map(lambda *xs: jnp.stack(xs),
+                              clustering(1.0, -12.0), clustering(2.0, -9.0),
+                              clustering(3.0, -9.5))
+    kept, info = accept(candidates, current, current.score, current.active)
+    assert bool(info.accepted) and float(info.best_score) == -9.0
+    assert all(np.all(np.asarray(leaf) == 2.0) for leaf in kept[:6] if leaf.dtype != bool)
+    worse = jax.tree.map(lambda x: x[:1], candidates)
+    kept, info = accept(worse, current, current.score, current.active)
+    assert not bool(info.accepted) and float(kept.score) == -10.0
+    assert np.all(np.asarray(kept.weights) == 0.0)
+    # One cluster cannot be merged or split into another: nothing moves.
+    alone = jnp.array([True, False, False])
+    kept, info = accept(candidates, current, current.score, alone)
+    assert not bool(info.accepted) and np.all(np.asarray(kept.weights) == 0.0)
