@@ -1,14 +1,29 @@
+import atexit
 import os
-
-import jax
-import pytest
-from hypothesis import HealthCheck, settings
+import shutil
+import tempfile
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # The CLI's persistent compilation cache stays off in tests (in-process `cli.main` calls and
 # CLI subprocesses alike), so no test writes to the user's cache folder.
 os.environ.setdefault("BCIRL_NO_CACHE", "1")
+# Instead the run shares one JAX compilation cache of its own, made fresh by the process that
+# loads this file first (the xdist controller) and removed when it exits: the two workers, the
+# CLI subprocesses and the notebook kernels inherit it through the environment, so a program
+# compiled by one of them is loaded, not compiled again, by the others. Most of the suite's
+# time is compilation of the same fits in several processes. Set before JAX is imported,
+# which reads these variables at import.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="bcirl-test-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+# Skip programs that compile in a blink: writing and reading them would cost what they save.
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 # Hypothesis profiles for the fuzz tests (tests/test_fuzz_*.py), which read their example
 # counts from the active profile: "ci" (the default, fixed and short, derandomised so a CI

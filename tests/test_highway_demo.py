@@ -27,10 +27,11 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("highway_demo")]
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    """`bcirl demo` from a cold compilation cache, with no display."""
+    """`bcirl demo` with no display, its own CLI cache off: it shares the test run's JAX
+    compilation cache (see conftest), as a second run on a user's machine would."""
     tmp = tmp_path_factory.mktemp("demo")
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "SDL_VIDEODRIVER")}
-    env.update(JAX_PLATFORMS="cpu", BCIRL_CACHE_DIR=str(tmp / "cache"))
+    env.update(JAX_PLATFORMS="cpu")
     out = tmp / "demo"
     proc = subprocess.run([BCIRL, "demo", "--out", str(out)], capture_output=True, text=True,
                           env=env)
