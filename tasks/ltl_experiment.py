@@ -74,10 +74,11 @@ def build_experiment(spec: str = THESIS_SPEC, layout: GridLayout | None = None, 
     regions = {a: list(layout.regions[a]) for a in dfa.atoms}
     labels = ltl.labels_from_regions(layout.shape, regions, dfa)
     mdp = grid_mdp(*layout.shape, slip=layout.slip, discount=discount)
-    params = env_lib.make_params(mdp, labels, dfa.delta, dfa.accepting, dfa.initial,
+    letters, ids = ltl.alphabet(labels)
+    params = env_lib.make_params(mdp, ids, dfa.table(letters), dfa.accepting, dfa.initial,
                                  width=layout.shape[1], start=layout.start_index,
                                  max_steps=layout.max_steps)
-    start_q = int(dfa.delta[dfa.initial, labels[layout.start_index]])
+    start_q = dfa.step(dfa.initial, int(labels[layout.start_index]))
     best = float(env_lib.optimal_values(params, discount)[start_q, layout.start_index])
     if best <= 0.0:
         raise InputError(f"the specification {spec!r} cannot be satisfied on this grid from "

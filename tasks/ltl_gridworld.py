@@ -1,11 +1,16 @@
 """A gymnax-style gridworld whose task is a temporal-logic specification (the thesis experiment).
 
 The environment state is a product state: the grid cell and the automaton (DFA) state. The
-automaton reads the label of the cell entered, `q' = delta[q, labels[s']]`, and starts from
-`q0 = delta[initial, labels[s0]]`. Reward: `success_reward` (+10) on entering an accepting
-automaton state, `sink_penalty` (-5) on entering a dead automaton state (one from which no
-accepting state is reachable: for `... & G !o` specifications, entering an obstacle), and
-`step_reward` (0) otherwise. The episode ends on either, or after `max_steps` steps.
+automaton reads the letter of the cell entered, `q' = delta[q, labels[s']]`, and starts from
+`q0 = delta[initial, labels[s0]]`. `labels` are letter ids, columns of the automaton table
+`delta (Q, L)`: the atom valuations themselves for a full table (`dfa.delta`, at most 16
+atoms), or positions in `letters` for `dfa.table(letters)` with `letters, ids =
+ltl.alphabet(valuations)`, which stays small whatever the number of atoms.
+
+Reward: `success_reward` (+10) on entering an accepting automaton state, `sink_penalty` (-5)
+on entering a dead automaton state (one from which no accepting state is reachable: for
+`... & G !o` specifications, entering an obstacle), and `step_reward` (0) otherwise. The
+episode ends on either, or after `max_steps` steps.
 
 Observations are discrete product indices `obs = q * S + s` in `[0, Q * S)`, so a tabular
 agent indexes a `(Q * S, A)` table and a value prior `V0 (Q, S)` is `V0.reshape(-1)`.
@@ -16,7 +21,7 @@ and the auto-resetting `step` for `vmap`ped rollouts; `environment(params)` bund
 `bcirl.models.Environment` for RL learners. `EnvParams` is a pytree, so parameters `vmap` too.
 
 For evaluation, `optimal_values`, `policy_values` and `success_probability` solve the task
-exactly on its product MDP (`bcirl.tasks.ltl.product_mdp`) with `bcirl.models`' value
+exactly on its product MDP (`bcirl.tasks.ltl.table_product_mdp`) with `bcirl.models`' value
 iteration and expected returns.
 """
 
@@ -30,7 +35,7 @@ import numpy as np
 
 from bcirl.models import Environment, InputError, TabularMDP, expected_return, value_iteration
 
-from .ltl import DFA, product_mdp
+from .ltl import table_product_mdp
 
 __all__ = [
     "EnvParams",
@@ -56,9 +61,9 @@ class EnvParams(NamedTuple):
     Attributes:
         next_states: `(S, A, K)` int32 successor cells of the grid MDP.
         next_cdf: `(S, A, K)` float32 cumulative successor probabilities.
-        labels: `(S,)` int32 label of each cell (bit i set iff atom i holds there).
+        labels: `(S,)` int32 letter id of each cell (a column of `delta`).
         coords: `(S, 2)` float32 cell (row, col) scaled to [0, 1], for neural features.
-        delta: `(Q, L)` int32 automaton transitions, `L = 2 ** num_atoms`.
+        delta: `(Q, L)` int32 automaton transitions over the L letters.
         accepting: `(Q,)` bool accepting automaton states.
         dead: `(Q,)` bool automaton states from which acceptance is unreachable.
         initial_q: `()` int32 automaton state before the first label is read.
@@ -133,8 +138,9 @@ def make_params(
 
     Args:
         mdp: the grid MDP over `S` cells (`grid_mdp`); its transitions are used, not its reward.
-        labels: `(S,)` int label of each cell.
-        delta: `(Q, L)` int DFA transitions (`L` a power of two covering every label).
+        labels: `(S,)` int letter id of each cell, in `[0, L)`.
+        delta: `(Q, L)` int DFA transitions over the letters (`dfa.table(letters)`, or
+            `dfa.delta` with the valuations as ids).
         accepting: `(Q,)` bool.
         initial_q: the DFA's initial state (before reading the start cell's label).
         width: grid width (for the coordinate features).
@@ -143,8 +149,8 @@ def make_params(
         max_steps: episode length limit (>= 1).
 
     Raises:
-        InputError: on shapes that do not fit together, an alphabet that is not a power of
-            two, labels outside the DFA's alphabet, a start cell whose automaton state is
+        InputError: on shapes that do not fit together, labels outside the DFA's alphabet,
+            a start cell whose automaton state is
             already accepting or dead, or `max_steps < 1`.
     """
     num_cells = mdp.num_states
@@ -156,9 +162,6 @@ def make_params(
     if delta.ndim != 2 or accepting.shape != (delta.shape[0],):
         raise InputError(f"delta (Q, L) {delta.shape} and accepting (Q,) {accepting.shape} "
                          "do not fit together")
-    if delta.shape[1] & (delta.shape[1] - 1):
-        raise InputError(f"delta has {delta.shape[1]} labels per state; it needs 2 ** num_atoms "
-                         "(one per atom valuation)")
     if ((delta < 0) | (delta >= delta.shape[0])).any():
         raise InputError("delta holds automaton states outside [0, Q)")
     if labels.min() < 0 or labels.max() >= delta.shape[1]:
@@ -292,13 +295,6 @@ def environment(params: EnvParams) -> Environment:
                        observation_features(params))
 
 
-def _automaton(params: EnvParams) -> DFA:
-    """The automaton of `params` as an `ltl.DFA` (placeholder atom names; labels are bits)."""
-    num_atoms = params.delta.shape[1].bit_length() - 1
-    return DFA(tuple(f"a{i}" for i in range(num_atoms)), np.asarray(params.delta),
-               np.asarray(params.accepting), int(params.initial_q))
-
-
 def _product_mdp(params: EnvParams, *, discount: float | None = None) -> TabularMDP:
     """The task as a `TabularMDP` over the observations `q * S + s`, by `ltl.product_mdp`.
 
@@ -310,9 +306,9 @@ def _product_mdp(params: EnvParams, *, discount: float | None = None) -> Tabular
                       np.diff(np.asarray(params.start_cdf), prepend=0.0),
                       np.zeros(num_cells, bool), discount=discount,
                       horizon=int(params.max_steps) if discount is None else None)
-    product = product_mdp(grid, params.labels, _automaton(params))
-    return product.replace(terminal=np.asarray(product.terminal)
-                           | np.repeat(np.asarray(params.dead), num_cells))
+    stop = np.asarray(params.accepting) | np.asarray(params.dead)
+    return table_product_mdp(grid, np.asarray(params.labels), np.asarray(params.delta),
+                             np.asarray(params.accepting), int(params.initial_q), stop)
 
 
 def _product_successors(params: EnvParams, mdp: TabularMDP | None = None):

@@ -164,3 +164,24 @@ def test_options_and_errors(world):
         heuristic_values(mdp, labels, to_dfa("F r1 & G !r1 & G !o", atoms=ATOMS))
     with pytest.raises(InputError, match="unsatisfiable"):
         reach_avoid_tasks(to_dfa("a & !a"))
+
+
+def test_prior_over_thirty_atoms_equals_the_prior_over_the_atoms_used():
+    """Atoms the formula ignores change the alphabet (2 ** 30 labels, only the shown ones
+    tabulated), not the prior."""
+    spec = "F(r1 & F(r2 & F r3)) & G !o"
+    wide_atoms = ATOMS + [f"x{i}" for i in range(26)]
+    wide = to_dfa(spec, atoms=wide_atoms)
+    narrow = to_dfa(spec, atoms=ATOMS)
+    regions = dict(REGIONS, x3=[(1, 1)], x25=[(0, 0, 2, 6)])
+    mdp = grid_mdp(*SHAPE, discount=0.95)
+    v_wide = heuristic_values(mdp, labels_from_regions(SHAPE, regions, wide), wide)
+    v_narrow = heuristic_values(mdp, labels_from_regions(SHAPE, REGIONS, narrow), narrow)
+    order = [narrow.residuals.index(r) for r in wide.residuals]
+    np.testing.assert_allclose(v_wide, v_narrow[order], atol=1e-5)
+    wide_labels = labels_from_regions(SHAPE, regions, wide)
+    tasks = reach_avoid_tasks(wide, wide_labels)
+    shown = np.unique(wide_labels)
+    assert len(tasks) == 3 and (tasks[0].letters == shown).all() and len(shown) == 7
+    with pytest.raises(InputError, match="pass the MDP's labels"):
+        reach_avoid_tasks(wide)

@@ -19,35 +19,38 @@ ATOMS = ("a", "b", "c")
 traces = st.lists(st.frozensets(st.sampled_from(ATOMS)), min_size=1, max_size=6)
 
 
-def distinguishable(dfa: DFA) -> np.ndarray:
+def distinguishable(dfa: DFA, delta=None) -> np.ndarray:
     """Table filling (independent of the Moore refinement in the library): `(Q, Q)` bool,
     True where some word (the empty one included) tells the two states apart."""
+    delta = dfa.delta if delta is None else delta
     acc = dfa.accepting
     marked = acc[:, None] != acc[None, :]
     while True:
-        wider = marked | marked[dfa.delta[:, None, :], dfa.delta[None, :, :]].any(axis=-1)
+        wider = marked | marked[delta[:, None, :], delta[None, :, :]].any(axis=-1)
         if (wider == marked).all():
             return marked
         marked = wider
 
 
-def assert_minimal(dfa: DFA) -> None:
+def assert_minimal(dfa: DFA, delta=None) -> None:
+    """Reachability and table filling on `delta (Q, L)` (default: the full table)."""
+    delta = dfa.delta if delta is None else delta
     q = dfa.num_states
     reachable = {dfa.initial}
     frontier = [dfa.initial]
     while frontier:
-        nxt = {int(t) for s in frontier for t in dfa.delta[s]} - reachable
+        nxt = {int(t) for s in frontier for t in delta[s]} - reachable
         reachable |= nxt
         frontier = list(nxt)
     assert reachable == set(range(q)), "unreachable states"
-    marked = distinguishable(dfa)
+    marked = distinguishable(dfa, delta)
     assert marked[~np.eye(q, dtype=bool)].all(), "two states accept the same language"
-    if not (dfa.delta == dfa.initial).any():
+    if not (delta == dfa.initial).any():
         # The empty trace is no LTLf trace: the initial state must differ from every other
         # state on some non-empty trace too.
         for other in range(q):
             if other != dfa.initial:
-                assert marked[dfa.delta[dfa.initial], dfa.delta[other]].any()
+                assert marked[delta[dfa.initial], delta[other]].any()
 
 
 def assert_complete(dfa: DFA) -> None:
@@ -176,9 +179,15 @@ def test_unsatisfiable_specifications_are_detected():
 
 
 def test_too_many_atoms_is_an_input_error():
-    names = [f"g{i}" for i in range(17)]
-    with pytest.raises(InputError, match="at most 16"):
-        to_dfa(" | ".join(names))
+    with pytest.raises(InputError, match="at most 62 atoms"):
+        to_dfa(" | ".join(f"g{i}" for i in range(63)))
+    names = " | ".join(f"g{i}" for i in range(17))
+    with pytest.raises(InputError, match="at most 16 atoms"):
+        to_dfa(names, explicit=True)
+    dfa = to_dfa(names)  # symbolic: fine, but no explicit (Q, 2 ** 17) table
+    assert dfa.num_states == 3 and dfa.accepts([{"g16"}]) and not dfa.accepts([set()])
+    with pytest.raises(InputError, match=r"dfa\.table\(letters\)"):
+        _ = dfa.delta
 
 
 def test_arrays_are_read_only_and_jax_indexable():
@@ -237,3 +246,86 @@ def test_progression_stays_linear_for_goal_sequences():
         delta, accepting, residuals = progression_automaton(f, tuple(sorted(f.atoms())))
         assert len(residuals) == n + 2  # one per goal reached, the start, and the sink
         assert to_dfa(f).num_states == n + 2
+
+
+# -- the symbolic alphabet -----------------------------------------------------------------
+
+MANY = tuple(f"p{i}" for i in range(30))
+many_traces = st.lists(st.frozensets(st.sampled_from(MANY), max_size=4), min_size=1,
+                       max_size=6)
+
+
+def projected_table(dfa: DFA, atoms) -> np.ndarray:
+    """`(Q, 2 ** k)` successors on every valuation of `atoms` (the others false): the labels
+    that can tell states apart when the formula mentions only `atoms`."""
+    bits = [1 << dfa.atoms.index(a) for a in sorted(atoms)]
+    letters = [sum(b for i, b in enumerate(bits) if v >> i & 1) for v in range(1 << len(bits))]
+    return dfa.table(np.array(letters, np.int64))
+
+
+@settings(max_examples=150, deadline=None)
+@given(formulas(("p0", "p7", "p19", "p29")), st.lists(many_traces, min_size=1, max_size=8))
+def test_dfa_over_thirty_atoms_agrees_with_the_semantics_and_is_minimal(f, trace_list):
+    dfa = to_dfa(f, atoms=MANY)
+    assert dfa.atoms == tuple(sorted(MANY)) and dfa.num_labels == 2 ** 30
+    for trace in trace_list:
+        assert dfa.accepts(trace) == evaluate(f, trace), (str(f), trace)
+    assert_minimal(dfa, projected_table(dfa, f.atoms()))
+
+
+@settings(max_examples=80, deadline=None)
+@given(formulas())
+def test_symbolic_and_explicit_constructions_give_the_same_automaton(f):
+    symbolic, explicit = to_dfa(f, atoms=ATOMS), to_dfa(f, atoms=ATOMS, explicit=True)
+    assert (symbolic.delta == explicit.delta).all()
+    assert (symbolic.accepting == explicit.accepting).all()
+    assert symbolic.sink == explicit.sink and symbolic.residuals == explicit.residuals
+
+
+def goal_sequence(n: int) -> str:
+    inner = f"g{n}"
+    for k in range(n - 1, 0, -1):
+        inner = f"g{k} & F({inner})"
+    return f"F({inner}) & G !o"
+
+
+def test_twenty_goals_give_twenty_two_states_quickly():
+    import time
+
+    start = time.perf_counter()
+    dfa = to_dfa(goal_sequence(20))
+    elapsed = time.perf_counter() - start
+    assert dfa.num_states == 22 and len(dfa.atoms) == 21 and dfa.sink is not None
+    assert elapsed < 1.0, elapsed
+    goals = [{f"g{k}"} for k in range(1, 21)]
+    assert dfa.accepts(goals) and not dfa.accepts(goals[:-1])
+    assert not dfa.accepts(goals[:5] + [{"o"}] + goals[5:])
+    assert not dfa.accepts(goals[1:] + goals[:1])  # order matters
+    # one step may reach several goals at once, so a state's guards mention the goals
+    # ahead of it: O(n) cubes per state, against 2 ** 21 labels per state for a table
+    assert sum(len(row) for row in dfa.cubes) < 22 * 100
+    # the table over the labels a grid can show: one goal or the obstacle at a time
+    letters = np.array([0] + [dfa.label({a}) for a in dfa.atoms], np.int64)
+    table = dfa.table(letters)
+    assert table.shape == (22, 22)
+    for q in range(dfa.num_states):
+        assert [dfa.step(q, int(x)) for x in letters] == table[q].tolist()
+    assert_minimal(dfa, table)
+    arrays = dfa.as_jax(letters)
+    assert arrays.delta.shape == (22, 22) and bool(arrays.rejecting[dfa.sink])
+
+
+def test_hand_built_dfa_from_cubes_is_validated():
+    a = 1  # bit of atom "a"
+    dfa = DFA(("a",), cubes=[[(a, a, 1), (a, 0, 0)], [(0, 0, 1)]], accepting=[False, True])
+    assert dfa.delta.tolist() == [[0, 1], [1, 1]] and dfa.guards(0) == {0: "!a", 1: "a"}
+    with pytest.raises(InputError, match="overlap"):
+        DFA(("a",), cubes=[[(a, a, 1), (0, 0, 0)], [(0, 0, 1)]], accepting=[False, True])
+    with pytest.raises(InputError, match="cover 1 of the 2"):
+        DFA(("a",), cubes=[[(a, a, 1)], [(0, 0, 1)]], accepting=[False, True])
+    with pytest.raises(InputError, match="outside"):
+        DFA(("a",), cubes=[[(0, 0, 3)]], accepting=[False])
+    with pytest.raises(InputError, match="either"):
+        DFA(("a",), np.zeros((1, 2), int), [False], cubes=[[(0, 0, 0)]])
+    with pytest.raises(InputError, match="outside"):
+        to_dfa("F a").table([0, 2])

@@ -262,8 +262,9 @@ def test_make_params_rejects_bad_input():
         G.make_params(mdp, labels + 16, dfa.delta, dfa.accepting, 0, width=8, start=0)
     with pytest.raises(InputError, match="max_steps"):
         G.make_params(mdp, labels, dfa.delta, dfa.accepting, 0, width=8, start=0, max_steps=0)
-    with pytest.raises(InputError, match=r"2 \*\* num_atoms"):
-        G.make_params(mdp, labels, dfa.delta[:, :12], dfa.accepting, 0, width=8, start=0)
+    with pytest.raises(InputError, match="alphabet"):  # a table over 12 letters: ids < 12
+        G.make_params(mdp, np.full_like(labels, 12), dfa.delta[:, :12], dfa.accepting, 0,
+                      width=8, start=0)
 
 
 def test_environment_bundles_the_task():

@@ -138,3 +138,28 @@ def test_product_errors(world):
         product_mdp(mdp, labels.astype(float), dfa)
     with pytest.raises(InputError, match="unsatisfiable"):
         product_mdp(mdp, labels, to_dfa("F r1 & G !r1", atoms=ATOMS))
+
+
+def test_product_over_thirty_atoms_uses_only_the_letters_the_grid_shows():
+    from bcirl.tasks.ltl import alphabet
+
+    atoms = [f"g{i}" for i in range(1, 30)] + ["o"]
+    inner = "g5"
+    for k in (4, 3, 2, 1):
+        inner = f"g{k} & F({inner})"
+    dfa = to_dfa(f"F({inner}) & G !o", atoms=atoms)
+    regions = {f"g{k}": [(k - 1, 4)] for k in range(1, 6)}
+    regions.update({"o": [(1, 1, 3, 3)], "g29": [(4, 0)], "g17": [(0, 0)]})
+    labels = labels_from_regions((5, 5), regions, dfa)
+    letters, ids = alphabet(labels)
+    assert (letters[ids] == labels).all() and len(letters) == 9  # none, 5 goals, o, g17, g29
+    mdp = grid_mdp(5, 5, discount=0.9)
+    prod = product_mdp(mdp, labels, dfa)
+    nxt = np.asarray(prod.next_states)
+    q_of = np.repeat(np.arange(dfa.num_states), 25)
+    s = nxt % 25
+    brute = np.vectorize(lambda q, cell: dfa.step(int(q), int(labels[cell])))
+    assert (nxt // 25 == brute(q_of[:, None, None], s)).all()
+    assert ((q_of == dfa.sink) | dfa.accepting[q_of] == np.asarray(prod.terminal)).all()
+    with pytest.raises(InputError, match="explicit table"):
+        _ = dfa.delta

@@ -4,11 +4,13 @@
     dfa = check_satisfiable(to_dfa(spec, atoms=["o", "r1", "r2", "r3"]))
     labels = labels_from_regions((8, 8), {"r1": [(0, 7)], "o": [(3, 2, 5, 4)]}, dfa)
     prod = product_mdp(mdp, labels, dfa)            # state p = q * S + s
+    letters, ids = alphabet(labels)                 # the labels the grid shows, per-cell ids
+    table = dfa.table(letters)                      # (Q, L) transitions over them
     v0 = heuristic_values(mdp, labels, dfa)         # (Q, S) critic initialisation
 """
 
 from .decompose import ReachAvoid, distance_to_acceptance, heuristic_values, reach_avoid_tasks
-from .dfa import DFA, MAX_ATOMS, DFAArrays, check_satisfiable, to_dfa
+from .dfa import DFA, MAX_ATOMS, MAX_EXPLICIT_ATOMS, DFAArrays, check_satisfiable, to_dfa
 from .parser import (
     ATOM_PATTERN,
     MAX_DEPTH,
@@ -31,7 +33,14 @@ from .parser import (
     depth,
     parse,
 )
-from .product import check_labels, labels_from_regions, product_mdp, product_state
+from .product import (
+    alphabet,
+    check_labels,
+    labels_from_regions,
+    product_mdp,
+    product_state,
+    table_product_mdp,
+)
 from .semantics import evaluate, holds
 
 __all__ = [
@@ -60,9 +69,12 @@ __all__ = [
     "DFA",
     "DFAArrays",
     "MAX_ATOMS",
+    "MAX_EXPLICIT_ATOMS",
     "to_dfa",
     "check_satisfiable",
     "product_mdp",
+    "table_product_mdp",
+    "alphabet",
     "product_state",
     "labels_from_regions",
     "check_labels",

@@ -12,7 +12,8 @@ def _layers(dfa) -> np.ndarray:
     automaton's strongly connected components (states of one cycle share a column)."""
     q_count = dfa.num_states
     step = np.zeros((q_count, q_count), bool)
-    step[np.repeat(np.arange(q_count), dfa.num_labels), dfa.delta.reshape(-1)] = True
+    for q in range(q_count):
+        step[q, dfa.successors(q)] = True
     reach = step.copy()
     while True:
         wider = reach | ((reach.astype(np.int32) @ reach.astype(np.int32)) > 0)

@@ -26,8 +26,8 @@ import numpy as np
 
 from bcirl.models import InputError, TabularMDP, value_iteration
 
-from .dfa import DFA, check_satisfiable
-from .product import check_labels
+from .dfa import DFA, MAX_EXPLICIT_ATOMS, check_satisfiable
+from .product import alphabet, check_labels
 
 __all__ = ["ReachAvoid", "reach_avoid_tasks", "distance_to_acceptance", "heuristic_values"]
 
@@ -36,10 +36,15 @@ __all__ = ["ReachAvoid", "reach_avoid_tasks", "distance_to_acceptance", "heurist
 class ReachAvoid:
     """One reach-avoid sub-task: the automaton state q and what its labels do.
 
+    The per-label arrays run over `letters`: every label `0 .. 2 ** n - 1` for automata over
+    at most `MAX_EXPLICIT_ATOMS` atoms (so `progress[label]` works), else the distinct labels
+    the MDP shows.
+
     Attributes:
         state: the DFA state q (neither accepting nor the sink).
         distance: the fewest transitions from q to an accepting state (over the labels
             considered; -1 if none).
+        letters: `(L,)` int64, the labels the arrays below run over.
         progress: `(L,)` bool, labels moving forward: to an accepting state, or to a
             non-sink state that cannot lead back to q.
         avoid: `(L,)` bool, labels moving to the rejecting sink.
@@ -50,29 +55,42 @@ class ReachAvoid:
 
     state: int
     distance: int
+    letters: np.ndarray
     progress: np.ndarray
     avoid: np.ndarray
     stay: np.ndarray
     successor: np.ndarray
 
 
-def _allowed(dfa: DFA, labels) -> np.ndarray:
-    """`(L,)` bool: the labels to consider (those the MDP shows, or all)."""
-    allowed = np.zeros(dfa.num_labels, bool)
-    if labels is None:
-        allowed[:] = True
-    else:
-        allowed[np.asarray(labels, dtype=np.int64).reshape(-1)] = True
-    return allowed
+def _letters(dfa: DFA, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(letters (L,), allowed (L,) bool, table (Q, L))`: the labels considered, which of
+    them the MDP shows (all, without labels), and the automaton over them.
+
+    Raises:
+        InputError: no labels for an automaton over more than `MAX_EXPLICIT_ATOMS` atoms.
+    """
+    small = len(dfa.atoms) <= MAX_EXPLICIT_ATOMS
+    if labels is None and not small:
+        raise InputError(f"an automaton over {len(dfa.atoms)} atoms has 2 ** {len(dfa.atoms)} "
+                         "labels; pass the MDP's labels so only those it shows are considered")
+    shown = None if labels is None else alphabet(
+        dfa.check_letters(np.asarray(labels).reshape(-1), "labels"))[0]
+    letters = np.arange(dfa.num_labels, dtype=np.int64) if small else shown
+    allowed = np.ones(len(letters), bool)
+    if shown is not None and small:
+        allowed[:] = False
+        allowed[shown] = True
+    table = dfa.delta if small else dfa.table(letters)
+    return letters, allowed, table
 
 
-def _reachability(dfa: DFA, allowed: np.ndarray) -> np.ndarray:
+def _reachability(dfa: DFA, table: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     """`(Q, Q)` bool: q' reachable from q in one or more steps, never leaving an accepting
     state (the product stops there)."""
     q_count = dfa.num_states
     step = np.zeros((q_count, q_count), bool)
     rows = np.repeat(np.arange(q_count), int(allowed.sum()))
-    step[rows, dfa.delta[:, allowed].reshape(-1)] = True
+    step[rows, table[:, allowed].reshape(-1)] = True
     step[dfa.accepting] = False
     reach = step.copy()
     while True:
@@ -88,10 +106,11 @@ def distance_to_acceptance(dfa: DFA, labels=None) -> np.ndarray:
 
     Args:
         dfa: the automaton.
-        labels: optional `(S,)` labels of an MDP; only the labels it shows are used.
+        labels: optional `(S,)` labels of an MDP; only the labels it shows are used
+            (required beyond `MAX_EXPLICIT_ATOMS` atoms).
     """
-    allowed = _allowed(dfa, labels)
-    delta = dfa.delta[:, allowed]
+    _, allowed, table = _letters(dfa, labels)
+    delta = table[:, allowed]
     dist = np.where(dfa.accepting, 0, -1)
     d = 0
     while True:
@@ -115,22 +134,23 @@ def reach_avoid_tasks(dfa: DFA, labels=None) -> list[ReachAvoid]:
             make neither progress nor detours).
 
     Raises:
-        InputError: if the specification is unsatisfiable.
+        InputError: if the specification is unsatisfiable, or no labels are given for an
+            automaton over more than `MAX_EXPLICIT_ATOMS` atoms.
     """
     check_satisfiable(dfa)
-    allowed = _allowed(dfa, labels)
-    reach = _reachability(dfa, allowed)
+    letters, allowed, table = _letters(dfa, labels)
+    reach = _reachability(dfa, table, allowed)
     dist = distance_to_acceptance(dfa, labels)
     order = sorted(range(dfa.num_states), key=lambda q: (int(reach[q].sum()), q))
     tasks = []
     for q in order:
         if dfa.accepting[q] or q == dfa.sink:
             continue
-        succ = dfa.delta[q].copy()
+        succ = table[q].copy()
         avoid = allowed & (succ == dfa.sink) if dfa.sink is not None else np.zeros_like(allowed)
         stay = allowed & (succ == q)
         progress = allowed & ~avoid & ~stay & ~reach[succ, q]
-        tasks.append(ReachAvoid(q, int(dist[q]), progress, avoid, stay, succ))
+        tasks.append(ReachAvoid(q, int(dist[q]), letters, progress, avoid, stay, succ))
     return tasks
 
 
@@ -186,11 +206,13 @@ def heuristic_values(
     mdp_terminal = np.asarray(mdp.terminal)
     next_states, next_probs = np.asarray(mdp.next_states), np.asarray(mdp.next_probs)
     # (Q, S): can the product be in (q, s)? Only if some transition reads labels[s] into q.
+    letters, ids = alphabet(labels)
     visitable = np.zeros_like(values, bool)
-    visitable[dfa.delta[:, labels], cells[None, :]] = True
+    visitable[dfa.table(letters)[:, ids], cells[None, :]] = True
     for task in tasks:
-        succ = task.successor[labels]  # (S,) automaton state after entering each cell
-        ends = task.progress[labels] | task.avoid[labels]
+        col = np.searchsorted(task.letters, labels)  # (S,) position of each cell's label
+        succ = task.successor[col]  # (S,) automaton state after entering each cell
+        ends = task.progress[col] | task.avoid[col]
         boundary = np.where(ends, values[succ, cells], 0.0)
         sub = TabularMDP(next_states, next_probs, np.full(num_states, 1.0 / num_states),
                          mdp_terminal | ends, discount=gamma)

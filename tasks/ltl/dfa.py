@@ -1,16 +1,21 @@
-"""LTLf to a complete, minimal DFA: symbolic formula progression, then Moore minimisation.
+"""LTLf to a complete, minimal DFA over a symbolic alphabet: formula progression, then Moore
+minimisation on decision diagrams.
 
-The alphabet is the set of atom valuations, encoded as integer labels: bit i of a label is
-set iff `dfa.atoms[i]` is true at that step, so there are `2 ** len(atoms)` labels (9 atoms
-give 512). The automaton reads the trace's labels from the first step; `initial` is the
-state of the empty prefix, and a (non-empty) trace is accepted iff the state after its last
-label is accepting. Unreachable states are never built; the rejecting sink, when the
-language has one, is explicit (`dfa.sink`) and every other state can still reach acceptance.
+A label is an atom valuation encoded as an integer: bit i is set iff `dfa.atoms[i]` is true
+at that step (`2 ** len(atoms)` labels in all). Transitions are *guards*, not a table: each
+state holds disjoint cubes `(mask, value, target)` covering every label (a label `l` takes
+the cube with `l & mask == value`), so automata over 30 or 60 atoms stay small. The table an
+environment needs is `dfa.table(letters)`: `(Q, L)` over the `L` labels it can actually
+produce (`ltl.alphabet(labels)` finds them); `dfa.delta`, the full `(Q, 2 ** n)` table, exists
+for at most `MAX_EXPLICIT_ATOMS` atoms. The automaton reads the trace's labels from the first
+step; `initial` is the state of the empty prefix, and a (non-empty) trace is accepted iff the
+state after its last label is accepting. Unreachable states are never built; the rejecting
+sink, when the language has one, is explicit (`dfa.sink`) and every other state can still
+reach acceptance.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Collection, Iterable, Sequence
 from typing import NamedTuple
 
@@ -20,20 +25,23 @@ import numpy as np
 
 from bcirl.models import InputError
 
-from ._progression import Builder, show
+from . import _construct, _guards
+from ._construct import MAX_EXPLICIT_ATOMS
 from .parser import ATOM_PATTERN, Formula, check_depth, parse
 
-__all__ = ["DFA", "DFAArrays", "to_dfa", "check_satisfiable", "MAX_ATOMS"]
+__all__ = ["DFA", "DFAArrays", "to_dfa", "check_satisfiable", "MAX_ATOMS",
+           "MAX_EXPLICIT_ATOMS", "progression_automaton"]
 
-MAX_ATOMS = 16
-_MAX_STATES = 20_000
+MAX_ATOMS = 62  # labels are int64 bit patterns
+progression_automaton = _construct.explicit_automaton  # the explicit table, for comparison
 
 
 class DFAArrays(NamedTuple):
-    """The automaton as JAX arrays, for `delta[q, label]` inside `jit`.
+    """The automaton as JAX arrays, for `delta[q, letter]` inside `jit`.
 
     Attributes:
-        delta: `(Q, 2 ** len(atoms))` int32 transition table.
+        delta: `(Q, L)` int32 transition table over the letters it was built for (all
+            `2 ** len(atoms)` labels by default).
         accepting: `(Q,)` bool.
         rejecting: `(Q,)` bool, True at the rejecting sink.
         initial: `()` int32, the empty-prefix state.
@@ -45,71 +53,115 @@ class DFAArrays(NamedTuple):
     initial: jax.Array
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
 class DFA:
-    """A complete deterministic automaton over atom-valuation labels.
+    """A complete deterministic automaton over atom-valuation labels, with guard transitions.
+
+    Build it with `to_dfa`, or by hand from an explicit table `delta (Q, 2 ** n)` (at most
+    `MAX_EXPLICIT_ATOMS` atoms) or from `cubes`: per state, disjoint `(mask, value, target)`
+    cubes covering every label. Instances are immutable; equality is identity.
 
     Attributes:
         atoms: sorted atom names; bit i of a label is `atoms[i]`.
-        delta: `(Q, 2 ** len(atoms))` int32, `delta[q, label]` the successor (read-only).
+        cubes: per state, a tuple of `(mask, value, target)` cubes (the guards).
         accepting: `(Q,)` bool (read-only).
         initial: the state of the empty prefix (0 for automata built by `to_dfa`).
         sink: the rejecting sink (non-accepting, every label loops), or None if none exists.
         formula: the specification's text (empty if the DFA was built by hand).
         residuals: per state, the formula the rest of the trace must satisfy (for display).
+
+    Raises:
+        InputError: a table of the wrong shape, states out of range, guards that overlap
+            or leave a label without successor, or a `sink` that is not one.
     """
 
-    atoms: tuple[str, ...]
-    delta: np.ndarray
-    accepting: np.ndarray
-    initial: int = 0
-    sink: int | None = None
-    formula: str = ""
-    residuals: tuple[str, ...] = ()
-
-    def __post_init__(self):
-        atoms = tuple(self.atoms)
-        delta = np.array(self.delta, dtype=np.int32)
-        accepting = np.array(self.accepting, dtype=bool)
-        num_labels = 1 << len(atoms)
-        if delta.ndim != 2 or delta.shape[1] != num_labels or delta.shape[0] == 0:
-            raise InputError(f"delta must have shape (Q, 2 ** {len(atoms)} = {num_labels}) "
-                             f"with Q >= 1, got {delta.shape}")
-        q = delta.shape[0]
-        bad = (delta < 0) | (delta >= q)
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise InputError(f"delta has state {int(delta[idx])} at {idx}, outside [0, {q})")
+    def __init__(self, atoms: Sequence[str], delta=None, accepting=None, initial: int = 0,
+                 sink: int | None = None, formula: str = "", residuals: Sequence[str] = (),
+                 *, cubes=None):
+        atoms = tuple(atoms)
+        if (delta is None) == (cubes is None):
+            raise InputError("give the transitions either as delta (Q, 2 ** n) or as cubes")
+        table = None
+        if delta is not None:
+            if len(atoms) > MAX_EXPLICIT_ATOMS:
+                raise InputError(f"an explicit table over {len(atoms)} atoms has 2 ** "
+                                 f"{len(atoms)} columns; give cubes instead (at most "
+                                 f"{MAX_EXPLICIT_ATOMS} atoms for delta)")
+            table = np.array(delta, dtype=np.int32)
+            num_labels = 1 << len(atoms)
+            if table.ndim != 2 or table.shape[1] != num_labels or table.shape[0] == 0:
+                raise InputError(f"delta must have shape (Q, 2 ** {len(atoms)} = {num_labels}) "
+                                 f"with Q >= 1, got {table.shape}")
+            bad = (table < 0) | (table >= table.shape[0])
+            if bad.any():
+                idx = tuple(int(i) for i in np.argwhere(bad)[0])
+                raise InputError(f"delta has state {int(table[idx])} at {idx}, outside "
+                                 f"[0, {table.shape[0]})")
+            diagrams = _guards.Diagrams()
+            cubes = [sorted(diagrams.cubes(diagrams.from_table(row))) for row in table]
+            table.setflags(write=False)
+        cubes = _guards.check_cubes(cubes, len(atoms))
+        q = len(cubes)
+        accepting = np.array(accepting, dtype=bool)
         if accepting.shape != (q,):
             raise InputError(f"accepting must have shape ({q},), got {accepting.shape}")
-        if not 0 <= int(self.initial) < q:
-            raise InputError(f"initial state {self.initial} lies outside [0, {q})")
-        if self.sink is not None and (accepting[self.sink] or (delta[self.sink] != self.sink)
-                                      .any()):
-            raise InputError(f"state {self.sink} is not a rejecting sink")
-        delta.setflags(write=False)
+        if not 0 <= int(initial) < q:
+            raise InputError(f"initial state {initial} lies outside [0, {q})")
+        if sink is not None and (accepting[sink] or any(t != sink for _, _, t in cubes[sink])):
+            raise InputError(f"state {sink} is not a rejecting sink")
         accepting.setflags(write=False)
-        residuals = tuple(self.residuals) or tuple(f"q{i}" for i in range(q))
-        for name, value in (("atoms", atoms), ("delta", delta), ("accepting", accepting),
-                            ("initial", int(self.initial)), ("residuals", residuals)):
-            object.__setattr__(self, name, value)
+        self.atoms, self.cubes, self.accepting = atoms, cubes, accepting
+        self.initial, self.sink, self.formula = int(initial), sink, formula
+        self.residuals = tuple(residuals) or tuple(f"q{i}" for i in range(q))
+        self._delta = table
+
+    def __setattr__(self, name, value):
+        if name in getattr(self, "__dict__", {}) and name != "_delta":
+            raise AttributeError(f"DFA is immutable; cannot set {name!r}")
+        object.__setattr__(self, name, value)
+
+    def __repr__(self) -> str:
+        return (f"DFA({self.num_states} states, atoms={list(self.atoms)}, "
+                f"formula={self.formula!r})")
 
     @property
     def num_states(self) -> int:
-        return self.delta.shape[0]
+        return len(self.cubes)
 
     @property
     def num_labels(self) -> int:
         """The alphabet size, `2 ** len(atoms)`."""
-        return self.delta.shape[1]
+        return 1 << len(self.atoms)
+
+    @property
+    def delta(self) -> np.ndarray:
+        """The explicit `(Q, 2 ** len(atoms))` int32 table (read-only).
+
+        Raises:
+            InputError: over more than `MAX_EXPLICIT_ATOMS` atoms (use `table(letters)`).
+        """
+        if self._delta is None:
+            if len(self.atoms) > MAX_EXPLICIT_ATOMS:
+                raise InputError(
+                    f"this automaton has {len(self.atoms)} atoms, so its explicit table would "
+                    f"have 2 ** {len(self.atoms)} columns (at most {MAX_EXPLICIT_ATOMS} atoms); "
+                    "use dfa.table(letters) over the labels your environment produces "
+                    "(ltl.alphabet(labels) lists them)")
+            table = self.table(np.arange(self.num_labels))
+            table.setflags(write=False)
+            self._delta = table
+        return self._delta
+
+    def successors(self, q: int) -> list[int]:
+        """The distinct successor states of `q`, sorted."""
+        return sorted({t for _, _, t in self.cubes[q]})
 
     @property
     def satisfiable(self) -> bool:
         """Whether some non-empty trace is accepted."""
-        seen, frontier = set(), {int(t) for t in self.delta[self.initial]}
+        seen, frontier = set(), set(self.successors(self.initial))
         while frontier:
             seen |= frontier
-            frontier = {int(t) for q in frontier for t in self.delta[q]} - seen
+            frontier = {t for q in frontier for t in self.successors(q)} - seen
         return bool(self.accepting[sorted(seen)].any())
 
     def label(self, atom_set: Collection[str]) -> int:
@@ -130,27 +182,58 @@ class DFA:
         return out
 
     def labels(self, trace: Iterable[Collection[str]]) -> np.ndarray:
-        """`(T,)` int32 labels of a trace (a sequence of sets of atom names)."""
+        """`(T,)` int64 labels of a trace (a sequence of sets of atom names)."""
         out = []
         for t, step in enumerate(trace):
             try:
                 out.append(self.label(step))
             except InputError as err:
                 raise InputError(f"step {t} of the trace: {err}") from None
-        return np.asarray(out, dtype=np.int32)
+        return np.asarray(out, dtype=np.int64)
+
+    def check_letters(self, letters, name: str = "letters") -> np.ndarray:
+        """Validate integer labels (any shape) against the alphabet; returns them as int64.
+
+        Raises:
+            InputError: non-integers, or a label outside `[0, 2 ** len(atoms))`.
+        """
+        arr = np.asarray(letters)
+        if arr.size and not np.issubdtype(arr.dtype, np.integer):
+            raise InputError(f"{name} must be integers (bit i = atom {list(self.atoms)}"
+                             f"[i]), got dtype {arr.dtype}")
+        arr = arr.astype(np.int64)
+        bad = (arr < 0) | (arr >= self.num_labels)
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            where = f"[{idx[0]}]" if len(idx) == 1 else str(list(idx))
+            raise InputError(f"{name}{where} = {int(arr[idx])} lies outside [0, "
+                             f"{self.num_labels}) for atoms {list(self.atoms)}")
+        return arr
+
+    def table(self, letters) -> np.ndarray:
+        """`(Q, L)` int32 successors on the labels `letters (L,)` (column j: `letters[j]`).
+
+        Raises:
+            InputError: a label outside the alphabet.
+        """
+        letters = self.check_letters(letters).reshape(-1)
+        return _guards.evaluate(self.cubes, letters)
 
     def step(self, q: int, label: int) -> int:
         """The successor of state `q` on `label`."""
         if not (0 <= q < self.num_states and 0 <= label < self.num_labels):
             raise InputError(f"state {q} or label {label} out of range "
                              f"([0, {self.num_states}) and [0, {self.num_labels}))")
-        return int(self.delta[q, label])
+        for mask, value, target in self.cubes[q]:
+            if label & mask == value:
+                return target
+        raise InputError("internal error: guards do not cover the label")  # checked at init
 
     def run(self, trace: Sequence[Collection[str]]) -> list[int]:
         """The states visited on a trace: `[initial, after step 0, ..., after the last]`."""
         states = [self.initial]
         for label in self.labels(trace):
-            states.append(int(self.delta[states[-1], label]))
+            states.append(self.step(states[-1], int(label)))
         return states
 
     def accepts(self, trace: Sequence[Collection[str]]) -> bool:
@@ -163,18 +246,24 @@ class DFA:
             raise InputError("LTLf traces are non-empty; give at least one step")
         return bool(self.accepting[self.run(trace)[-1]])
 
-    def as_jax(self) -> DFAArrays:
-        """The transition table and masks as JAX arrays."""
+    def as_jax(self, letters=None) -> DFAArrays:
+        """The transition table over `letters (L,)` (default: every label) and the masks as
+        JAX arrays; index the table by letter position, not by label."""
+        table = self.delta if letters is None else self.table(letters)
         rejecting = np.zeros(self.num_states, bool)
         if self.sink is not None:
             rejecting[self.sink] = True
-        return DFAArrays(jnp.asarray(self.delta), jnp.asarray(self.accepting),
+        return DFAArrays(jnp.asarray(table), jnp.asarray(self.accepting),
                          jnp.asarray(rejecting), jnp.asarray(self.initial, jnp.int32))
 
     def guards(self, q: int) -> dict[int, str]:
         """Successor state -> Boolean guard text (a sum of cubes over the atoms) from `q`."""
-        row = self.delta[q]
-        return {int(t): " | ".join(_cover(row, self.atoms, int(t))) for t in np.unique(row)}
+        out: dict[int, list[str]] = {}
+        for mask, value, target in self.cubes[q]:
+            lits = [("" if value >> i & 1 else "!") + a for i, a in enumerate(self.atoms)
+                    if mask >> i & 1]
+            out.setdefault(target, []).append(" & ".join(lits) or "true")
+        return {t: " | ".join(out[t]) for t in sorted(out)}
 
     def to_dot(self) -> str:
         """The automaton in Graphviz DOT text (no Graphviz needed to produce it)."""
@@ -204,31 +293,6 @@ def _escape(text: str) -> str:
     return text.replace("\\", "\\\\").replace('"', '\\"')
 
 
-def _cover(row: np.ndarray, atoms: tuple[str, ...], target: int) -> list[str]:
-    """Cubes (conjunctions of literals) covering the labels of `row` equal to `target`."""
-    n = len(atoms)
-    # Axis k of the reshaped table is atom n-1-k (label bit i is atoms[i]).
-    table = (row == target).reshape((2,) * n) if n else (row == target).reshape(())
-    cubes = _cubes(table, list(range(n - 1, -1, -1)))
-    return [" & ".join(("" if v else "!") + atoms[i] for i, v in sorted(c)) or "true"
-            for c in cubes]
-
-
-def _cubes(table: np.ndarray, names: list[int]) -> list[list[tuple[int, bool]]]:
-    if table.all():
-        return [[]]
-    if not table.any():
-        return []
-    for axis in range(table.ndim):  # drop the atoms the function does not depend on
-        low, high = np.take(table, 0, axis), np.take(table, 1, axis)
-        if (low == high).all():
-            return _cubes(low, names[:axis] + names[axis + 1:])
-    low, high = np.take(table, 0, 0), np.take(table, 1, 0)
-    rest = names[1:]
-    return ([[(names[0], False), *c] for c in _cubes(low, rest)]
-            + [[(names[0], True), *c] for c in _cubes(high, rest)])
-
-
 def _check_atoms(atoms: Iterable[str]) -> tuple[str, ...]:
     if isinstance(atoms, str):
         raise InputError(f"atoms must be a collection of names, got the string {atoms!r}")
@@ -238,80 +302,54 @@ def _check_atoms(atoms: Iterable[str]) -> tuple[str, ...]:
                 "true", "false"):
             raise InputError(f"atom {name!r} is not a lower-case name [a-z][a-z0-9_]*")
     if len(names) > MAX_ATOMS:
-        raise InputError(f"{len(names)} atoms give 2 ** {len(names)} labels; at most "
+        raise InputError(f"{len(names)} atoms: labels are 64-bit integers, so at most "
                          f"{MAX_ATOMS} atoms are supported")
     return tuple(names)
 
 
-def _minimise(delta: np.ndarray, accepting: np.ndarray) -> np.ndarray:
-    """Moore partition refinement: `(Q,)` block index of each state (blocks = classes)."""
-    block = accepting.astype(np.int64)
-    count = len(set(block.tolist()))
-    while True:
-        signature = np.ascontiguousarray(np.concatenate([block[:, None], block[delta]], axis=1))
-        ids: dict[bytes, int] = {}
-        new = np.array([ids.setdefault(row.tobytes(), len(ids)) for row in signature])
-        if len(ids) == count:
-            return new
-        block, count = new, len(ids)
+def _sink(cubes, accepting: np.ndarray) -> int | None:
+    for q, row in enumerate(cubes):
+        if not accepting[q] and all(t == q for _, _, t in row):
+            return q
+    return None
 
 
-def _quotient(delta, accepting, residuals, initial):
-    """Minimal automaton renumbered in breadth-first order from the initial state."""
-    block = _minimise(delta, accepting)
-    rep = {}
-    for q in np.argsort([len(r) for r in residuals], kind="stable"):
-        rep.setdefault(int(block[q]), int(q))  # shortest residual text represents a block
-    reps = np.array([rep[b] for b in range(len(rep))])
-    block_delta = block[delta[reps]]  # (B, L)
-    index = np.full(len(reps), -1)
-    order = [int(block[initial])]
-    index[order[0]] = 0
-    for b in order:  # grows while iterating: breadth-first, labels in increasing order
-        row = block_delta[b]
-        _, first = np.unique(row, return_index=True)
-        for t in row[np.sort(first)]:
-            if index[t] < 0:
-                index[t] = len(order)
-                order.append(int(t))
-    new_delta = index[block_delta[order]].astype(np.int32)
-    return new_delta, accepting[reps[order]], tuple(residuals[reps[b]] for b in order)
+def _symbolic(formula: Formula, atoms: tuple[str, ...], simplify: bool):
+    cubes, accepting, residuals = _construct.symbolic_automaton(formula, atoms,
+                                                                simplify=simplify)
+    new_cubes, new_accepting, new_residuals, roots = _construct.quotient_symbolic(
+        cubes, accepting, residuals)
+    enters_initial = any(t == 0 for row in cubes for _, _, t in row)
+    if not enters_initial and any(roots[q] == roots[0] and new_accepting[q] != new_accepting[0]
+                                  for q in range(1, len(roots))):
+        # No way back to the initial state, so its accepting bit only decides the empty
+        # trace, which is no LTLf trace: flip it to merge the state with its twin.
+        flipped = accepting.copy()
+        flipped[0] = not flipped[0]
+        new_cubes, new_accepting, new_residuals, _ = _construct.quotient_symbolic(
+            cubes, flipped, residuals)
+    return dict(cubes=new_cubes, sink=_sink(new_cubes, new_accepting)), new_accepting, \
+        new_residuals
 
 
-def _sink(delta: np.ndarray, accepting: np.ndarray) -> int | None:
-    loops = (delta == np.arange(len(delta))[:, None]).all(axis=1) & ~accepting
-    return int(np.argmax(loops)) if loops.any() else None
-
-
-def progression_automaton(formula: Formula, atoms: tuple[str, ...], *, simplify: bool = True):
-    """The (unminimised) automaton of progression residuals reachable from `formula`.
-
-    Returns:
-        `(delta (Q, 2 ** n) int32, accepting (Q,) bool, residual texts)`, state 0 initial.
-    """
-    builder = Builder(simplify=simplify)
-    index = {a: i for i, a in enumerate(atoms)}
-    all_labels = np.arange(1 << len(atoms))
-    states = [builder.normal(builder.nnf(formula))]
-    ids = {states[0].key: 0}
-    rows = []
-    while len(rows) < len(states):
-        row = np.empty(len(all_labels), np.int32)
-        for mask, value, target in builder.successors(states[len(rows)], index):
-            if target.key not in ids:
-                ids[target.key] = len(states)
-                states.append(target)
-                if len(states) > _MAX_STATES:
-                    raise InputError(f"the automaton exceeds {_MAX_STATES} states before "
-                                     "minimisation; simplify the specification")
-            row[(all_labels & mask) == value] = ids[target.key]
-        rows.append(row)
-    accepting = np.array([bool(s.eps) for s in states])
-    return np.stack(rows), accepting, tuple(show(s) for s in states)
+def _explicit(formula: Formula, atoms: tuple[str, ...], simplify: bool):
+    delta, accepting, residuals = _construct.explicit_automaton(formula, atoms,
+                                                                simplify=simplify)
+    new_delta, new_accepting, new_residuals = _construct.quotient_explicit(
+        delta, accepting, residuals)
+    if not (delta == 0).any() and ((new_delta[1:] == new_delta[0]).all(axis=1)
+                                   & (new_accepting[1:] != new_accepting[0])).any():
+        flipped = accepting.copy()  # as in _symbolic
+        flipped[0] = not flipped[0]
+        new_delta, new_accepting, new_residuals = _construct.quotient_explicit(
+            delta, flipped, residuals)
+    loops = (new_delta == np.arange(len(new_delta))[:, None]).all(axis=1) & ~new_accepting
+    sink = int(np.argmax(loops)) if loops.any() else None
+    return dict(delta=new_delta, sink=sink), new_accepting, new_residuals
 
 
 def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
-           simplify: bool = True) -> DFA:
+           simplify: bool = True, explicit: bool = False) -> DFA:
     """Translate an LTLf formula to its complete minimal DFA.
 
     Args:
@@ -321,6 +359,9 @@ def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
             ignores) widen the alphabet.
         simplify: prune progression states by syntactic implication (keep True; the
             benchmark switches it off to measure its effect).
+        explicit: build the old way, one successor per label of the `2 ** n` alphabet and
+            Moore refinement on the table (at most `MAX_EXPLICIT_ATOMS` atoms; for
+            comparison: the automaton is the same).
 
     Returns:
         The `DFA`, minimal among complete DFAs that agree on every non-empty trace (the
@@ -330,8 +371,8 @@ def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
 
     Raises:
         InputError: on a malformed formula, one nesting deeper than `MAX_DEPTH`, bad atom
-            names, more than `MAX_ATOMS` atoms, a formula atom missing from `atoms`, or an
-            automaton too large to build (see `progression_automaton`).
+            names, more than `MAX_ATOMS` atoms (`MAX_EXPLICIT_ATOMS` with `explicit`), a
+            formula atom missing from `atoms`, or an automaton too large to build.
     """
     if isinstance(formula, str):
         formula = parse(formula)
@@ -347,17 +388,10 @@ def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
         if missing:
             raise InputError(f"the formula {str(formula)!r} mentions unknown atom "
                              f"{missing[0]!r}; the known atoms are {list(atoms)}")
-    delta, accepting, residuals = progression_automaton(formula, atoms, simplify=simplify)
-    new_delta, new_accepting, new_residuals = _quotient(delta, accepting, residuals, 0)
-    if not (delta == 0).any() and ((new_delta[1:] == new_delta[0]).all(axis=1)
-                                   & (new_accepting[1:] != new_accepting[0])).any():
-        # No way back to the initial state, so its accepting bit only decides the empty
-        # trace, which is no LTLf trace: flip it to merge the state with its twin.
-        flipped = accepting.copy()
-        flipped[0] = not flipped[0]
-        new_delta, new_accepting, new_residuals = _quotient(delta, flipped, residuals, 0)
-    return DFA(atoms, new_delta, new_accepting, 0, _sink(new_delta, new_accepting),
-               str(formula), new_residuals)
+    build = _explicit if explicit else _symbolic
+    transitions, accepting, residuals = build(formula, atoms, simplify)
+    return DFA(atoms, accepting=accepting, formula=str(formula), residuals=residuals,
+               **transitions)
 
 
 def check_satisfiable(dfa: DFA) -> DFA:

@@ -2,8 +2,13 @@
 
 Product state `p = q * S + s` pairs automaton state q with MDP state s. The automaton reads
 the label of the state *entered*: acting in `(q, s)` and landing in `s'` gives
-`q' = delta[q, labels[s']]`; an episode starts in `(delta[initial, labels[s0]], s0)`, so the
+`q' = delta(q, labels[s'])`; an episode starts in `(delta(initial, labels[s0]), s0)`, so the
 start state's label is read too. Accepting and sink product states are terminal.
+
+Labels are atom valuations (bit i: `dfa.atoms[i]`), but an MDP shows only a few of the
+`2 ** n`: `alphabet(labels)` lists the distinct ones (`letters (L,)`) and gives each state
+its letter id, and the automaton is tabulated over those letters only (`dfa.table(letters)`,
+`(Q, L)`), so the product costs O(Q * S * A * K) whatever the number of atoms.
 """
 
 from __future__ import annotations
@@ -16,7 +21,8 @@ from bcirl.models import InputError, TabularMDP
 
 from .dfa import DFA, _check_atoms, check_satisfiable
 
-__all__ = ["product_mdp", "product_state", "labels_from_regions", "check_labels"]
+__all__ = ["product_mdp", "table_product_mdp", "product_state", "labels_from_regions",
+           "check_labels", "alphabet"]
 
 
 def product_state(q: int, s: int, num_mdp_states: int) -> int:
@@ -28,7 +34,7 @@ def check_labels(labels, num_states: int, dfa: DFA) -> np.ndarray:
     """Validate `(S,)` integer labels against the MDP size and the DFA's alphabet.
 
     Returns:
-        The labels as an int32 array.
+        The labels as an int64 array.
 
     Raises:
         InputError: wrong shape, non-integers, or a label outside `[0, 2 ** len(atoms))`.
@@ -37,20 +43,79 @@ def check_labels(labels, num_states: int, dfa: DFA) -> np.ndarray:
     if arr.shape != (num_states,):
         raise InputError(f"labels must have shape ({num_states},) (one per MDP state), "
                          f"got {arr.shape}")
-    if not np.issubdtype(arr.dtype, np.integer):
-        raise InputError(f"labels must be integers (bit i = atom {list(dfa.atoms)}[i]), got "
-                         f"dtype {arr.dtype}")
-    bad = (arr < 0) | (arr >= dfa.num_labels)
-    if bad.any():
-        s = int(np.argmax(bad))
-        raise InputError(f"labels[{s}] = {int(arr[s])} lies outside [0, {dfa.num_labels}) for "
-                         f"atoms {list(dfa.atoms)}")
-    return arr.astype(np.int32)
+    return dfa.check_letters(arr, "labels")
+
+
+def alphabet(labels) -> tuple[np.ndarray, np.ndarray]:
+    """The letters an MDP actually shows, and each state's letter id.
+
+    Args:
+        labels: `(S,)` integer labels (atom valuations).
+
+    Returns:
+        `(letters (L,) int64, ids (S,) int32)`: the sorted distinct labels and, per state, the
+        position of its label in `letters` (`letters[ids] == labels`).
+
+    Raises:
+        InputError: labels that are not a 1-D array of non-negative integers.
+    """
+    arr = np.asarray(labels)
+    if arr.ndim != 1 or arr.size == 0 or not np.issubdtype(arr.dtype, np.integer) or (
+            arr < 0).any():
+        raise InputError(f"labels must be a non-empty (S,) array of non-negative integers, got "
+                         f"shape {arr.shape} and dtype {arr.dtype}")
+    letters, ids = np.unique(arr.astype(np.int64), return_inverse=True)
+    return letters, ids.astype(np.int32)
+
+
+def table_product_mdp(mdp: TabularMDP, ids, table, accepting, initial: int,
+                      stop=None) -> TabularMDP:
+    """The product MDP of `mdp` with an automaton given as a table over letters.
+
+    Args:
+        mdp: the labelled MDP (S states).
+        ids: `(S,)` int letter id of each state, columns of `table`.
+        table: `(Q, L)` int automaton transitions over the letters.
+        accepting: `(Q,)` bool.
+        initial: the automaton's initial state.
+        stop: `(Q,)` bool automaton states that end the episode (default: accepting).
+
+    Returns:
+        A `TabularMDP` over `Q * S` states (index `q * S + s`); the MDP's own terminal states
+        stay terminal.
+
+    Raises:
+        InputError: ids outside the table's columns or tables of mismatched shapes.
+    """
+    table, ids = np.asarray(table), np.asarray(ids)
+    q_count, num_states = table.shape[0], mdp.num_states
+    accepting = np.asarray(accepting, bool)
+    if table.ndim != 2 or accepting.shape != (q_count,) or ids.shape != (num_states,):
+        raise InputError(f"table (Q, L) {table.shape}, accepting (Q,) {accepting.shape} and ids "
+                         f"({num_states},) {ids.shape} do not fit together")
+    if ids.size and (ids.min() < 0 or ids.max() >= table.shape[1]):
+        raise InputError(f"letter ids must lie in [0, {table.shape[1]}), the table's columns")
+    next_states = np.asarray(mdp.next_states)
+    next_q = table[:, ids[next_states]]  # (Q, S, A, K)
+    product_next = (next_q * num_states + next_states[None]).astype(np.int32)
+    product_next = product_next.reshape(q_count * num_states, *next_states.shape[1:])
+    probs = np.broadcast_to(np.asarray(mdp.next_probs)[None],
+                            (q_count, *next_states.shape)).reshape(product_next.shape)
+    start = np.zeros(q_count * num_states)
+    start_q = table[int(initial), ids]
+    start[start_q * num_states + np.arange(num_states)] = np.asarray(mdp.initial)
+    stop = accepting if stop is None else np.asarray(stop, bool)
+    terminal = stop[:, None] | np.asarray(mdp.terminal)[None, :]
+    return TabularMDP(product_next, np.ascontiguousarray(probs), start, terminal.reshape(-1),
+                      mdp.horizon, mdp.discount)
 
 
 def product_mdp(mdp: TabularMDP, labels, dfa: DFA, *, terminal_on_accept: bool = True
                 ) -> TabularMDP:
     """The product MDP over `Q * S` states (index `q * S + s`).
+
+    The automaton is tabulated over the letters the MDP shows (`alphabet(labels)`), never
+    over all `2 ** len(atoms)` labels.
 
     Args:
         mdp: the labelled MDP (S states, A actions, K successors).
@@ -67,25 +132,14 @@ def product_mdp(mdp: TabularMDP, labels, dfa: DFA, *, terminal_on_accept: bool =
         InputError: bad labels, or an unsatisfiable specification.
     """
     check_satisfiable(dfa)
-    num_states, q_count = mdp.num_states, dfa.num_states
-    labels = check_labels(labels, num_states, dfa)
-    next_states = np.asarray(mdp.next_states)
-    next_q = dfa.delta[:, labels[next_states]]  # (Q, S, A, K)
-    product_next = (next_q * num_states + next_states[None]).astype(np.int32)
-    product_next = product_next.reshape(q_count * num_states, *next_states.shape[1:])
-    probs = np.broadcast_to(np.asarray(mdp.next_probs)[None],
-                            (q_count, *next_states.shape)).reshape(product_next.shape)
-    initial = np.zeros(q_count * num_states)
-    start_q = dfa.delta[dfa.initial, labels]
-    initial[start_q * num_states + np.arange(num_states)] = np.asarray(mdp.initial)
-    stop = np.zeros(q_count, bool)
+    labels = check_labels(labels, mdp.num_states, dfa)
+    letters, ids = alphabet(labels)
+    stop = np.zeros(dfa.num_states, bool)
     if terminal_on_accept:
         stop |= dfa.accepting
     if dfa.sink is not None:
         stop[dfa.sink] = True
-    terminal = stop[:, None] | np.asarray(mdp.terminal)[None, :]
-    return TabularMDP(product_next, np.ascontiguousarray(probs), initial, terminal.reshape(-1),
-                      mdp.horizon, mdp.discount)
+    return table_product_mdp(mdp, ids, dfa.table(letters), dfa.accepting, dfa.initial, stop)
 
 
 def _region_mask(shape: tuple[int, int], atom: str, item) -> np.ndarray:
@@ -139,7 +193,8 @@ def labels_from_regions(shape: Sequence[int], regions: Mapping[str, object],
         dfa_or_atoms: the DFA (its `atoms` fix the bit order) or the atom names (sorted).
 
     Returns:
-        `(height * width,)` int32 labels, bit i set iff atom i holds in the cell.
+        `(height * width,)` int32 labels (int64 beyond 31 atoms), bit i set iff atom i holds
+        in the cell.
 
     Raises:
         InputError: an atom not in the alphabet, or a cell or rectangle off the grid.
@@ -148,7 +203,7 @@ def labels_from_regions(shape: Sequence[int], regions: Mapping[str, object],
     if len(shape) != 2 or int(shape[0]) < 1 or int(shape[1]) < 1:
         raise InputError(f"shape must be (height, width) with positive sizes, got {shape}")
     shape = (int(shape[0]), int(shape[1]))
-    labels = np.zeros(shape, np.int32)
+    labels = np.zeros(shape, np.int32 if len(atoms) <= 31 else np.int64)
     for atom, items in regions.items():
         if atom not in atoms:
             raise InputError(f"region {atom!r} is not an atom of the specification; the atoms "
