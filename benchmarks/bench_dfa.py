@@ -5,8 +5,9 @@ For n = 2..24 goals (n + 1 atoms, an alphabet of 2 ** (n + 1) labels) it measure
 - `to_dfa` end to end (parse excluded; median and minimum of the repeats): symbolic
   progression with pruned, canonical residuals, guards as cubes, then Moore minimisation on
   decision diagrams (the symbolic alphabet);
-- `to_dfa(explicit=True)`, the previous construction: the same progression written into a
-  `(Q, 2 ** n)` table, Moore refinement on the table (up to 15 goals: 16 atoms);
+- the previous, explicit construction (`to_dfa(explicit=True)` without building the `DFA`
+  object): the same progression written into a `(Q, 2 ** n)` table, Moore refinement on the
+  table (up to 15 goals: 16 atoms);
 - without implication pruning (`simplify=False`), up to 12 goals;
 - a per-label baseline: the progression evaluated once for every label of the alphabet (up
   to 8 goals);
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bcirl.tasks.ltl import dfa as dfa_module
 from bcirl.tasks.ltl import parse, to_dfa
 from bcirl.tasks.ltl._construct import symbolic_automaton
 from bcirl.tasks.ltl._progression import Builder
@@ -107,8 +109,9 @@ def run(goals: list[int], repeats: int, baseline_up_to: int, explicit_up_to: int
         times = _times_ms(lambda f=formula: to_dfa(f), repeats)
         row["to_dfa_ms"], row["to_dfa_min_ms"] = statistics.median(times), min(times)
         if n <= explicit_up_to:
-            row["explicit_ms"] = _median_ms(lambda f=formula: to_dfa(f, explicit=True),
-                                            few if n < 12 else 1)
+            # the previous pipeline: table rows, Moore on the table (no DFA object built)
+            row["explicit_ms"] = _median_ms(
+                lambda f=formula, a=atoms: dfa_module._explicit(f, a, True), few)
             old = to_dfa(formula, explicit=True)
             row["explicit_same_dfa"] = bool(
                 old.num_states == dfa.num_states and (old.accepting == dfa.accepting).all()

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["rolling_success_rate", "rolling_mean_return", "steps_to_success"]
+__all__ = ["rolling_success_rate", "rolling_mean_return", "steps_to_success", "steps_to_fraction"]
 
 
 def _rolling(x, window: int) -> np.ndarray:
@@ -41,3 +41,21 @@ def steps_to_success(metrics, threshold: float = 0.9,
     first = np.argmax(reached, axis=-1)
     at = np.take_along_axis(steps, first[..., None], axis=-1)[..., 0]
     return np.where(reached.any(axis=-1), at, np.inf)
+
+
+def steps_to_fraction(eval_steps, scores, optimum, fraction: float = 0.9) -> np.ndarray:
+    """Steps until a greedy score first reaches `fraction` of the optimum.
+
+    Args:
+        eval_steps: `(E,)` environment steps at each evaluation.
+        scores: `(..., E)` scores (e.g. greedy returns) at those steps.
+        optimum: the optimal score (scalar or broadcastable to `(...)`).
+        fraction: the threshold as a fraction of the optimum.
+
+    Returns:
+        `(...)` float steps, `inf` where never reached.
+    """
+    scores = np.asarray(scores, float)
+    reached = scores >= fraction * np.asarray(optimum, float)[..., None] - 1e-9
+    first = np.argmax(reached, axis=-1)
+    return np.where(reached.any(axis=-1), np.asarray(eval_steps, float)[first], np.inf)

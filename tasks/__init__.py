@@ -1,6 +1,15 @@
 """Where data comes from: gridworlds, highway-env, temporal-logic specifications."""
 
-from . import crossing, highway, ltl, ltl_experiment, ltl_gridworld, ltl_layout
+from . import (
+    crossing,
+    highway,
+    ltl,
+    ltl_experiment,
+    ltl_gridworld,
+    ltl_layout,
+    ltl_rm,
+    office_world,
+)
 from .choi_kim_highway import ChoiKimTask, choi_kim_mdp, choi_kim_task
 from .crossing import CrossingTask, crossing_scenes, crossing_task
 from .gridworld import (
@@ -20,6 +29,8 @@ __all__ = [
     "ltl_gridworld",
     "ltl_layout",
     "ltl_experiment",
+    "ltl_rm",
+    "office_world",
     "ACTIONS",
     "GridTask",
     "grid_mdp",

@@ -98,11 +98,14 @@ class EnvState(NamedTuple):
 
 
 class StepInfo(NamedTuple):
-    """Why a step ended the episode (each `()` bool): `success`, `violated`, `timeout`."""
+    """Why a step ended the episode (each `()` bool): `success`, `violated`, `timeout`; and
+    `entered`, the `()` int32 observation the step entered (before any auto-reset), which
+    counterfactual learners need (`bcirl.tasks.ltl_rm`)."""
 
     success: jax.Array
     violated: jax.Array
     timeout: jax.Array
+    entered: jax.Array
 
 
 def dead_states(delta, accepting) -> np.ndarray:
@@ -261,8 +264,9 @@ def step_env(
     reward = jnp.where(success, params.success_reward,
                        jnp.where(violated, params.sink_penalty, params.step_reward))
     new_state = EnvState(cell, q, time)
-    info = StepInfo(success, violated, timeout)
-    return _observe(new_state, params), new_state, reward, success | violated | timeout, info
+    obs = _observe(new_state, params)
+    info = StepInfo(success, violated, timeout, obs)
+    return obs, new_state, reward, success | violated | timeout, info
 
 
 def step(

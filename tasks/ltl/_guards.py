@@ -78,7 +78,10 @@ class Diagrams:
         def build(part: np.ndarray, bit: int) -> int:
             if (part == part[0]).all():
                 return leaf(int(part[0]))
-            return self.node(bit, build(part[0::2], bit + 1), build(part[1::2], bit + 1))
+            low, high = part[0::2], part[1::2]
+            if (low == high).all():  # the row does not depend on this bit: one branch only
+                return build(low, bit + 1)
+            return self.node(bit, build(low, bit + 1), build(high, bit + 1))
 
         return build(np.asarray(row), 0)
 
