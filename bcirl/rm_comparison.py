@@ -37,11 +37,13 @@ __all__ = ["LEARNERS", "AC_CONFIG", "EVAL_HORIZON", "Curve", "run_learner", "ste
 
 LEARNERS = ("q_learning", "crm", "ac", "ac_init", "ac_shaping")
 EVAL_HORIZON = 200  # steps of a greedy evaluation (the Office tasks take 15 to 40)
-# The actor-critic on reward 1 and discount 0.9: a smaller critic step than the 8x8 thesis
-# grid's default keeps V0 from being washed out early, and a smaller entropy bonus matches
-# the reward scale (chosen on development key 0 of the coffee task, never on the benchmark's).
-AC_CONFIG = dict(num_envs=16, num_steps=8, gae_lambda=0.95, critic_lr=0.02,
-                 entropy_coef=0.005)
+# The actor-critic on reward 1 and discount 0.9 (returns of 0.05 at the start of the longer
+# tasks): a smaller critic step than the 8x8 thesis grid's default keeps V0 from being washed
+# out early, and the entropy bonus must be small against advantages of 0.005. Chosen by a
+# sweep on development key 0 of the coffee and mail tasks (not on the benchmark's key); the
+# learner stays fragile: on mail 5 of 8 development runs reached 90% within 100k steps.
+AC_CONFIG = dict(num_envs=16, num_steps=8, gae_lambda=0.95, actor_lr=0.1, critic_lr=0.02,
+                 entropy_coef=0.0002)
 
 
 class Curve(NamedTuple):

@@ -31,7 +31,8 @@ from collections.abc import Mapping
 
 from bcirl.models import InputError
 
-__all__ = ["THESIS_SPEC", "GridLayout", "thesis_grid", "load_layout", "MAX_CELLS",
+__all__ = ["THESIS_SPEC", "GridLayout", "thesis_grid", "thesis_grid_10", "load_layout",
+           "MAX_CELLS",
            "MAX_STEPS", "MAX_FILE_BYTES"]
 
 THESIS_SPEC = "F(r1 & F(r2 & F r3)) & G !o"
@@ -152,6 +153,30 @@ def thesis_grid() -> GridLayout:
         regions={"r1": _rect(4, 0, 6, 2), "r2": _rect(6, 6, 8, 8), "r3": _rect(0, 6, 2, 8),
                  "o": _rect(2, 2, 3, 4) + _rect(4, 5, 6, 6)},
         start=(7, 0),
+    )
+
+
+def thesis_grid_10() -> GridLayout:
+    """The thesis grid at its original size, 10 x 10: the same regions scaled (R1, R2, R3 of
+    2 x 2 cells, two obstacle walls), start `S`, episodes of 100 steps. The shortest
+    satisfying path has 20 moves. ::
+
+        . . . . . . . . 3 3
+        . . . . . . . . 3 3
+        . . o o o . . . . .
+        . . . . . . . . . .
+        . . . . . . . . . .
+        1 1 . . . . o . . .
+        1 1 . . . . o . . .
+        . . . . . . . . . .
+        . . . . . . . . 2 2
+        S . . . . . . . 2 2
+    """
+    return GridLayout(
+        shape=(10, 10),
+        regions={"r1": _rect(5, 0, 7, 2), "r2": _rect(8, 8, 10, 10), "r3": _rect(0, 8, 2, 10),
+                 "o": _rect(2, 2, 3, 5) + _rect(5, 6, 7, 7)},
+        start=(9, 0),
     )
 
 

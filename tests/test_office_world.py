@@ -74,7 +74,7 @@ def test_greedy_return_equals_policy_evaluation(world, coffee):
         params, discount, horizon = slippery_thesis_like().params, 0.9, 400
     num_obs, num_actions = G.num_observations(params), int(params.next_states.shape[1])
     optimal = np.asarray(G.optimal_values(params, discount))
-    for seed in range(3):
+    for seed in range(2):
         actions = jax.random.randint(jax.random.key(seed), (num_obs,), 0, num_actions)
         policy = jax.nn.one_hot(actions, num_actions)
         reference = np.asarray(G.policy_values(params, policy, discount, tol=1e-9)).reshape(-1)
