@@ -48,7 +48,7 @@ def _quantiles(steps) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="4 runs, 200k steps (smoke)")
-    parser.add_argument("--steps", type=int, default=3_000_000, help="steps per run")
+    parser.add_argument("--steps", type=int, default=5_000_000, help="steps per run")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "thesis10.json"))
     args = parser.parse_args(argv)
