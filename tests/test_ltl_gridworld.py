@@ -217,6 +217,20 @@ def test_optimal_values_and_success_probability():
     assert float(G.policy_values(params, uniform, 0.9)[0, layout.start_index]) < 0.5
 
 
+def test_thesis_grid_at_ten_by_ten():
+    layout = L.thesis_grid_10()
+    assert layout.shape == (10, 10) and layout.start == (9, 0) and layout.max_steps == 100
+    params = _params(layout, sequence_dfa(GOALS, "o"), max_steps=100)
+    v = np.asarray(G.optimal_values(params, 0.9))
+    # by hand: 3 moves up into R1, 2 down and 8 right into R2, 7 up into R3: 20 moves
+    np.testing.assert_allclose(v[0, layout.start_index], 10 * 0.9 ** 19, rtol=1e-5)
+    uniform = jnp.full((G.num_observations(params), 5), 0.2)
+    small = _params(L.thesis_grid(), sequence_dfa(GOALS, "o"), max_steps=100)
+    p10 = float(G.success_probability(params, uniform))
+    p8 = float(G.success_probability(small, jnp.full((G.num_observations(small), 5), 0.2)))
+    assert 0.0 < p10 < p8  # a random walk finds the larger task less often
+
+
 def _uniform_episode(key, params):
     _, state = G.reset_env(key, params)
 

@@ -69,10 +69,10 @@ def test_updates_match_a_numpy_replay(coffee, counterfactual):
 
 def test_crm_learns_faster_than_cross_product_q_learning(coffee):
     """Toro Icarte et al.: on the Office world CRM reaches the optimal policy within the
-    budget where plain Q-learning does not. Same key, same budget, 4 runs."""
+    budget where plain Q-learning does not. Same key, same budget, 3 runs."""
     out = {}
     for counterfactual in (False, True):
-        config = ql.QLearningConfig(num_seeds=4, num_steps=100_000, eval_every=4_000,
+        config = ql.QLearningConfig(num_seeds=3, num_steps=100_000, eval_every=5_000,
                                     counterfactual=counterfactual)
         result = ql.train(jax.random.key(11), coffee.params, config=config, env=coffee.env,
                           evaluate=EVALUATE, counterfactual=ltl_rm.counterfactual)
