@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from bcirl import InputError
+from bcirl.tasks import ltl, ltl_rm
 from bcirl.tasks import ltl_gridworld as G
-from bcirl.tasks import ltl_rm
 from bcirl.tasks import office_world as O
-from bcirl.tasks import ltl
 from bcirl.tasks.gridworld import grid_mdp
 
 
