@@ -3,7 +3,8 @@ compare with other learners on one scale, e.g. `bcirl.inference.q_learning`).
 
 `train_evaluated` composes `actor_critic.build_kernels` by hand: a `lax.scan` over chunks of
 `eval_every` updates, each followed by `evaluate(params, actions (P,))` of the greedy actor,
-the `num_seeds` runs `vmap`ped. It is jitted at module level, static in the configuration
+the `num_seeds` runs `vmap`ped. It draws the same keys as `make_train`, so its updates are
+`make_train`'s (tested). It is jitted at module level, static in the configuration
 and the functions, so a second call with other parameters or another prior of the same
 shapes compiles nothing. Tabular networks only (the environment must be hashable, so its
 `features` must be None).
@@ -20,18 +21,20 @@ import jax.numpy as jnp
 
 from bcirl.models import Environment, InputError
 
-from .actor_critic import ActorCriticConfig, UpdateMetrics, build_kernels
+from .actor_critic import AgentParams, ActorCriticConfig, UpdateMetrics, build_kernels
 
 __all__ = ["EvaluatedResult", "train_evaluated"]
 
 
 class EvaluatedResult(NamedTuple):
     """`eval_steps (E,)` environment steps per run at each evaluation; `eval_return (seeds,
-    E)` the greedy scores; `metrics`: the `UpdateMetrics` with leaves `(seeds, U)`."""
+    E)` the greedy scores; `metrics`: the `UpdateMetrics` with leaves `(seeds, U)`; `agent`:
+    the final `AgentParams` (leading axis seeds)."""
 
     eval_steps: jax.Array
     eval_return: jax.Array
     metrics: UpdateMetrics
+    agent: AgentParams
 
 
 def _check(config: ActorCriticConfig, eval_every: int) -> None:
@@ -49,21 +52,22 @@ def _train(key, params, prior, *, config, env, evaluate, eval_every):
     observations = jnp.arange(int(env.num_observations))
 
     def run(key):
-        k_init, k_train = jax.random.split(key)
-        state = kernels.init(k_init, prior)
+        k_init, k_train = jax.random.split(key)  # the keys of make_train's run, so the
+        state = kernels.init(k_init, prior)      # updates are the same as make_train's
+        keys = jax.random.split(k_train, config.num_updates)[:num_evals * eval_every]
 
-        def chunk(state, k):
-            state, metrics = jax.lax.scan(lambda s, kk: kernels.update(kk, s, prior), state,
-                                          jax.random.split(k, eval_every))
+        def chunk(state, ks):
+            state, metrics = jax.lax.scan(lambda s, kk: kernels.update(kk, s, prior), state, ks)
             actions = jnp.argmax(kernels.logits(state.agent, observations), axis=-1)
             return state, (evaluate(params, actions), metrics)
 
-        _, (scores, metrics) = jax.lax.scan(chunk, state, jax.random.split(k_train, num_evals))
-        return scores, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), metrics)
+        state, (scores, metrics) = jax.lax.scan(
+            chunk, state, keys.reshape(num_evals, eval_every, *keys.shape[1:]))
+        return scores, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), metrics), state.agent
 
-    scores, metrics = jax.vmap(run)(jax.random.split(key, config.num_seeds))
+    scores, metrics, agent = jax.vmap(run)(jax.random.split(key, config.num_seeds))
     steps = (jnp.arange(num_evals) + 1) * eval_every * config.steps_per_update
-    return EvaluatedResult(steps, scores, metrics)
+    return EvaluatedResult(steps, scores, metrics, agent)
 
 
 def train_evaluated(key: jax.Array, params: Any, prior: jax.Array, *,

@@ -3,6 +3,10 @@ actor-critic with the reach-avoid prior)."""
 
 import json
 
+import pytest
+
+pytestmark = pytest.mark.xdist_group("office_ac")  # shares test_actor_critic_eval's program
+
 
 def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     bench = load_benchmark("bench_office")
