@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from bcirl.models import Environment, InputError
 
-from .actor_critic import AgentParams, ActorCriticConfig, UpdateMetrics, build_kernels
+from .actor_critic import ActorCriticConfig, AgentParams, UpdateMetrics, build_kernels
 
 __all__ = ["EvaluatedResult", "train_evaluated"]
 
