@@ -37,12 +37,13 @@ __all__ = ["LEARNERS", "AC_CONFIG", "EVAL_HORIZON", "Curve", "run_learner", "ste
 
 LEARNERS = ("q_learning", "crm", "ac", "ac_init", "ac_shaping")
 EVAL_HORIZON = 200  # steps of a greedy evaluation (the Office tasks take 15 to 40)
-# The actor-critic on reward 1 and discount 0.9 (returns of 0.05 at the start of the longer
-# tasks): a smaller critic step than the 8x8 thesis grid's default keeps V0 from being washed
-# out early, and the entropy bonus must be small against advantages of 0.005. Chosen by a
-# sweep on development key 0 of the coffee and mail tasks (not on the benchmark's key); the
-# learner stays fragile: on mail 5 of 8 development runs reached 90% within 100k steps.
-AC_CONFIG = dict(num_envs=16, num_steps=8, gae_lambda=0.95, actor_lr=0.1, critic_lr=0.02,
+# The actor-critic on reward 1 and discount 0.9: values are small (0.03-0.2 at the start),
+# and Adam moves a table entry by about its learning rate per update whatever the gradient's
+# scale, so the critic's step must be small against them (0.002; the thesis grid's 0.5 suits
+# values up to 10) and so must the entropy bonus. Chosen on development key 0 (a sweep over
+# the critic and actor steps and the entropy on the mail and adcb tasks), never on the
+# benchmark's key; see the README for the runs with earlier choices.
+AC_CONFIG = dict(num_envs=16, num_steps=8, gae_lambda=0.95, actor_lr=0.1, critic_lr=0.002,
                  entropy_coef=0.0002)
 
 

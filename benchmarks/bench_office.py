@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "office.json"))
     args = parser.parse_args(argv)
     tasks = ["coffee"] if args.quick else list(TASKS)
-    budget = 12_288 if args.quick else args.budget
+    budget = 16_384 if args.quick else args.budget
     learners = ["crm", "ac_init"] if args.quick else args.learners.split(",")
     unknown = sorted(set(learners) - set(LEARNERS))
     if unknown:

@@ -21,12 +21,12 @@ pytestmark = pytest.mark.xdist_group("office_ac")
 
 def test_matches_make_train_and_scores_the_greedy_actor():
     task = O.office_task("coffee")
-    config = ac.ActorCriticConfig(num_seeds=4, num_updates=96, discount=0.9, **AC_CONFIG)
+    config = ac.ActorCriticConfig(num_seeds=4, num_updates=128, discount=0.9, **AC_CONFIG)
     evaluate = ltl_rm.GreedyReturn(0.9, EVAL_HORIZON)
     key = jax.random.key(4)
     out = train_evaluated(key, task.params, task.prior, config=config, env=task.env,
                           evaluate=evaluate, eval_every=8)
-    assert out.eval_steps[0] == 1024 and out.eval_return.shape == (4, 12)
+    assert out.eval_steps[0] == 1024 and out.eval_return.shape == (4, 16)
     actions = jnp.argmax(out.agent.actor, axis=-1)  # tabular: the logits are the table
     scores = jax.jit(jax.vmap(evaluate, in_axes=(None, 0)))(task.params, actions)
     np.testing.assert_allclose(np.asarray(out.eval_return[:, -1]), np.asarray(scores),
@@ -38,7 +38,7 @@ def test_matches_make_train_and_scores_the_greedy_actor():
                                    np.asarray(getattr(reference.metrics, name)), rtol=1e-5)
     with pytest.raises(InputError, match="eval_every"):
         train_evaluated(key, task.params, task.prior, config=config, env=task.env,
-                        evaluate=evaluate, eval_every=97)
+                        evaluate=evaluate, eval_every=129)
     with pytest.raises(InputError, match="prior"):
         train_evaluated(key, task.params, task.prior[:5], config=config, env=task.env,
                         evaluate=evaluate, eval_every=8)

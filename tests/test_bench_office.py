@@ -16,8 +16,8 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     assert saved["quick"] is True and saved["eval_key"] == bench.EVAL_KEY == 2026
     assert sorted(saved["learners"]) == ["ac_init", "crm"]
     prior = saved["learners"]["ac_init"]
-    assert len(prior["all_tasks"]["per_run"]) == 4 and prior["budget_steps"] == 12_288
-    # the prior critic finds the delivery on every run within 12k steps (5-11k in
+    assert len(prior["all_tasks"]["per_run"]) == 4 and prior["budget_steps"] == 16_384
+    # the prior critic finds the delivery on every run within 16k steps (8-16k in
     # development); CRM needs far more than that
     assert prior["all_tasks"]["reached"] == 1.0
     assert saved["learners"]["crm"]["all_tasks"]["reached"] < 1.0
