@@ -30,9 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bcirl.tasks.ltl import dfa as dfa_module
 from bcirl.tasks.ltl import parse, to_dfa
-from bcirl.tasks.ltl._construct import symbolic_automaton
+from bcirl.tasks.ltl._construct import minimal_explicit, symbolic_automaton
 from bcirl.tasks.ltl._progression import Builder
 
 TARGET_MS_AT_6 = 50.0
@@ -111,7 +110,7 @@ def run(goals: list[int], repeats: int, baseline_up_to: int, explicit_up_to: int
         if n <= explicit_up_to:
             # the previous pipeline: table rows, Moore on the table (no DFA object built)
             row["explicit_ms"] = _median_ms(
-                lambda f=formula, a=atoms: dfa_module._explicit(f, a, True), few)
+                lambda f=formula, a=atoms: minimal_explicit(f, a, True), few)
             old = to_dfa(formula, explicit=True)
             row["explicit_same_dfa"] = bool(
                 old.num_states == dfa.num_states and (old.accepting == dfa.accepting).all()

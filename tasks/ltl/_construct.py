@@ -159,3 +159,54 @@ def quotient_symbolic(cubes, accepting: np.ndarray, residuals):
     new_cubes = [sorted(diagrams.cubes(r)) for r in new_roots]
     return (new_cubes, accepting[reps[order]], tuple(residuals[reps[b]] for b in order),
             new_roots)
+
+
+def _sink(cubes, accepting: np.ndarray) -> int | None:
+    for q, row in enumerate(cubes):
+        if not accepting[q] and all(t == q for _, _, t in row):
+            return q
+    return None
+
+
+def minimal_symbolic(formula: Formula, atoms: tuple[str, ...], simplify: bool):
+    """The minimal automaton by the symbolic construction.
+
+    Returns:
+        `(dict(cubes=..., sink=...), accepting (Q,), residuals)`: `DFA` keyword arguments.
+    """
+    cubes, accepting, residuals = symbolic_automaton(formula, atoms,
+                                                                simplify=simplify)
+    new_cubes, new_accepting, new_residuals, roots = quotient_symbolic(
+        cubes, accepting, residuals)
+    enters_initial = any(t == 0 for row in cubes for _, _, t in row)
+    if not enters_initial and any(roots[q] == roots[0] and new_accepting[q] != new_accepting[0]
+                                  for q in range(1, len(roots))):
+        # No way back to the initial state, so its accepting bit only decides the empty
+        # trace, which is no LTLf trace: flip it to merge the state with its twin.
+        flipped = accepting.copy()
+        flipped[0] = not flipped[0]
+        new_cubes, new_accepting, new_residuals, _ = quotient_symbolic(
+            cubes, flipped, residuals)
+    return dict(cubes=new_cubes, sink=_sink(new_cubes, new_accepting)), new_accepting, \
+        new_residuals
+
+
+def minimal_explicit(formula: Formula, atoms: tuple[str, ...], simplify: bool):
+    """The minimal automaton by the explicit construction (at most `MAX_EXPLICIT_ATOMS`).
+
+    Returns:
+        `(dict(delta=..., sink=...), accepting (Q,), residuals)`: `DFA` keyword arguments.
+    """
+    delta, accepting, residuals = explicit_automaton(formula, atoms,
+                                                                simplify=simplify)
+    new_delta, new_accepting, new_residuals = quotient_explicit(
+        delta, accepting, residuals)
+    if not (delta == 0).any() and ((new_delta[1:] == new_delta[0]).all(axis=1)
+                                   & (new_accepting[1:] != new_accepting[0])).any():
+        flipped = accepting.copy()  # as in minimal_symbolic
+        flipped[0] = not flipped[0]
+        new_delta, new_accepting, new_residuals = quotient_explicit(
+            delta, flipped, residuals)
+    loops = (new_delta == np.arange(len(new_delta))[:, None]).all(axis=1) & ~new_accepting
+    sink = int(np.argmax(loops)) if loops.any() else None
+    return dict(delta=new_delta, sink=sink), new_accepting, new_residuals

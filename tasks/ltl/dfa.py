@@ -307,47 +307,6 @@ def _check_atoms(atoms: Iterable[str]) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _sink(cubes, accepting: np.ndarray) -> int | None:
-    for q, row in enumerate(cubes):
-        if not accepting[q] and all(t == q for _, _, t in row):
-            return q
-    return None
-
-
-def _symbolic(formula: Formula, atoms: tuple[str, ...], simplify: bool):
-    cubes, accepting, residuals = _construct.symbolic_automaton(formula, atoms,
-                                                                simplify=simplify)
-    new_cubes, new_accepting, new_residuals, roots = _construct.quotient_symbolic(
-        cubes, accepting, residuals)
-    enters_initial = any(t == 0 for row in cubes for _, _, t in row)
-    if not enters_initial and any(roots[q] == roots[0] and new_accepting[q] != new_accepting[0]
-                                  for q in range(1, len(roots))):
-        # No way back to the initial state, so its accepting bit only decides the empty
-        # trace, which is no LTLf trace: flip it to merge the state with its twin.
-        flipped = accepting.copy()
-        flipped[0] = not flipped[0]
-        new_cubes, new_accepting, new_residuals, _ = _construct.quotient_symbolic(
-            cubes, flipped, residuals)
-    return dict(cubes=new_cubes, sink=_sink(new_cubes, new_accepting)), new_accepting, \
-        new_residuals
-
-
-def _explicit(formula: Formula, atoms: tuple[str, ...], simplify: bool):
-    delta, accepting, residuals = _construct.explicit_automaton(formula, atoms,
-                                                                simplify=simplify)
-    new_delta, new_accepting, new_residuals = _construct.quotient_explicit(
-        delta, accepting, residuals)
-    if not (delta == 0).any() and ((new_delta[1:] == new_delta[0]).all(axis=1)
-                                   & (new_accepting[1:] != new_accepting[0])).any():
-        flipped = accepting.copy()  # as in _symbolic
-        flipped[0] = not flipped[0]
-        new_delta, new_accepting, new_residuals = _construct.quotient_explicit(
-            delta, flipped, residuals)
-    loops = (new_delta == np.arange(len(new_delta))[:, None]).all(axis=1) & ~new_accepting
-    sink = int(np.argmax(loops)) if loops.any() else None
-    return dict(delta=new_delta, sink=sink), new_accepting, new_residuals
-
-
 def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
            simplify: bool = True, explicit: bool = False) -> DFA:
     """Translate an LTLf formula to its complete minimal DFA.
@@ -388,7 +347,7 @@ def to_dfa(formula: Formula | str, atoms: Iterable[str] | None = None, *,
         if missing:
             raise InputError(f"the formula {str(formula)!r} mentions unknown atom "
                              f"{missing[0]!r}; the known atoms are {list(atoms)}")
-    build = _explicit if explicit else _symbolic
+    build = _construct.minimal_explicit if explicit else _construct.minimal_symbolic
     transitions, accepting, residuals = build(formula, atoms, simplify)
     return DFA(atoms, accepting=accepting, formula=str(formula), residuals=residuals,
                **transitions)
