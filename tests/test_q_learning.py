@@ -89,3 +89,20 @@ def test_bad_configurations_are_input_errors(coffee):
         ql.QLearningConfig(num_steps=10, eval_every=100)
     with pytest.raises(InputError, match="counterfactual"):
         ql.build_kernels(ql.QLearningConfig(counterfactual=True), coffee.env, None)
+
+
+def test_a_second_task_of_the_same_shapes_compiles_nothing(coffee):
+    from bcirl.profiling import CompileCounter
+
+    config = ql.QLearningConfig(num_seeds=2, num_steps=2_000, eval_every=1_000,
+                                counterfactual=True)
+    mail = O.office_task("mail")  # 4 automaton states like coffee: the same shapes
+    first = ql.train(jax.random.key(0), coffee.params, config=config, env=coffee.env,
+                     evaluate=EVALUATE, counterfactual=ltl_rm.counterfactual)
+    jax.block_until_ready(first)
+    with CompileCounter() as counter:
+        second = ql.train(jax.random.key(1), mail.params, config=config, env=mail.env,
+                          evaluate=EVALUATE, counterfactual=ltl_rm.counterfactual)
+        jax.block_until_ready(second)
+    assert counter.compiles == 0
+    assert second.eval_return.shape == (2, 2)
