@@ -3,11 +3,11 @@ compare with other learners on one scale, e.g. `bcirl.inference.q_learning`).
 
 `train_evaluated` composes `actor_critic.build_kernels` by hand: a `lax.scan` over chunks of
 `eval_every` updates, each followed by `evaluate(params, actions (P,))` of the greedy actor,
-the `num_seeds` runs `vmap`ped. It draws the same keys as `make_train`, so its updates are
-`make_train`'s (tested). It is jitted at module level, static in the configuration
-and the functions, so a second call with other parameters or another prior of the same
-shapes compiles nothing. Tabular networks only (the environment must be hashable, so its
-`features` must be None).
+the `num_seeds` runs `vmap`ped. It draws its keys as `make_train` does (one key per update
+from the run's training key), so with the same key its updates are `make_train`'s. It is
+jitted at module level, static in the configuration and the functions, so a second call
+with other parameters or another prior of the same shapes compiles nothing. Tabular networks
+only (the environment must be hashable, so its `features` must be None).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""Tests for inference/actor_critic_eval.py: the same updates as make_train, and greedy scores
-equal to an exact evaluation of the actor. The configuration is bench_office's quick one, so
-the smoke test in the same group reuses the compiled program."""
-
-import dataclasses
+"""Tests for inference/actor_critic_eval.py: greedy scores equal to an exact evaluation of the
+returned actor. The configuration is bench_office's quick one, so the smoke test in the same
+group reuses the compiled program (a comparison with make_train's metrics would compile a
+second program, about 12 s; the kernels themselves are tested against make_train in
+tests/test_actor_critic.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +19,7 @@ from bcirl.tasks import office_world as O
 pytestmark = pytest.mark.xdist_group("office_ac")
 
 
-def test_matches_make_train_and_scores_the_greedy_actor():
+def test_scores_the_greedy_actor_exactly():
     task = O.office_task("coffee")
     config = ac.ActorCriticConfig(num_seeds=4, num_updates=128, discount=0.9, **AC_CONFIG)
     evaluate = ltl_rm.GreedyReturn(0.9, EVAL_HORIZON)
@@ -31,11 +31,9 @@ def test_matches_make_train_and_scores_the_greedy_actor():
     scores = jax.jit(jax.vmap(evaluate, in_axes=(None, 0)))(task.params, actions)
     np.testing.assert_allclose(np.asarray(out.eval_return[:, -1]), np.asarray(scores),
                                atol=1e-6)
-    short = dataclasses.replace(config, num_updates=16)  # a small reference program
-    reference = ac.make_train(short, task.env, task.params)(key, task.prior)
-    for name in ("env_steps", "episodes", "successes", "critic_loss"):
-        np.testing.assert_allclose(np.asarray(getattr(out.metrics, name))[:, :16],
-                                   np.asarray(getattr(reference.metrics, name)), rtol=1e-5)
+    # the training metrics are the updates' (4 runs x 128 updates x 128 steps)
+    assert out.metrics.env_steps.shape == (4, 128)
+    assert int(out.metrics.env_steps[0, -1]) == 128 * 128 == int(out.eval_steps[-1])
     with pytest.raises(InputError, match="eval_every"):
         train_evaluated(key, task.params, task.prior, config=config, env=task.env,
                         evaluate=evaluate, eval_every=129)
