@@ -56,7 +56,30 @@ def _enable_compilation_cache(args) -> None:
 
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
 _METHOD_OPTIONS = ("max_iterations", "restarts", "prior_scale", "temperature", "num_chains",
-                   "num_warmup", "num_samples")
+                   "num_warmup", "num_samples", "partition")
+#: `fit` options of the tabular methods, refused by the trajectory methods (the tabular
+#: methods themselves ignore those of these they do not take, as they always have)
+_TABULAR_ONLY = ("max_clusters", "alpha", "allow_impossible")
+#: defaults of the tabular options that parse as None (so that a trajectory method can tell
+#: that they were given)
+_TABULAR_DEFAULTS = {"max_clusters": 10, "alpha": 1.0}
+
+
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _fit_usage_error(args) -> str | None:
+    """The inputs `fit` reads depend on `--method` (argparse cannot require them): an input
+    of the other kind, or a missing one, is a usage error (the latter in argparse's words)."""
+    method = METHODS[args.method]
+    wanted = ("trajectories",) if method.data == "trajectories" else ("mdp", "demos")
+    for name in ("mdp", "demos", "trajectories"):
+        if name not in wanted and getattr(args, name) is not None:
+            return (f"{_option(name)} is not an input of --method {args.method}, which reads "
+                    f"{' and '.join(_option(w) for w in wanted)}")
+    missing = [_option(name) for name in wanted if getattr(args, name) is None]
+    return f"the following arguments are required: {', '.join(missing)}" if missing else None
 
 
 def _cmd_fit(args) -> int:
@@ -69,8 +92,20 @@ def _cmd_fit(args) -> int:
                if getattr(args, name) is not None and name not in method.options]
     if refused:  # an option the method would silently ignore
         takers = [m for m, entry in METHODS.items() if refused[0] in entry.options]
-        raise InputError(f"--{refused[0].replace('_', '-')} is not an option of --method "
+        raise InputError(f"{_option(refused[0])} is not an option of --method "
                          f"{args.method} (it applies to: {', '.join(takers) or 'none'})")
+    if method.data == "trajectories":
+        from bcirl.trajectory_command import fit_trajectories
+
+        given = [name for name in _TABULAR_ONLY if getattr(args, name) not in (None, False)]
+        if given:
+            raise InputError(f"{_option(given[0])} is not an option of --method {args.method}, "
+                             f"which fits continuous trajectories (it applies to the tabular "
+                             f"methods)")
+        return fit_trajectories(args, method)
+    for name, default in _TABULAR_DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
     check_output(args.out, "fit")  # before the data is read and the fit run
     mdp, features = load_mdp(args.mdp)
     demos, _labels = load_demos(args.demos)  # labels are for evaluation only, never fitted
@@ -129,6 +164,14 @@ def _cmd_predict(args) -> int:
     summary_path = os.path.join(args.fit, "summary.json")
     if not os.path.isfile(summary_path):
         raise InputError(f"no fit found: {summary_path} does not exist (run `bcirl fit` first)")
+    if not os.path.exists(os.path.join(args.fit, "mdp.npz")):
+        from bcirl.models.jsonio import read_json
+
+        fitted = read_json(summary_path)
+        if isinstance(fitted, dict) and METHODS.get(str(fitted.get("method")), METHODS[
+                "maxent"]).data != "tabular":
+            raise InputError(f"{args.fit} holds a --method {fitted['method']} fit of "
+                             f"continuous trajectories; bcirl predict takes tabular fits only")
     mdp, features = load_mdp(os.path.join(args.fit, "mdp.npz"))
     summary = load_summary(summary_path, features)
     demos, _ = load_demos(args.demos)
@@ -186,20 +229,28 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     fit = sub.add_parser("fit", help="fit a reward model to demonstrations")
-    fit.add_argument("--mdp", required=True, help="mdp.npz (see README: file formats)")
-    fit.add_argument("--demos", required=True, help="demos.npz")
+    fit.add_argument("--mdp", help="mdp.npz (see README: file formats); the tabular methods")
+    fit.add_argument("--demos", help="demos.npz; the tabular methods")
+    fit.add_argument("--trajectories", help="trajectories.npz (see README: file formats); "
+                                            "--method trajectory")
     fit.add_argument("--method", required=True, choices=list(METHODS),
                      help="; ".join(f"{name}: {m.description}" for name, m in METHODS.items()))
-    fit.add_argument("--max-clusters", type=_number(True, 1, 10**6), default=10,
+    fit.add_argument("--max-clusters", type=_number(True, 1, 10**6),
                      help="truncation / number of clusters for mixtures, in [1, 1e6], capped "
                           "at the number of demonstrations (default 10)")
-    fit.add_argument("--alpha", type=_number(False, 0, 1e6, open_low=True), default=1.0,
+    fit.add_argument("--alpha", type=_number(False, 0, 1e6, open_low=True),
                      help="DP concentration, in (0, 1e6] (default 1)")
     fit.add_argument("--l2", type=_number(False, 0, 1e6), default=0.0,
-                     help="Gaussian prior precision (maxent), in [0, 1e6] (default 0)")
+                     help="Gaussian prior precision (maxent, trajectory), in [0, 1e6] "
+                          "(default 0)")
     fit.add_argument("--max-iterations", type=_number(True, 1, 10**5), default=None,
-                     help="optimiser steps (maxent, default 200) or EM iterations before "
-                          "EM's 10 settling ones (em, default 100), in [1, 100000]")
+                     help="optimiser steps (maxent, default 200; trajectory, default 100) or "
+                          "EM iterations before EM's 10 settling ones (em, default 100), in "
+                          "[1, 100000]")
+    fit.add_argument("--partition", choices=["laplace", "importance"],
+                     help="the partition function of --method trajectory: the Laplace "
+                          "expansion around each demonstration (default) or importance "
+                          "sampling (1000 perturbations of sd 1 per demonstration; --seed)")
     fit.add_argument("--restarts", type=_number(True, 1, 1024), default=None,
                      help="EM restarts, the best kept (em), in [1, 1024] (default 4)")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
@@ -221,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="accept demonstrations with moves of probability 0 under the MDP "
                           "(refused by default)")
     fit.add_argument("--out", required=True, help="output directory")
-    fit.set_defaults(run=_cmd_fit)
+    fit.set_defaults(run=_cmd_fit, usage_error=_fit_usage_error, parser=fit)
 
     predict = sub.add_parser("predict", help="cluster membership and likelihood of new demos")
     predict.add_argument("--fit", required=True, help="directory written by `bcirl fit`")
@@ -257,6 +308,15 @@ def build_parser() -> argparse.ArgumentParser:
     generate = highway.add_parser("generate", help="record demonstrations and the MDP")
     highway_command.add_arguments(generate)
     generate.set_defaults(run=highway_command.run)
+
+    from bcirl import trajectory_command
+
+    crossing = tasks.add_parser("crossing", help="continuous crossing scenes").add_subparsers(
+        dest="action", required=True)
+    generate = crossing.add_parser("generate", help="draw scenes and soft-optimal "
+                                                    "demonstrations into trajectories.npz")
+    trajectory_command.add_generate_arguments(generate)
+    generate.set_defaults(run=trajectory_command.generate)
     return parser
 
 
@@ -265,6 +325,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        problem = getattr(args, "usage_error", lambda _: None)(args)
+        if problem:
+            args.parser.error(problem)
     except SystemExit as done:  # --help (0) or a usage error, already printed in one line
         return done.code if isinstance(done.code, int) else 2
     _enable_compilation_cache(args)

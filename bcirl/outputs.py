@@ -6,8 +6,9 @@ The rules (README, "Errors"):
   command, and nothing else (`fit`: `summary.json`, `mdp.npz`, `posterior.nc`; `predict`:
   `prediction.json`; `demo`: `maxent/summary.json` and the rest of its report; `ltl`:
   `curves.json`, `curves.png`; `tasks highway generate`: `mdp.npz`, `demos.npz`,
-  `tracks.npz`, `report.json`). Anything else is refused before data is loaded or a model
-  fitted, so a mistyped `--out` never costs a fit and never deletes a user's files.
+  `tracks.npz`, `report.json`; `tasks crossing generate`: `trajectories.npz`). Anything
+  else is refused before data is loaded or a model fitted, so a mistyped `--out` never
+  costs a fit and never deletes a user's files.
 - The outputs are written into a hidden temporary sibling `.NAME.tmp-*` and renamed into
   place. A previous output is replaced whole (renamed aside, then deleted), so a folder
   never mixes the files of two runs, and a failed run leaves the folder as it was.
@@ -38,6 +39,7 @@ LAYOUTS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
     "ltl": (frozenset({"curves.json"}), frozenset({"curves.json", "curves.png"})),
     "tasks-highway": (frozenset({"demos.npz"}),
                       frozenset({"mdp.npz", "demos.npz", "tracks.npz", "report.json"})),
+    "tasks-crossing": (frozenset({"trajectories.npz"}), frozenset({"trajectories.npz"})),
 }
 
 

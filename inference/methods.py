@@ -1,24 +1,32 @@
 """The registry of fitting methods, read by the command line (`bcirl fit --method NAME`).
 
-Each entry is a `Method`: a fit function with one calling convention,
-`fit(key, mdp, features, demos, **options) -> IRLResult`, and the names of the options it
-takes (the CLI passes exactly those). A new method is a new file in `inference/` plus one
-entry here.
+Each entry is a `Method`: a fit function, the names of the options it takes (the CLI passes
+exactly those) and the data it reads. Tabular methods (`data="tabular"`, `bcirl fit --mdp M
+--demos D`) have one calling convention, `fit(key, mdp, features, demos, **options) ->
+IRLResult`; continuous-trajectory methods (`data="trajectories"`, `bcirl fit --trajectories
+F`) take `fit(key, data: TrajectoryData, **options) -> IRLResult`. A new method is a new file
+in `inference/` plus one entry here.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 
+from bcirl.models import InputError
+from bcirl.models.trajectory_io import TrajectoryData
+
 from .em import fit_em
 from .margin import fit_margin
 from .maxent import fit_maxent
 from .nuts import fit_nuts
+from .relent import fit_relent
 from .results import IRLResult
 from .svi import fit_svi
+from .trajectory_maxent import fit_trajectory_maxent
 
 __all__ = ["Method", "METHODS"]
 
@@ -27,14 +35,18 @@ class Method(NamedTuple):
     """A registered fitting method.
 
     Attributes:
-        fit: `(key, mdp, features, demos, **options) -> IRLResult`.
+        fit: `(key, mdp, features, demos, **options) -> IRLResult` for tabular data, or
+            `(key, data: TrajectoryData, **options) -> IRLResult` for trajectories.
         options: the keyword options `fit` takes (e.g. `("l2", "max_iterations")`).
         description: one line for `--help`.
+        data: `"tabular"` (`mdp.npz` + `demos.npz`) or `"trajectories"`
+            (`trajectories.npz`).
     """
 
     fit: Callable[..., IRLResult]
     options: tuple[str, ...]
     description: str
+    data: str = "tabular"
 
 
 def _maxent(key, mdp, features, demos, *, l2: float = 0.0, max_iterations: int = 200,
@@ -89,6 +101,39 @@ def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1
                     allow_impossible=allow_impossible)
 
 
+def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: float = 0.0,
+                max_iterations: int = 100, num_samples: int = 1000, scale: float = 1.0):
+    """MaxEnt IRL over control sequences, `p(u) ∝ exp(w . Phi(u))`, by L-BFGS, with the
+    partition function by the Laplace expansion around each demonstration (`"laplace"`,
+    `fit_trajectory_maxent`) or by importance sampling from `num_samples` Gaussian
+    perturbations of scale `scale` around each demonstration (`"importance"`: the dual of
+    relative-entropy IRL with a uniform baseline, `fit_relent`, which is that likelihood;
+    `key` draws the perturbations). The result's `method` is `"trajectory"`; `extras`
+    record `partition` and the `estimator` (`"trajectory_maxent"` or `"relent"`).
+
+    Raises:
+        InputError: an unknown partition, or data no weights give a finite Laplace
+            likelihood (the MaxEnt distribution is improper for these features).
+    """
+    if partition == "laplace":
+        result = fit_trajectory_maxent(data.model, data.scenes, data.controls, l2=l2,
+                                       max_iterations=max_iterations)
+        if result.extras["status"] == "improper":
+            raise InputError(
+                f"no weights give these demonstrations a finite Laplace likelihood under the "
+                f"features {list(data.model.features)}: exp(w . Phi) is not integrable along "
+                f"some control direction (a control channel no feature penalises; include "
+                f"'effort'), so the MaxEnt distribution is improper")
+    elif partition == "importance":
+        result = fit_relent(key, data.model, data.scenes, data.controls,
+                            num_samples=num_samples, scale=scale, l2=l2,
+                            max_iterations=max_iterations)
+    else:
+        raise InputError(f"partition must be 'laplace' or 'importance', got {partition!r}")
+    extras = {**result.extras, "partition": partition, "estimator": result.method}
+    return dataclasses.replace(result, method="trajectory", extras=extras)
+
+
 _SAMPLER = ("prior_scale", "temperature", "num_chains", "num_warmup", "num_samples")
 
 #: method name -> `Method`
@@ -108,4 +153,8 @@ METHODS: dict[str, Method] = {
     "nuts": Method(_nuts, ("max_clusters", "alpha") + _SAMPLER + ("allow_impossible",),
                    "behaviour clustering, Dirichlet-process mixture, posterior by NUTS started "
                    "from an EM fit, draws relabelled (writes posterior.nc)"),
+    "trajectory": Method(_trajectory, ("partition", "l2", "max_iterations"),
+                         "MaxEnt IRL over continuous control sequences (--trajectories), "
+                         "Laplace or importance-sampled partition function (L-BFGS)",
+                         data="trajectories"),
 }

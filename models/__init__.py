@@ -19,6 +19,7 @@ from .planning import OptimalSolution, greedy_policy, value_iteration
 from .sampling import sample_demonstrations
 from .soft_bellman import SoftSolution, log_likelihood, log_policy, soft_value_iteration
 from .trajectory import Scene, TrajectoryModel, trajectory_features
+from .trajectory_io import TrajectoryData, load_trajectories, save_trajectories
 from .visitation import expected_return, feature_expectations, state_action_visitation
 
 __all__ = [
@@ -56,4 +57,7 @@ __all__ = [
     "Scene",
     "TrajectoryModel",
     "trajectory_features",
+    "TrajectoryData",
+    "load_trajectories",
+    "save_trajectories",
 ]

@@ -193,12 +193,14 @@ def trajectory_features(model: TrajectoryModel, scene: Scene, controls: jax.Arra
     return jnp.stack([values[n] for n in names])
 
 
-def check_scenes(scenes: Scene, *, batched: bool = True) -> Scene:
+def check_scenes(scenes: Scene, *, batched: bool = True, prefix: str = "scenes.") -> Scene:
     """Validate concrete scenes and return them as float arrays.
 
     Args:
         scenes: a `Scene`, with a leading axis N on every field when `batched`.
         batched: whether the scenes carry the leading N axis.
+        prefix: what messages put before a field's name (`""` names a file's members
+            `start`, `goal`, `others`, `others_mask`).
 
     Returns:
         The scenes as `jnp` arrays of the default float dtype.
@@ -211,33 +213,33 @@ def check_scenes(scenes: Scene, *, batched: bool = True) -> Scene:
         raise InputError(f"scenes must be a bcirl.models.trajectory.Scene, got "
                          f"{type(scenes).__name__}")
     lead = "N, " if batched else ""
-    start = v.real_array("scenes.start", scenes.start)
-    goal = v.real_array("scenes.goal", scenes.goal)
-    others = v.real_array("scenes.others", scenes.others)
-    mask = v.real_array("scenes.others_mask", scenes.others_mask)
+    start = v.real_array(f"{prefix}start", scenes.start)
+    goal = v.real_array(f"{prefix}goal", scenes.goal)
+    others = v.real_array(f"{prefix}others", scenes.others)
+    mask = v.real_array(f"{prefix}others_mask", scenes.others_mask)
     b = 1 if batched else 0
-    v.check_ndim("scenes.start", start, 1 + b, f"({lead}4)")
-    v.check_ndim("scenes.goal", goal, 1 + b, f"({lead}2)")
-    v.check_ndim("scenes.others", others, 3 + b, f"({lead}M, T + 1, 2)")
-    v.check_ndim("scenes.others_mask", mask, 1 + b, f"({lead}M)")
+    v.check_ndim(f"{prefix}start", start, 1 + b, f"({lead}4)")
+    v.check_ndim(f"{prefix}goal", goal, 1 + b, f"({lead}2)")
+    v.check_ndim(f"{prefix}others", others, 3 + b, f"({lead}M, T + 1, 2)")
+    v.check_ndim(f"{prefix}others_mask", mask, 1 + b, f"({lead}M)")
     n = start.shape[0] if batched else None
     if batched and n == 0:
         raise InputError("scenes is empty: give at least one scene (N >= 1)")
     lead_shape = (n,) if batched else ()
     m, t1 = others.shape[b], others.shape[b + 1]
-    expected = {"scenes.start": (start, lead_shape + (STATE_DIM,)),
-                "scenes.goal": (goal, lead_shape + (2,)),
-                "scenes.others": (others, lead_shape + (m, t1, 2)),
-                "scenes.others_mask": (mask, lead_shape + (m,))}
+    expected = {f"{prefix}start": (start, lead_shape + (STATE_DIM,)),
+                f"{prefix}goal": (goal, lead_shape + (2,)),
+                f"{prefix}others": (others, lead_shape + (m, t1, 2)),
+                f"{prefix}others_mask": (mask, lead_shape + (m,))}
     for name, (array, shape) in expected.items():
         if array.shape != shape:
             raise InputError(f"{name} must have shape {shape} (N scenes, M other agents, "
                              f"T + 1 steps), got {array.shape}")
     if t1 < 2:
-        raise InputError(f"scenes.others must hold T + 1 >= 2 steps, got {t1}")
+        raise InputError(f"{prefix}others must hold T + 1 >= 2 steps, got {t1}")
     off = (mask != 0) & (mask != 1)
     if off.any():
-        raise InputError(f"scenes.others_mask must hold 0 or 1, got {mask[off][0]} at index "
+        raise InputError(f"{prefix}others_mask must hold 0 or 1, got {mask[off][0]} at index "
                          f"{v.first_index(off)}")
     # `device_put` of NumPy, not `jnp.asarray`, which compiles a small program per new shape.
     dtype = jnp.result_type(float)

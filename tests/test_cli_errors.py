@@ -160,7 +160,7 @@ def test_sampler_options_are_refused_for_methods_that_ignore_them(capsys, tmp_pa
     margin = [a if a != "maxent" else "margin" for a in FIT]
     line = one_line_error(capsys, [*margin, "--out", str(tmp_path / "o")])
     assert line == ("bcirl fit: error: --max-iterations is not an option of --method margin "
-                    "(it applies to: maxent, em)")
+                    "(it applies to: maxent, em, trajectory)")
     line = one_line_error(capsys, [*FIT, "--restarts", "2", "--out", str(tmp_path / "o")])
     assert line.endswith("--restarts is not an option of --method maxent (it applies to: em)")
     assert not (tmp_path / "o").exists()
@@ -168,7 +168,10 @@ def test_sampler_options_are_refused_for_methods_that_ignore_them(capsys, tmp_pa
 
 # item 14: usage errors are one line with a short hint, exit 2
 @pytest.mark.parametrize("argv, command, message", [
-    (["fit", "--mdp", MDP], "fit", "the following arguments are required: --demos"),
+    (["fit", "--mdp", MDP], "fit", "the following arguments are required: --method, --out"),
+    # the inputs depend on --method, so they are checked once it is known
+    (["fit", "--mdp", MDP, "--method", "maxent", "--out", "o"], "fit",
+     "the following arguments are required: --demos"),
     (["fit", *FIT[1:], "--method", "telepathy", "--out", "o"], "fit", "invalid choice"),
     (["predict", "--fit"], "predict", "expected one argument"),
     (["fly"], "", "invalid choice"),

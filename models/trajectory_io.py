@@ -1,0 +1,180 @@
+"""Reading and writing `trajectories.npz`, the file contract of continuous demonstrations.
+
+One file holds N scenes with one demonstration each, all of T steps, and what is needed to
+rebuild the features and the dynamics (`TrajectoryModel`):
+
+- scenes: `start (N, 4)` the ego's initial state, `goal (N, 2)`, `others (N, M, T + 1, 2)`
+  the other agents' positions at steps 0..T, `others_mask (N, M)` (1 an agent, 0 padding);
+- demonstrations: `controls (N, T, 2)`; optional `states (N, T + 1, 4)` (the rollout of the
+  controls from `start`, written for other tools and checked against the rollout when read)
+  and `lengths (N,)` (every entry must be T: trajectories of different lengths go in
+  different files, as the likelihood's dimension is 2 T);
+- the model: `feature_names (D,)` (names from `bcirl.models.trajectory.FEATURES`), scalar
+  `dynamics` (`"unicycle"` or `"double_integrator"`), scalar `dt` (s) and `radius` (m);
+- optional ground truth for evaluation, never read by a fit: `true_weights (D,)`,
+  `labels (N,)` and `label_names (L,)`.
+
+Reading goes through the same guarded `.npz` reader as `mdp.npz` / `demos.npz`
+(`models.io`): every failure is one `InputError` naming the file and the member.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from . import _validation as v
+from .errors import InputError
+from .io import _array, _in_file, _names, _open_npz, _require, _scalar, load_label_names
+from .trajectory import Scene, TrajectoryModel, check_controls, check_scenes, rollout
+
+__all__ = ["TrajectoryData", "save_trajectories", "load_trajectories"]
+
+_SCENE_KEYS = ("start", "goal", "others", "others_mask")
+_REQUIRED = _SCENE_KEYS + ("controls", "feature_names", "dynamics", "dt", "radius")
+#: relative tolerance of the check that `states` is the rollout of `controls`
+_STATES_RTOL = 1e-3
+
+
+class TrajectoryData(NamedTuple):
+    """The contents of a `trajectories.npz`.
+
+    Attributes:
+        model: `TrajectoryModel` (features, dynamics, dt, radius).
+        scenes: `Scene` batch, leading axis N.
+        controls: `(N, T, 2)` demonstrated controls.
+        true_weights: `(D,)` the demonstrator's weights when known, else None.
+        labels: `(N,)` int labels when present, else None.
+        label_names: `(L,)` names the labels index (empty when absent).
+    """
+
+    model: TrajectoryModel
+    scenes: Scene
+    controls: jax.Array
+    true_weights: np.ndarray | None = None
+    labels: np.ndarray | None = None
+    label_names: tuple[str, ...] = ()
+
+    @property
+    def num_demos(self) -> int:
+        return int(self.controls.shape[0])
+
+
+@functools.partial(jax.jit, static_argnames="model")
+def _rollouts(scenes: Scene, controls: jax.Array, *, model: TrajectoryModel) -> jax.Array:
+    """`(N, T + 1, 4)` states of `controls (N, T, 2)` from `scenes.start (N, 4)`."""
+    return jax.vmap(functools.partial(rollout, model))(scenes.start, controls)
+
+
+def save_trajectories(path: str | os.PathLike, model: TrajectoryModel, scenes: Scene,
+                      controls, *, true_weights=None, labels=None,
+                      label_names=None) -> None:
+    """Write `trajectories.npz` (validated first; the states are the controls' rollout).
+
+    Args:
+        path: the file.
+        model: features and dynamics.
+        scenes: `Scene` batch, leading axis N.
+        controls: `(N, T, 2)` one demonstration per scene.
+        true_weights: optional `(D,)` ground truth (for evaluation only).
+        labels, label_names: optional `(N,)` integers indexing `(L,)` names.
+
+    Raises:
+        InputError: inputs that `load_trajectories` would refuse.
+    """
+    scenes = check_scenes(scenes)
+    n, t = scenes.start.shape[0], scenes.horizon
+    controls = check_controls("controls", controls, n, t)
+    arrays = {k: np.asarray(getattr(scenes, k)) for k in _SCENE_KEYS}
+    arrays.update(controls=np.asarray(controls),
+                  states=np.asarray(_rollouts(scenes, controls, model=model)),
+                  lengths=np.full(n, t, np.int32),
+                  feature_names=np.asarray(model.features, dtype=str),
+                  dynamics=np.asarray(model.dynamics), dt=np.asarray(model.dt),
+                  radius=np.asarray(model.radius))
+    if true_weights is not None:
+        arrays["true_weights"] = _true_weights(true_weights, model)
+    if labels is not None:
+        arrays["labels"] = _labels(labels, n, len(label_names) if label_names else None)
+    if label_names is not None:
+        arrays["label_names"] = np.asarray(label_names, dtype=str)
+    np.savez(path, **arrays)
+
+
+def _true_weights(value, model: TrajectoryModel) -> np.ndarray:
+    w = v.real_array("true_weights", value, allow_bool=False)
+    if w.shape != (model.num_features,):
+        raise InputError(f"true_weights must have shape (D,) = ({model.num_features},), one "
+                         f"per feature {model.features}, got {w.shape}")
+    return w
+
+
+def _labels(value, n: int, num_names: int | None) -> np.ndarray:
+    labels = v.index_array("labels", value, upper=num_names)
+    if labels.shape != (n,):
+        raise InputError(f"labels must have shape (N,) = ({n},), got {labels.shape}")
+    return labels
+
+
+def load_trajectories(path: str | os.PathLike) -> TrajectoryData:
+    """Read `trajectories.npz` (see the module docstring). Other members are ignored.
+
+    Raises:
+        InputError: a missing, unreadable or corrupt file or member, a missing array, a
+            wrong shape or dtype (booleans, strings where numbers belong), a non-finite
+            value, lengths other than T, states that are not the rollout of the controls,
+            or an unknown feature or dynamics; the message names the file and the array.
+    """
+    with _open_npz(path, "trajectories") as archive, _in_file(path):
+        _require(archive, _REQUIRED)
+        numbers = {k: v.real_array(k, _array(archive, k), allow_bool=False)
+                   for k in _SCENE_KEYS + ("controls",)}
+        fields = dict(features=_names(archive), dynamics=_scalar(archive, "dynamics"),
+                      dt=_scalar(archive, "dt"), radius=_scalar(archive, "radius"))
+        try:
+            model = TrajectoryModel(**fields)
+        except InputError as err:
+            raise InputError(f"the trajectory model (feature_names, dynamics, dt, radius): "
+                             f"{err}") from None
+        scenes = check_scenes(Scene(*(numbers[k] for k in _SCENE_KEYS)), prefix="")
+        n, t = scenes.start.shape[0], scenes.horizon
+        controls = check_controls("controls", numbers["controls"], n, t)
+        files = set(archive.members)
+        if "lengths" in files:
+            lengths = v.index_array("lengths", _array(archive, "lengths"))
+            if lengths.shape != (n,):
+                raise InputError(f"lengths must have shape (N,) = ({n},), got {lengths.shape}")
+            if (lengths != t).any():
+                i = int(np.argmax(lengths != t))
+                raise InputError(f"lengths[{i}] is {int(lengths[i])}, but every trajectory "
+                                 f"must have T = {t} steps (others has T + 1 = {t + 1}); put "
+                                 f"trajectories of other lengths in another file")
+        if "states" in files:
+            _check_states(v.real_array("states", _array(archive, "states"), allow_bool=False),
+                          scenes, controls, model)
+        weights = (_true_weights(_array(archive, "true_weights"), model)
+                   if "true_weights" in files else None)
+        label_names = load_label_names(path) if "label_names" in files else ()
+        labels = (_labels(_array(archive, "labels"), n, len(label_names) or None)
+                  if "labels" in files else None)
+    return TrajectoryData(model, scenes, controls, weights, labels, label_names)
+
+
+def _check_states(states: np.ndarray, scenes: Scene, controls: jax.Array,
+                  model: TrajectoryModel) -> None:
+    """`states (N, T + 1, 4)` must be the rollout of the controls under the file's model."""
+    n, t = controls.shape[0], controls.shape[1]
+    if states.shape != (n, t + 1, 4):
+        raise InputError(f"states must have shape (N, T + 1, 4) = ({n}, {t + 1}, 4), got "
+                         f"{states.shape}")
+    expected = np.asarray(_rollouts(scenes, controls, model=model), np.float64)
+    off = np.abs(states - expected) > _STATES_RTOL * (1.0 + np.abs(expected))
+    if off.any():
+        idx = v.first_index(off)
+        raise InputError(f"states{list(idx)} is {states[idx]:.6g} but the controls rolled out "
+                         f"from start under {model.dynamics} dynamics with dt {model.dt:g} give "
+                         f"{expected[idx]:.6g}; the states, controls, dynamics or dt disagree")

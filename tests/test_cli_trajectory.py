@@ -1,0 +1,134 @@
+"""`bcirl tasks crossing generate` and `bcirl fit --trajectories F --method trajectory`,
+in-process: a small generated set fitted end to end, and bad input refused in one line."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bcirl import cli
+
+# 12 scenes of 2 agents and 20 steps: the smallest set on which the proximity terms matter
+# (at 10 steps the agents rarely meet and the fit cannot see their weight)
+GENERATE = ["tasks", "crossing", "generate", "--scenes", "12", "--agents", "2", "--horizon",
+            "20", "--seed", "0"]
+
+
+def one_line_error(capsys, argv, command="fit"):
+    """Run `bcirl argv`; assert exit 2 with one `bcirl COMMAND: error:` line; return it."""
+    status = cli.main(argv)
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert status == 2 and len(lines) == 1, err
+    assert lines[0].startswith(f"bcirl {command}: error: ") and "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("crossing") / "data"
+    assert cli.main([*GENERATE, "--out", str(folder)]) == 0
+    return folder / "trajectories.npz"
+
+
+def _cosine(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(a @ b / np.linalg.norm(a) / np.linalg.norm(b))
+
+
+@pytest.mark.slow  # ~20 s on the loaded 2-core machine: generation and the fit both compile
+def test_fit_recovers_the_demonstrators_weights(generated, tmp_path, capsys):
+    with np.load(generated) as f:
+        true_weights = f["true_weights"]
+        assert f["controls"].shape == (12, 20, 2) and f["others"].shape == (12, 1, 21, 2)
+    out = tmp_path / "fit"
+    assert cli.main(["fit", "--trajectories", str(generated), "--method", "trajectory",
+                     "--out", str(out)]) == 0
+    assert "trajectory (laplace): weights goal" in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["method"] == "trajectory" and summary["partition"] == "laplace"
+    assert summary["estimator"] == "trajectory_maxent" and summary["converged"]
+    assert summary["feature_names"] == ["goal", "effort", "proximity", "predicted_proximity"]
+    assert _cosine(summary["weights"][0], true_weights) > 0.99  # 0.9995 measured
+    assert len(summary["per_demo_log_likelihood"]) == 12 == summary["num_demos"]
+    assert summary["log_likelihood"] == pytest.approx(sum(summary["per_demo_log_likelihood"]),
+                                                      rel=1e-5)
+    history = summary["history"]  # mean NLL per demonstration, never increasing (L-BFGS)
+    assert len(history) == summary["iterations"] and np.all(np.diff(history) <= 1e-4)
+    assert history[-1] == pytest.approx(-summary["log_likelihood"] / 12, rel=1e-4)
+
+
+def test_importance_partition_writes_its_diagnostics(generated, tmp_path):
+    out = tmp_path / "fit"
+    assert cli.main(["fit", "--trajectories", str(generated), "--method", "trajectory",
+                     "--partition", "importance", "--seed", "1", "--max-iterations", "50",
+                     "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partition"] == "importance" and summary["estimator"] == "relent"
+    assert summary["seed"] == 1 and summary["num_samples"] == 1000
+    ess = np.array(summary["ess"])  # effective sample size per scene, in [1, 1000]
+    assert ess.shape == (12,) and np.all((ess >= 1) & (ess <= 1000))
+    assert np.all(np.isfinite(summary["per_demo_log_likelihood"]))
+    assert 1 <= len(summary["history"]) <= 50
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--mdp", "m.npz"], "--mdp is not an input of --method trajectory, which reads "
+                         "--trajectories (see bcirl fit --help)"),
+    ([], "the following arguments are required: --trajectories (see bcirl fit --help)"),
+    (["--max-clusters", "3"], "--max-clusters is not an option of --method trajectory"),
+    (["--allow-impossible"], "--allow-impossible is not an option of --method trajectory"),
+    (["--restarts", "2"], "--restarts is not an option of --method trajectory (it applies "
+                          "to: em)"),
+    (["--partition", "exact"], "argument --partition: invalid choice: 'exact'"),
+])
+def test_options_that_do_not_apply_are_refused(capsys, tmp_path, argv, message):
+    inputs = [] if argv in ([], ["--mdp", "m.npz"]) else ["--trajectories", "t.npz"]
+    line = one_line_error(capsys, ["fit", "--method", "trajectory", *inputs, *argv,
+                                   "--out", str(tmp_path / "o")])
+    assert message in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_tabular_methods_refuse_trajectory_inputs(capsys, tmp_path):
+    line = one_line_error(capsys, ["fit", "--method", "maxent", "--trajectories", "t.npz",
+                                   "--out", str(tmp_path / "o")])
+    assert "--trajectories is not an input of --method maxent, which reads --mdp and --demos" \
+        in line
+    line = one_line_error(capsys, ["fit", "--method", "maxent", "--mdp", "m", "--demos", "d",
+                                   "--partition", "laplace", "--out", str(tmp_path / "o")])
+    assert line.endswith("--partition is not an option of --method maxent (it applies to: "
+                         "trajectory)")
+
+
+def test_bad_trajectory_files_exit_2_naming_the_array(capsys, tmp_path):
+    arrays = {"start": np.zeros((2, 4)), "goal": np.zeros((2, 2)),
+              "others": np.zeros((2, 1, 4, 2)), "others_mask": np.ones((2, 1)),
+              "controls": np.zeros((2, 3, 2)), "feature_names": np.array(["goal", "effort"]),
+              "dynamics": np.array("unicycle"), "dt": np.array(0.1), "radius": np.array(1.0)}
+    bad = dict(arrays, controls=np.full((2, 3, 2), np.nan))
+    np.savez(tmp_path / "nan.npz", **bad)
+    fit = ["fit", "--method", "trajectory", "--out", str(tmp_path / "o"), "--trajectories"]
+    line = one_line_error(capsys, [*fit, str(tmp_path / "nan.npz")])
+    assert line.endswith("nan.npz: controls has a non-finite value (nan) at index (0, 0, 0)")
+    np.savez(tmp_path / "short.npz", **{k: a for k, a in arrays.items() if k != "goal"})
+    line = one_line_error(capsys, [*fit, str(tmp_path / "short.npz")])
+    assert "short.npz lacks the array(s) ['goal']" in line
+    assert not (tmp_path / "o").exists()
+    # a fit of trajectories is no input for the tabular predict
+    (tmp_path / "fit").mkdir()
+    (tmp_path / "fit" / "summary.json").write_text('{"method": "trajectory"}')
+    line = one_line_error(capsys, ["predict", "--fit", str(tmp_path / "fit"), "--demos", "d",
+                                   "--out", str(tmp_path / "p")], "predict")
+    assert "takes tabular fits only" in line
+
+
+def test_generate_refuses_a_foreign_output_folder(capsys, tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "notes.txt").write_text("mine")
+    line = one_line_error(capsys, [*GENERATE, "--out", str(tmp_path / "o")], "tasks")
+    assert "holds 'notes.txt'" in line
+    line = one_line_error(capsys, [*GENERATE[:3], "--agents", "5", "--out", "x"],
+                          "tasks crossing generate")
+    assert "argument --agents: must be an integer in [2, 4]" in line
