@@ -130,8 +130,9 @@ def _method(method: str | Callable, options: dict) -> tuple[str, Callable]:
 
     if callable(method):
         return getattr(method, "__name__", "method"), method
-    if not isinstance(method, str) or method not in METHODS:
-        raise InputError(f"method must be one of {', '.join(METHODS)} or a fit function, "
+    tabular = [name for name, entry in METHODS.items() if entry.data == "tabular"]
+    if not isinstance(method, str) or method not in tabular:
+        raise InputError(f"method must be one of {', '.join(tabular)} or a fit function, "
                          f"got {method!r}")
     unknown = sorted(set(options) - set(METHODS[method].options))
     if unknown:  # before any refit

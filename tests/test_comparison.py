@@ -102,6 +102,8 @@ def test_bad_input_is_named():
         kfold(jax.random.key(0), "maxent", *args, folds=[0, 0, 0, 0])
     with pytest.raises(InputError, match="method must be one of"):
         kfold(jax.random.key(0), "nope", *args)
+    with pytest.raises(InputError, match="method must be one of maxent, margin"):
+        kfold(jax.random.key(0), "trajectory", *args)  # continuous trajectories, not tabular
     with pytest.raises(InputError, match="stratify must have shape"):
         make_folds(jax.random.key(0), 4, 2, stratify=[0, 1])
     with pytest.raises(InputError, match="fold 1 holds no demonstration"):
