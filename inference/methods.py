@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
+import numpy as np
 
 from bcirl.models import InputError
 from bcirl.models.trajectory_io import TrajectoryData
@@ -101,6 +102,11 @@ def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1
                     allow_impossible=allow_impossible)
 
 
+#: weights beyond this are a diverged importance-sampled fit: the features are O(1-100), so
+#: the reward would be a hard maximum, far outside any demonstrator's temperature of 1
+_MAX_WEIGHT = 1e6
+
+
 def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: float = 0.0,
                 max_iterations: int = 100, num_samples: int = 1000, scale: float = 1.0):
     """MaxEnt IRL over control sequences, `p(u) ∝ exp(w . Phi(u))`, by L-BFGS, with the
@@ -128,6 +134,15 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
         result = fit_relent(key, data.model, data.scenes, data.controls,
                             num_samples=num_samples, scale=scale, l2=l2,
                             max_iterations=max_iterations)
+        largest = float(np.max(np.abs(result.weights)))
+        if not largest <= _MAX_WEIGHT:
+            raise InputError(
+                f"the importance-sampled fit diverged (largest |weight| {largest:.3g}, median "
+                f"effective sample size {np.median(result.extras['ess']):.3g} of "
+                f"{num_samples} per scene): the sampled perturbations of the demonstrations "
+                f"are worse than the demonstrations in some feature direction, so the "
+                f"estimated likelihood grows without bound along it; use --partition laplace, "
+                f"or bound the weights with --l2")
     else:
         raise InputError(f"partition must be 'laplace' or 'importance', got {partition!r}")
     extras = {**result.extras, "partition": partition, "estimator": result.method}

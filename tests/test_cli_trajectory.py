@@ -59,20 +59,6 @@ def test_fit_recovers_the_demonstrators_weights(generated, tmp_path, capsys):
     assert history[-1] == pytest.approx(-summary["log_likelihood"] / 12, rel=1e-4)
 
 
-def test_importance_partition_writes_its_diagnostics(generated, tmp_path):
-    out = tmp_path / "fit"
-    assert cli.main(["fit", "--trajectories", str(generated), "--method", "trajectory",
-                     "--partition", "importance", "--seed", "1", "--max-iterations", "50",
-                     "--out", str(out)]) == 0
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["partition"] == "importance" and summary["estimator"] == "relent"
-    assert summary["seed"] == 1 and summary["num_samples"] == 1000
-    ess = np.array(summary["ess"])  # effective sample size per scene, in [1, 1000]
-    assert ess.shape == (12,) and np.all((ess >= 1) & (ess <= 1000))
-    assert np.all(np.isfinite(summary["per_demo_log_likelihood"]))
-    assert 1 <= len(summary["history"]) <= 50
-
-
 @pytest.mark.parametrize("argv, message", [
     (["--mdp", "m.npz"], "--mdp is not an input of --method trajectory, which reads "
                          "--trajectories (see bcirl fit --help)"),
@@ -132,3 +118,31 @@ def test_generate_refuses_a_foreign_output_folder(capsys, tmp_path):
     line = one_line_error(capsys, [*GENERATE[:3], "--agents", "5", "--out", "x"],
                           "tasks crossing generate")
     assert "argument --agents: must be an integer in [2, 4]" in line
+
+
+def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(capsys, tmp_path):
+    # Demonstrations at the exact optimum (zero controls at the goal): every perturbation has
+    # more effort and more distance to the goal, so the sampled likelihood grows without bound
+    # as the weights grow, and L-BFGS runs off (to |w| ~ 1e16) instead of finding weights.
+    from bcirl.models import TrajectoryModel, save_trajectories
+    from bcirl.models.trajectory import Scene
+
+    model = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator")
+    zeros = np.zeros
+    scenes = Scene(zeros((2, 4)), zeros((2, 2)), zeros((2, 1, 4, 2)), zeros((2, 1)))
+    save_trajectories(tmp_path / "mode.npz", model, scenes, zeros((2, 3, 2)))
+    fit = ["fit", "--trajectories", str(tmp_path / "mode.npz"), "--method", "trajectory",
+           "--partition", "importance", "--seed", "1"]
+    line = one_line_error(capsys, [*fit, "--out", str(tmp_path / "o")])
+    assert "the importance-sampled fit diverged (largest |weight|" in line
+    assert "use --partition laplace, or bound the weights with --l2" in line
+    assert not (tmp_path / "o").exists()
+    # the Gaussian prior bounds the weights, as the message says
+    assert cli.main([*fit, "--l2", "10", "--out", str(tmp_path / "o")]) == 0
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["partition"] == "importance" and summary["estimator"] == "relent"
+    assert summary["seed"] == 1 and summary["num_samples"] == 1000 and summary["l2"] == 10
+    assert 0 < max(summary["weights"][0]) < 1e3
+    ess = np.array(summary["ess"])  # effective sample size per scene, in [1, 1000]
+    assert ess.shape == (2,) and np.all((ess >= 1) & (ess <= 1000))
+    assert np.all(np.isfinite(summary["per_demo_log_likelihood"]))
