@@ -56,7 +56,7 @@ def _enable_compilation_cache(args) -> None:
 
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
 _METHOD_OPTIONS = ("max_iterations", "restarts", "prior_scale", "temperature", "num_chains",
-                   "num_warmup", "num_samples", "partition")
+                   "num_warmup", "num_samples", "partition", "proposal_scale")
 #: `fit` options of the tabular methods, refused by the trajectory methods (the tabular
 #: methods themselves ignore those of these they do not take, as they always have)
 _TABULAR_ONLY = ("max_clusters", "alpha", "allow_impossible")
@@ -250,7 +250,10 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--partition", choices=["laplace", "importance"],
                      help="the partition function of --method trajectory: the Laplace "
                           "expansion around each demonstration (default) or importance "
-                          "sampling (1000 perturbations of sd 1 per demonstration; --seed)")
+                          "sampling (1000 perturbations per demonstration; --seed)")
+    fit.add_argument("--proposal-scale", type=_number(False, 0, 1e6, open_low=True),
+                     help="sd of the perturbations of --partition importance, in (0, 1e6] "
+                          "(default 1)")
     fit.add_argument("--restarts", type=_number(True, 1, 1024), default=None,
                      help="EM restarts, the best kept (em), in [1, 1024] (default 4)")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),

@@ -108,11 +108,13 @@ _MAX_WEIGHT = 1e6
 
 
 def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: float = 0.0,
-                max_iterations: int = 100, num_samples: int = 1000, scale: float = 1.0):
+                max_iterations: int = 100, num_samples: int = 1000,
+                proposal_scale: float | None = None):
     """MaxEnt IRL over control sequences, `p(u) ∝ exp(w . Phi(u))`, by L-BFGS, with the
     partition function by the Laplace expansion around each demonstration (`"laplace"`,
     `fit_trajectory_maxent`) or by importance sampling from `num_samples` Gaussian
-    perturbations of scale `scale` around each demonstration (`"importance"`: the dual of
+    perturbations of sd `proposal_scale` (default 1) around each demonstration
+    (`"importance"`: the dual of
     relative-entropy IRL with a uniform baseline, `fit_relent`, which is that likelihood;
     `key` draws the perturbations). The result's `method` is `"trajectory"`; `extras`
     record `partition` and the `estimator` (`"trajectory_maxent"` or `"relent"`).
@@ -122,6 +124,9 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
             likelihood (the MaxEnt distribution is improper for these features).
     """
     if partition == "laplace":
+        if proposal_scale is not None:
+            raise InputError("proposal_scale (--proposal-scale) is the importance sampler's: "
+                             "it applies to partition 'importance' only")
         result = fit_trajectory_maxent(data.model, data.scenes, data.controls, l2=l2,
                                        max_iterations=max_iterations)
         if result.extras["status"] == "improper":
@@ -132,7 +137,8 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
                 f"'effort'), so the MaxEnt distribution is improper")
     elif partition == "importance":
         result = fit_relent(key, data.model, data.scenes, data.controls,
-                            num_samples=num_samples, scale=scale, l2=l2,
+                            num_samples=num_samples,
+                            scale=1.0 if proposal_scale is None else proposal_scale, l2=l2,
                             max_iterations=max_iterations)
         largest = float(np.max(np.abs(result.weights)))
         if not largest <= _MAX_WEIGHT:
@@ -142,7 +148,7 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
                 f"{num_samples} per scene): the sampled perturbations of the demonstrations "
                 f"are worse than the demonstrations in some feature direction, so the "
                 f"estimated likelihood grows without bound along it; use --partition laplace, "
-                f"or bound the weights with --l2")
+                f"a smaller --proposal-scale, or bound the weights with --l2")
     else:
         raise InputError(f"partition must be 'laplace' or 'importance', got {partition!r}")
     extras = {**result.extras, "partition": partition, "estimator": result.method}
@@ -168,7 +174,7 @@ METHODS: dict[str, Method] = {
     "nuts": Method(_nuts, ("max_clusters", "alpha") + _SAMPLER + ("allow_impossible",),
                    "behaviour clustering, Dirichlet-process mixture, posterior by NUTS started "
                    "from an EM fit, draws relabelled (writes posterior.nc)"),
-    "trajectory": Method(_trajectory, ("partition", "l2", "max_iterations"),
+    "trajectory": Method(_trajectory, ("partition", "l2", "max_iterations", "proposal_scale"),
                          "MaxEnt IRL over continuous control sequences (--trajectories), "
                          "Laplace or importance-sampled partition function (L-BFGS)",
                          data="trajectories"),

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from bcirl import cli
+from bcirl.models import TrajectoryModel, save_trajectories
+from bcirl.models.trajectory import Scene
 
 # 12 scenes of 2 agents and 20 steps: the smallest set on which the proximity terms matter
 # (at 10 steps the agents rarely meet and the fit cannot see their weight)
@@ -68,9 +70,16 @@ def test_fit_recovers_the_demonstrators_weights(generated, tmp_path, capsys):
     (["--restarts", "2"], "--restarts is not an option of --method trajectory (it applies "
                           "to: em)"),
     (["--partition", "exact"], "argument --partition: invalid choice: 'exact'"),
+    (["--proposal-scale", "0.5"], "proposal_scale (--proposal-scale) is the importance "
+                                  "sampler's: it applies to partition 'importance' only"),
 ])
 def test_options_that_do_not_apply_are_refused(capsys, tmp_path, argv, message):
-    inputs = [] if argv in ([], ["--mdp", "m.npz"]) else ["--trajectories", "t.npz"]
+    tiny = tmp_path / "tiny.npz"  # a valid file: the last case is refused once it is read
+    model = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator")
+    zeros = np.zeros
+    save_trajectories(tiny, model, Scene(zeros((1, 4)), zeros((1, 2)), zeros((1, 1, 3, 2)),
+                                         zeros((1, 1))), zeros((1, 2, 2)))
+    inputs = [] if argv in ([], ["--mdp", "m.npz"]) else ["--trajectories", str(tiny)]
     line = one_line_error(capsys, ["fit", "--method", "trajectory", *inputs, *argv,
                                    "--out", str(tmp_path / "o")])
     assert message in line
@@ -124,9 +133,6 @@ def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(capsys, tm
     # Demonstrations at the exact optimum (zero controls at the goal): every perturbation has
     # more effort and more distance to the goal, so the sampled likelihood grows without bound
     # as the weights grow, and L-BFGS runs off (to |w| ~ 1e16) instead of finding weights.
-    from bcirl.models import TrajectoryModel, save_trajectories
-    from bcirl.models.trajectory import Scene
-
     model = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator")
     zeros = np.zeros
     scenes = Scene(zeros((2, 4)), zeros((2, 2)), zeros((2, 1, 4, 2)), zeros((2, 1)))
@@ -135,13 +141,16 @@ def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(capsys, tm
            "--partition", "importance", "--seed", "1"]
     line = one_line_error(capsys, [*fit, "--out", str(tmp_path / "o")])
     assert "the importance-sampled fit diverged (largest |weight|" in line
-    assert "use --partition laplace, or bound the weights with --l2" in line
+    assert "use --partition laplace, a smaller --proposal-scale, or bound the weights with " \
+        "--l2" in line
     assert not (tmp_path / "o").exists()
     # the Gaussian prior bounds the weights, as the message says
-    assert cli.main([*fit, "--l2", "10", "--out", str(tmp_path / "o")]) == 0
+    assert cli.main([*fit, "--l2", "10", "--proposal-scale", "0.5", "--out",
+                     str(tmp_path / "o")]) == 0
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["partition"] == "importance" and summary["estimator"] == "relent"
     assert summary["seed"] == 1 and summary["num_samples"] == 1000 and summary["l2"] == 10
+    assert summary["scale"] == 0.5
     assert 0 < max(summary["weights"][0]) < 1e3
     ess = np.array(summary["ess"])  # effective sample size per scene, in [1, 1000]
     assert ess.shape == (2,) and np.all((ess >= 1) & (ess <= 1000))
