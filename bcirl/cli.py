@@ -168,8 +168,8 @@ def _cmd_predict(args) -> int:
         from bcirl.models.jsonio import read_json
 
         fitted = read_json(summary_path)
-        if isinstance(fitted, dict) and METHODS.get(str(fitted.get("method")), METHODS[
-                "maxent"]).data != "tabular":
+        trajectory_methods = [name for name, m in METHODS.items() if m.data != "tabular"]
+        if isinstance(fitted, dict) and fitted.get("method") in trajectory_methods:
             raise InputError(f"{args.fit} holds a --method {fitted['method']} fit of "
                              f"continuous trajectories; bcirl predict takes tabular fits only")
     mdp, features = load_mdp(os.path.join(args.fit, "mdp.npz"))
