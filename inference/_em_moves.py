@@ -28,7 +28,8 @@ from bcirl.models.mixture import (
     mixture_log_likelihood,
 )
 
-__all__ = ["Clustering", "MoveInfo", "accept", "demo_log_likelihood", "cluster_loglik",
+__all__ = ["Clustering", "MoveInfo", "accept", "first_occurrences", "propose_each",
+           "demo_log_likelihood", "cluster_loglik",
            "total_log_likelihood", "log_mixing", "refresh", "crp_log_prior", "demo_gradients",
            "log_evidence", "refit_one",
            "propose_cluster", "split_side", "split_by_gradients", "merge_test", "reassign_test",
@@ -67,6 +68,31 @@ class MoveInfo(NamedTuple):
 
     accepted: jax.Array
     best_score: jax.Array
+
+
+def first_occurrences(codes: jax.Array) -> jax.Array:
+    """`(C,)` bool: whether each of the `(C,)` integer codes is the first with its value."""
+    earlier = jnp.tril(codes[:, None] == codes[None, :], k=-1)
+    return ~jnp.any(earlier, axis=1)
+
+
+def propose_each(propose, current: Clustering, args, fresh) -> Clustering:
+    """`propose(*arg)` for each candidate (`lax.map`), skipping the candidates that repeat an
+    earlier one (`fresh (C,)` False): they get the current clustering with score -inf, so the
+    best candidate (the first of equal ones, `jnp.argmax`) is the same as with every refit run.
+    The draws repeat often: with three clusters, four merge candidates name at most three
+    pairs. A real branch only unbatched: under `vmap` every candidate is refitted."""
+    skipped = current._replace(score=jnp.full_like(current.score, -jnp.inf))
+
+    def one(xs):
+        *arg, new = xs
+        return jax.lax.cond(new, lambda: propose(*arg), lambda: skipped)
+
+    # lax.map, not vmap: each refit is an L-BFGS whose zoom line search is a while loop, and
+    # batched while loops run every candidate to the slowest one's count, with selects
+    # (measured 3x slower for 4 candidates on CPU). The arithmetic is the same; the rounding
+    # may differ.
+    return jax.lax.map(one, (*args, fresh))
 
 
 def accept(candidates: Clustering, current: Clustering, score: jax.Array,
@@ -118,13 +144,25 @@ def crp_log_prior(mass, active, resp, new_slot, alpha) -> jax.Array:
     return jnp.where(new_slot[None, :], jnp.log(alpha), log_prior)
 
 
-def demo_gradients(problem, weights, temperature) -> jax.Array:
-    """`(K, N, D)`: gradient of each demonstration's log-likelihood at each cluster's weights."""
+def demo_gradients(problem, weights, temperature, active=None) -> jax.Array:
+    """`(K, N, D)`: gradient of each demonstration's log-likelihood at each cluster's weights.
 
-    def one(w):
-        return jax.jacfwd(demo_log_likelihood(problem, temperature))(w)
+    With `active (K,)` only the active slots are computed (the others are zero), one slot
+    after another with a real branch: a fit uses a few of its K slots, and the D forward-mode
+    passes per slot are the bulk of a merge test (5 of 10 slots active on the 8x8 block world:
+    2.2 ms instead of 7.4 ms). Under `vmap` (batched restarts) the branch becomes a select and
+    every slot is computed, sequentially.
+    """
+    jacobian = jax.jacfwd(demo_log_likelihood(problem, temperature))
+    if active is None:
+        return jax.vmap(jacobian)(weights)
+    shape = (problem.demo_mask.shape[0], weights.shape[1])
 
-    return jax.vmap(one)(weights)
+    def one(args):
+        w, on = args
+        return jax.lax.cond(on, jacobian, lambda w: jnp.zeros(shape, w.dtype), w)
+
+    return jax.lax.map(one, (weights, active))
 
 
 def log_evidence(weights, mass, active, loglik, grads, resp, config, mask):
@@ -251,7 +289,7 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
     k_first, k_second, k_side = jax.random.split(key, 3)
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
-    grads = demo_gradients(problem, weights, config.temperature)
+    grads = demo_gradients(problem, weights, config.temperature, alive)
     score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
                             problem.demo_mask)
     first = jax.random.categorical(
@@ -282,12 +320,11 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
         s2, ll2 = log_evidence(w2, m2, alive, l2, g2, r2, config, problem.demo_mask)
         return Clustering(w2, m2, alive, l2, r2, ll2, s2)
 
-    # lax.map, not vmap: each refit is an L-BFGS whose zoom line search is a while loop, and
-    # batched while loops run every candidate to the slowest one's count, with selects
-    # (measured 3x slower for 4 candidates on CPU). The arithmetic is the same; the rounding
-    # may differ.
-    candidates = jax.lax.map(lambda args: propose(*args), (first, second, flip))
-    return accept(candidates, clustering._replace(score=score), score, alive)
+    current = clustering._replace(score=score)
+    num_slots = weights.shape[0]
+    fresh = first_occurrences((first * num_slots + second) * 2 + flip)
+    candidates = propose_each(propose, current, (first, second, flip), fresh)
+    return accept(candidates, current, score, alive)
 
 
 def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering, MoveInfo]:
@@ -308,7 +345,7 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     k_first, k_second = jax.random.split(key)
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
-    grads = demo_gradients(problem, weights, config.temperature)
+    grads = demo_gradients(problem, weights, config.temperature, alive)
     score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
                             problem.demo_mask)
     first = jax.random.categorical(
@@ -329,9 +366,13 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
         s2, ll2 = log_evidence(w2, m2, keep, l2, g2, r2, config, problem.demo_mask)
         return Clustering(w2, m2, keep, l2, r2, ll2, s2)
 
-    # lax.map, not vmap (see reassign_test).
-    candidates = jax.lax.map(lambda args: propose(*args), (first, second))
-    return accept(candidates, clustering._replace(score=score), score, alive)
+    current = clustering._replace(score=score)
+    # Merging k into j and j into k is one clustering: the same refit (the start and the
+    # responsibilities are symmetric sums), only the slot that keeps it differs.
+    fresh = first_occurrences(jnp.minimum(first, second) * weights.shape[0]
+                              + jnp.maximum(first, second))
+    candidates = propose_each(propose, current, (first, second), fresh)
+    return accept(candidates, current, score, alive)
 
 
 def polish(state, problem, config):
@@ -340,13 +381,16 @@ def polish(state, problem, config):
     mask = problem.demo_mask
     loglik = cluster_loglik(problem, state.weights, config.temperature)
     resp, _ = refresh(loglik, state.mass, state.active, mask)
-    refit = jax.lax.map(lambda args: refit_one(*args, problem, config), (state.weights, resp.T))
-    weights = jnp.where(state.active[:, None], refit, state.weights)
+    def refit(args):  # active slots only (a real branch, as in `demo_gradients`)
+        w, r, on = args
+        return jax.lax.cond(on, lambda w: refit_one(w, r, problem, config), lambda w: w, w)
+
+    weights = jax.lax.map(refit, (state.weights, resp.T, state.active))
     loglik = cluster_loglik(problem, weights, config.temperature)
     resp, mass = refresh(loglik, state.mass, state.active, mask)
     mass = jnp.where(state.active, mass, 0.0)
     if config.nonparametric:
-        grads = demo_gradients(problem, weights, config.temperature)
+        grads = demo_gradients(problem, weights, config.temperature, state.active)
         score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config, mask)
     else:
         ll = total_log_likelihood(mask, log_mixing(mass, state.active), loglik)

@@ -263,3 +263,24 @@ def test_accept_keeps_the_best_candidate_only_when_it_beats_the_current_score():
     alone = jnp.array([True, False, False])
     kept, info = accept(candidates, current, current.score, alone)
     assert not bool(info.accepted) and np.all(np.asarray(kept.weights) == 0.0)
+
+
+def test_repeated_move_candidates_are_skipped_without_changing_the_best():
+    from bcirl.inference._em_moves import first_occurrences, propose_each
+
+    codes = jnp.array([3, 1, 3, 2, 1])
+    assert np.asarray(first_occurrences(codes)).tolist() == [True, True, False, True, False]
+    current = Clustering(jnp.zeros((2, 1)), jnp.zeros(2), jnp.ones(2, bool), jnp.zeros((1, 2)),
+                         jnp.zeros((1, 2)), jnp.asarray(0.0), jnp.asarray(-5.0))
+
+    def propose(code):  # a candidate's score is its code: the repeats tie with their first
+        return current._replace(weights=jnp.full((2, 1), code, jnp.float32),
+                                score=code.astype(jnp.float32))
+
+    fresh = first_occurrences(codes)
+    each = propose_each(propose, current, (codes,), fresh)
+    assert np.asarray(each.score).tolist() == [3.0, 1.0, -np.inf, 2.0, -np.inf]
+    kept, info = accept(each, current, current.score, current.active)
+    everything = jax.lax.map(propose, codes)  # every candidate refitted
+    again, _ = accept(everything, current, current.score, current.active)
+    assert bool(info.accepted) and np.array_equal(kept.weights, again.weights)
