@@ -107,6 +107,38 @@ def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1
 _MAX_WEIGHT = 1e6
 
 
+def _diverging(weight_history, window: int = 5, growth: float = 1.5,
+               floor: float = 100.0) -> bool:
+    """Whether the weights were still growing geometrically when the fit stopped: the norm
+    rose by more than `growth` over the last `window` steps and exceeds `floor`. Where the
+    likelihood has its supremum at infinity the gradient shrinks like 1 / |w|, so the
+    optimiser's gradient tolerance reports convergence part of the way there."""
+    history = np.asarray(weight_history, float)
+    if history.ndim != 2 or len(history) <= window:
+        return False
+    end, before = np.linalg.norm(history[-1]), np.linalg.norm(history[-1 - window])
+    return bool(end > floor and end > growth * before)
+
+
+def _check_not_diverged(result, partition: str, num_samples: int) -> None:
+    largest = float(np.max(np.abs(result.weights)))
+    if largest <= _MAX_WEIGHT and not _diverging(result.extras["weight_history"]):
+        return
+    if partition == "importance":
+        raise InputError(
+            f"the importance-sampled fit diverged (largest |weight| {largest:.3g}, median "
+            f"effective sample size {np.median(result.extras['ess']):.3g} of "
+            f"{num_samples} per scene): the sampled perturbations of the demonstrations "
+            f"are worse than the demonstrations in some feature direction, so the "
+            f"estimated likelihood grows without bound along it; use --partition laplace, "
+            f"a smaller --proposal-scale, or bound the weights with --l2")
+    raise InputError(
+        f"the fit diverged (largest |weight| {largest:.3g}, still growing when it stopped): "
+        f"the likelihood of these demonstrations keeps rising along some weight direction "
+        f"(e.g. a feature that does not vary across them), so it has no maximum; bound the "
+        f"weights with --l2 or change the features")
+
+
 def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: float = 0.0,
                 max_iterations: int = 100, num_samples: int = 1000,
                 proposal_scale: float | None = None):
@@ -120,37 +152,35 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
     record `partition` and the `estimator` (`"trajectory_maxent"` or `"relent"`).
 
     Raises:
-        InputError: an unknown partition, or data no weights give a finite Laplace
-            likelihood (the MaxEnt distribution is improper for these features).
+        InputError: an unknown partition; data no weights give a finite Laplace
+            likelihood (the MaxEnt distribution is improper for these features, checked
+            for both partitions); or a fit that diverged (weights beyond 1e6, or still
+            growing geometrically when the optimiser stopped).
     """
+    if partition not in ("laplace", "importance"):
+        raise InputError(f"partition must be 'laplace' or 'importance', got {partition!r}")
+    if partition == "laplace" and proposal_scale is not None:
+        raise InputError("proposal_scale (--proposal-scale) is the importance sampler's: "
+                         "it applies to partition 'importance' only")
+    # The Laplace fit also tells whether the MaxEnt distribution is proper at all; an
+    # importance-sampled estimate is finite even where it is not, so it is checked first.
+    laplace = fit_trajectory_maxent(data.model, data.scenes, data.controls, l2=l2,
+                                    max_iterations=max_iterations if partition == "laplace"
+                                    else 1)
+    if laplace.extras["status"] == "improper":
+        raise InputError(
+            f"no weights give these demonstrations a finite Laplace likelihood under the "
+            f"features {list(data.model.features)}: exp(w . Phi) is not integrable along "
+            f"some control direction (a control channel no feature penalises; include "
+            f"'effort'), so the MaxEnt distribution is improper")
     if partition == "laplace":
-        if proposal_scale is not None:
-            raise InputError("proposal_scale (--proposal-scale) is the importance sampler's: "
-                             "it applies to partition 'importance' only")
-        result = fit_trajectory_maxent(data.model, data.scenes, data.controls, l2=l2,
-                                       max_iterations=max_iterations)
-        if result.extras["status"] == "improper":
-            raise InputError(
-                f"no weights give these demonstrations a finite Laplace likelihood under the "
-                f"features {list(data.model.features)}: exp(w . Phi) is not integrable along "
-                f"some control direction (a control channel no feature penalises; include "
-                f"'effort'), so the MaxEnt distribution is improper")
-    elif partition == "importance":
+        result = laplace
+    else:
         result = fit_relent(key, data.model, data.scenes, data.controls,
                             num_samples=num_samples,
                             scale=1.0 if proposal_scale is None else proposal_scale, l2=l2,
                             max_iterations=max_iterations)
-        largest = float(np.max(np.abs(result.weights)))
-        if not largest <= _MAX_WEIGHT:
-            raise InputError(
-                f"the importance-sampled fit diverged (largest |weight| {largest:.3g}, median "
-                f"effective sample size {np.median(result.extras['ess']):.3g} of "
-                f"{num_samples} per scene): the sampled perturbations of the demonstrations "
-                f"are worse than the demonstrations in some feature direction, so the "
-                f"estimated likelihood grows without bound along it; use --partition laplace, "
-                f"a smaller --proposal-scale, or bound the weights with --l2")
-    else:
-        raise InputError(f"partition must be 'laplace' or 'importance', got {partition!r}")
+    _check_not_diverged(result, partition, num_samples)
     extras = {**result.extras, "partition": partition, "estimator": result.method}
     return dataclasses.replace(result, method="trajectory", extras=extras)
 

@@ -229,3 +229,15 @@ def check_distribution(name: str, probs: np.ndarray, atol: float = 1e-5) -> None
         raise InputError(
             f"{name} must sum to 1 over its last axis; it sums to {sums[idx]:.6g} at index {idx}"
         )
+
+
+def label_names(value) -> tuple[str, ...]:
+    """`(L,)` distinct label names (strings, a list, tuple or NumPy string array) as a tuple;
+    `InputError` otherwise (shared by the demos.npz and trajectories.npz writers)."""
+    if isinstance(value, str | bytes) or np.ndim(value) != 1 or not all(
+            isinstance(n, str | np.str_) for n in value):
+        raise InputError(f"label_names must be a sequence of strings, got {value!r:.60}")
+    names = tuple(str(n) for n in value)
+    if len(set(names)) != len(names) or not names:
+        raise InputError(f"label_names must be distinct and not empty, got {names!r:.60}")
+    return names

@@ -212,13 +212,7 @@ class Demonstrations:
         if label_names is not None:
             if labels is None:
                 raise InputError("label_names need labels to name")
-            if isinstance(label_names, str) or not all(
-                    isinstance(n, str) for n in label_names):
-                raise InputError(f"label_names must be a sequence of strings, got "
-                                 f"{label_names!r:.60}")
-            names = tuple(label_names)
-            if len(set(names)) != len(names) or not names:
-                raise InputError(f"label_names must be distinct and not empty, got {names!r:.60}")
+            names = v.label_names(label_names)
             v.index_array("labels", labels, upper=len(names), what="label")
             arrays["label_names"] = np.asarray(names, dtype=str)
         np.savez(path, **arrays)

@@ -98,10 +98,13 @@ def save_trajectories(path: str | os.PathLike, model: TrajectoryModel, scenes: S
                   radius=np.asarray(model.radius))
     if true_weights is not None:
         arrays["true_weights"] = _true_weights(true_weights, model)
+    names = None if label_names is None else v.label_names(label_names)
+    if names is not None and labels is None:
+        raise InputError("label_names need labels to name")
     if labels is not None:
-        arrays["labels"] = _labels(labels, n, len(label_names) if label_names else None)
-    if label_names is not None:
-        arrays["label_names"] = np.asarray(label_names, dtype=str)
+        arrays["labels"] = _labels(labels, n, None if names is None else len(names))
+    if names is not None:
+        arrays["label_names"] = np.asarray(names, dtype=str)
     np.savez(path, **arrays)
 
 

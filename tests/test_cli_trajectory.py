@@ -155,3 +155,34 @@ def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(capsys, tm
     ess = np.array(summary["ess"])  # effective sample size per scene, in [1, 1000]
     assert ess.shape == (2,) and np.all((ess >= 1) & (ess <= 1000))
     assert np.all(np.isfinite(summary["per_demo_log_likelihood"]))
+
+
+def test_a_laplace_fit_that_runs_off_to_infinity_is_refused_not_written(capsys, tmp_path):
+    # Zero controls with effort the only feature: the likelihood rises forever with the effort
+    # weight, whose gradient shrinks like 1 / w, so L-BFGS's gradient tolerance reported the
+    # weight 5e5 (still doubling every few steps) as converged.
+    model = TrajectoryModel(features=("effort",), dynamics="double_integrator")
+    zeros = np.zeros
+    scenes = Scene(zeros((2, 4)), zeros((2, 2)), zeros((2, 1, 4, 2)), zeros((2, 1)))
+    save_trajectories(tmp_path / "still.npz", model, scenes, zeros((2, 3, 2)))
+    line = one_line_error(capsys, ["fit", "--trajectories", str(tmp_path / "still.npz"),
+                                   "--method", "trajectory", "--out", str(tmp_path / "o")])
+    assert "the fit diverged (largest |weight|" in line and "still growing" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_both_partitions_refuse_features_whose_maxent_distribution_is_improper(
+        generated, capsys, tmp_path):
+    # No feature penalises the heading control: no weights give a finite Laplace likelihood,
+    # and the importance sampler's finite estimate used to be fitted and written regardless.
+    with np.load(generated) as f:
+        arrays = {k: f[k] for k in f.files if k != "true_weights"}
+    arrays["feature_names"] = np.array(["goal", "effort_velocity"])
+    np.savez(tmp_path / "improper.npz", **arrays)
+    for partition in (["--partition", "laplace"],
+                      ["--partition", "importance", "--proposal-scale", "0.3"]):
+        line = one_line_error(capsys, ["fit", "--trajectories", str(tmp_path / "improper.npz"),
+                                       "--method", "trajectory", *partition, "--out",
+                                       str(tmp_path / "o")])
+        assert "the MaxEnt distribution is improper" in line
+    assert not (tmp_path / "o").exists()

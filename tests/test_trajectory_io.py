@@ -130,3 +130,17 @@ def test_save_refuses_what_load_would_refuse(data, tmp_path):
     with pytest.raises(InputError, match=r"true_weights must have shape"):
         save_trajectories(tmp_path / "x.npz", MODEL, scenes, controls, true_weights=[1.0])
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_label_names_are_checked_on_write_as_on_read(data, tmp_path):
+    scenes, controls = data
+    path = tmp_path / "names.npz"
+    # a NumPy array of names is a sequence of strings (it used to fail on `if label_names`)
+    save_trajectories(path, MODEL, scenes, controls, labels=[0, 1, 0],
+                      label_names=np.array(["calm", "hurried"]))
+    assert load_trajectories(path).label_names == ("calm", "hurried")
+    for names in ([], ["a", "a"], [1, 2], "calm"):
+        with pytest.raises(InputError, match="label_names"):
+            save_trajectories(path, MODEL, scenes, controls, labels=[0, 0, 0], label_names=names)
+    with pytest.raises(InputError, match="label_names need labels"):
+        save_trajectories(path, MODEL, scenes, controls, label_names=["calm"])
