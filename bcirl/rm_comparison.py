@@ -56,7 +56,7 @@ class Curve(NamedTuple):
 
 
 def run_learner(learner: str, task, key: jax.Array, *, budget: int, seeds: int = 16,
-                eval_every: int = 2_000) -> Curve:
+                eval_every: int = 2_048) -> Curve:
     """Train `seeds` runs of `learner` on `task` for `budget` environment steps each.
 
     Args:
@@ -67,7 +67,7 @@ def run_learner(learner: str, task, key: jax.Array, *, budget: int, seeds: int =
         budget: environment steps per run.
         seeds: runs.
         eval_every: environment steps between greedy evaluations (a multiple of the
-            actor-critic's 128 steps per update).
+            actor-critic's 128 steps per update; default 2048).
 
     Raises:
         InputError: an unknown learner or an `eval_every` the actor-critic cannot honour.
@@ -82,8 +82,12 @@ def run_learner(learner: str, task, key: jax.Array, *, budget: int, seeds: int =
         steps, scores = out.eval_steps, out.eval_return
     elif learner in ("ac", "ac_init", "ac_shaping"):
         per_update = AC_CONFIG["num_envs"] * AC_CONFIG["num_steps"]
-        if eval_every % per_update:
-            raise InputError(f"eval_every must be a multiple of {per_update} steps")
+        if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 1 \
+                or eval_every % per_update:
+            raise InputError(f"eval_every must be a positive multiple of {per_update} steps, got "
+                             f"{eval_every!r}")
+        if budget < eval_every:
+            raise InputError(f"budget ({budget}) must be >= eval_every ({eval_every})")
         config = ActorCriticConfig(num_seeds=seeds, num_updates=budget // per_update,
                                    discount=float(task.discount),
                                    prior="shaping" if learner == "ac_shaping" else "init",

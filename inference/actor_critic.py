@@ -32,6 +32,7 @@ import numpy as np
 import optax
 
 from bcirl.models import Environment, InputError
+from bcirl.models import _validation as v
 
 from .learning_curves import rolling_mean_return, rolling_success_rate, steps_to_success
 
@@ -73,15 +74,18 @@ class ActorCriticConfig:
     prior: str = "init"
 
     def __post_init__(self):
+        # Strict types and finite numbers: a NaN learning rate passed `lr <= 0` and trained a
+        # non-finite agent in silence; a count of 2.5 updates is a mistake to report.
         for name in ("num_seeds", "num_envs", "num_steps", "num_updates", "hidden"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.discount < 1.0:
-            raise InputError(f"discount must lie in (0, 1), got {self.discount}")
-        if not 0.0 <= self.gae_lambda <= 1.0:
-            raise InputError(f"gae_lambda must lie in [0, 1], got {self.gae_lambda}")
-        if self.actor_lr <= 0 or self.critic_lr <= 0 or self.entropy_coef < 0:
-            raise InputError("learning rates must be > 0 and entropy_coef >= 0")
+            v.integer_in(name, getattr(self, name), 1)
+        v.real_scalar("discount", self.discount, low=0.0, high=1.0,
+                      expected="lie in (0, 1)")
+        v.real_scalar("gae_lambda", self.gae_lambda, low=0.0, high=1.0, open_interval=False,
+                      expected="lie in [0, 1]")
+        for name in ("actor_lr", "critic_lr"):
+            v.real_scalar(name, getattr(self, name), low=0.0, expected="be a finite number > 0")
+        v.real_scalar("entropy_coef", self.entropy_coef, low=0.0, open_interval=False,
+                      expected="be a finite number >= 0")
         if self.network not in ("tabular", "mlp"):
             raise InputError(f"network must be 'tabular' or 'mlp', got {self.network!r}")
         if self.prior not in ("init", "shaping"):

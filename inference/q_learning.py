@@ -26,8 +26,10 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from bcirl.models import Environment, InputError
+from bcirl.models import _validation as v
 
 __all__ = ["QLearningConfig", "QState", "QStepInfo", "QResult", "QKernels", "build_kernels",
            "train"]
@@ -58,16 +60,21 @@ class QLearningConfig:
     counterfactual: bool = False
 
     def __post_init__(self):
-        for name in ("num_seeds", "eval_every"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"{name} must be >= 1, got {getattr(self, name)}")
+        # Strict types and finite numbers (a NaN q_init trained in silence to scores of 0).
+        for name in ("num_seeds", "num_steps", "eval_every"):
+            v.integer_in(name, getattr(self, name), 1)
         if self.num_steps < self.eval_every:
             raise InputError(f"num_steps ({self.num_steps}) must be >= eval_every "
                              f"({self.eval_every})")
-        if not 0.0 < self.learning_rate <= 1.0 or not 0.0 <= self.epsilon <= 1.0:
-            raise InputError("learning_rate must lie in (0, 1] and epsilon in [0, 1]")
-        if not 0.0 < self.discount < 1.0:
-            raise InputError(f"discount must lie in (0, 1), got {self.discount}")
+        v.real_scalar("learning_rate", self.learning_rate, low=0.0, expected="lie in (0, 1]")
+        if self.learning_rate > 1.0:
+            raise InputError(f"learning_rate must lie in (0, 1], got {self.learning_rate}")
+        v.real_scalar("epsilon", self.epsilon, low=0.0, high=1.0, open_interval=False,
+                      expected="lie in [0, 1]")
+        v.real_scalar("discount", self.discount, low=0.0, high=1.0, expected="lie in (0, 1)")
+        v.real_scalar("q_init", self.q_init)
+        if not isinstance(self.counterfactual, bool | np.bool_):
+            raise InputError(f"counterfactual must be True or False, got {self.counterfactual!r}")
 
     @property
     def num_evals(self) -> int:

@@ -125,7 +125,9 @@ def test_tabular_init_and_shaping_are_the_same_learner():
 
 def test_bad_config_and_prior_raise_input_error():
     for bad in (dict(num_envs=0), dict(discount=1.0), dict(gae_lambda=2.0), dict(actor_lr=0.0),
-                dict(network="cnn"), dict(prior="both")):
+                dict(network="cnn"), dict(prior="both"), dict(actor_lr=float("nan")),
+                dict(critic_lr=float("inf")), dict(entropy_coef=float("nan")),
+                dict(num_updates=2.5), dict(num_envs=True), dict(hidden="x")):
         with pytest.raises(InputError):
             _config(**bad)
     with pytest.raises(InputError, match="value_prior"):

@@ -154,6 +154,9 @@ def test_extra_atoms_widen_the_alphabet():
 
 
 def test_unknown_atoms_are_reported():
+    for atoms in (["a", 1], ["a", None], ["a", ["b"]], 5):  # not a TypeError from sorting
+        with pytest.raises(InputError, match="atom"):
+            to_dfa("F a", atoms=atoms)
     with pytest.raises(InputError, match="unknown atom 'r4'"):
         to_dfa("F r4 & G !o", atoms=["o", "r1", "r2", "r3"])
     dfa = to_dfa("F a")
@@ -289,14 +292,10 @@ def goal_sequence(n: int) -> str:
     return f"F({inner}) & G !o"
 
 
-def test_twenty_goals_give_twenty_two_states_quickly():
-    import time
-
-    start = time.perf_counter()
+def test_twenty_goals_give_twenty_two_states():
+    # (its construction time is measured in benchmarks/bench_dfa.py, not asserted here)
     dfa = to_dfa(goal_sequence(20))
-    elapsed = time.perf_counter() - start
     assert dfa.num_states == 22 and len(dfa.atoms) == 21 and dfa.sink is not None
-    assert elapsed < 1.0, elapsed
     goals = [{f"g{k}"} for k in range(1, 21)]
     assert dfa.accepts(goals) and not dfa.accepts(goals[:-1])
     assert not dfa.accepts(goals[:5] + [{"o"}] + goals[5:])

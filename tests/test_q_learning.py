@@ -89,6 +89,14 @@ def test_bad_configurations_are_input_errors(coffee):
         ql.QLearningConfig(num_steps=10, eval_every=100)
     with pytest.raises(InputError, match="counterfactual"):
         ql.build_kernels(ql.QLearningConfig(counterfactual=True), coffee.env, None)
+    # NaN and non-integers used to pass (`lr <= 0`-style checks) and train in silence.
+    for bad, name in ((dict(q_init=float("nan")), "q_init"), (dict(num_steps=1500.5), "num_steps"),
+                      (dict(num_seeds=1.5), "num_seeds"), (dict(eval_every="5"), "eval_every"),
+                      (dict(learning_rate="0.1"), "learning_rate"),
+                      (dict(epsilon=float("nan")), "epsilon"),
+                      (dict(counterfactual="no"), "counterfactual")):
+        with pytest.raises(InputError, match=name):
+            ql.QLearningConfig(**bad)
 
 
 def test_a_second_task_of_the_same_shapes_compiles_nothing(coffee):
@@ -106,3 +114,14 @@ def test_a_second_task_of_the_same_shapes_compiles_nothing(coffee):
         jax.block_until_ready(second)
     assert counter.compiles == 0
     assert second.eval_return.shape == (2, 2)
+
+
+def test_run_learner_refuses_evaluation_periods_the_actor_critic_cannot_honour(coffee):
+    from bcirl.rm_comparison import run_learner
+
+    for every in (0, 100, 2000, 2.5):  # 2000 was the default, not a multiple of 128 steps
+        with pytest.raises(InputError, match="eval_every must be a positive multiple of 128"):
+            run_learner("ac", coffee, jax.random.key(0), budget=4096, seeds=1,
+                        eval_every=every)
+    with pytest.raises(InputError, match="budget"):
+        run_learner("ac_init", coffee, jax.random.key(0), budget=100, seeds=1)

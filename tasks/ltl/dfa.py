@@ -296,11 +296,15 @@ def _escape(text: str) -> str:
 def _check_atoms(atoms: Iterable[str]) -> tuple[str, ...]:
     if isinstance(atoms, str):
         raise InputError(f"atoms must be a collection of names, got the string {atoms!r}")
-    names = sorted(set(atoms))
-    for name in names:
+    try:
+        given = list(atoms)
+    except TypeError:
+        raise InputError(f"atoms must be a collection of names, got {atoms!r}") from None
+    for name in given:  # before sorting, which would fail on mixed types with a TypeError
         if not isinstance(name, str) or not ATOM_PATTERN.fullmatch(name) or name in (
                 "true", "false"):
             raise InputError(f"atom {name!r} is not a lower-case name [a-z][a-z0-9_]*")
+    names = sorted(set(given))
     if len(names) > MAX_ATOMS:
         raise InputError(f"{len(names)} atoms: labels are 64-bit integers, so at most "
                          f"{MAX_ATOMS} atoms are supported")
