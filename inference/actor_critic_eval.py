@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from bcirl.models import Environment, InputError
 
@@ -40,9 +41,11 @@ class EvaluatedResult(NamedTuple):
 def _check(config: ActorCriticConfig, eval_every: int) -> None:
     if config.network != "tabular":
         raise InputError("train_evaluated supports network='tabular' only")
-    if not 1 <= eval_every <= config.num_updates:
-        raise InputError(f"eval_every must lie in [1, num_updates = {config.num_updates}], "
-                         f"got {eval_every}")
+    if isinstance(eval_every, bool) or not isinstance(eval_every, int | np.integer) or not (
+            1 <= eval_every <= config.num_updates) or config.num_updates % eval_every:
+        # a remainder was dropped in silence: 5 updates at eval_every 2 ran 4
+        raise InputError(f"eval_every must be an integer in [1, num_updates = "
+                         f"{config.num_updates}] that divides num_updates, got {eval_every!r}")
 
 
 @partial(jax.jit, static_argnames=("config", "env", "evaluate", "eval_every"))
@@ -89,7 +92,7 @@ def train_evaluated(key: jax.Array, params: Any, prior: jax.Array, *,
         InputError: a non-tabular network, `eval_every` out of range, or a prior of the
             wrong shape.
     """
-    _check(config, int(eval_every))
+    _check(config, eval_every)
     prior = jnp.asarray(prior, jnp.float32)
     if prior.shape != (int(env.num_observations),):
         raise InputError(f"prior must have shape ({int(env.num_observations)},), got "

@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bcirl.models import Environment, InputError, TabularMDP
+from bcirl.models import _validation as v
 
 from . import ltl
 from . import ltl_gridworld as env_lib
@@ -143,14 +144,24 @@ def office_task(name_or_spec: str = "coffee", *, discount: float = 0.9,
     Args:
         name_or_spec: a key of `TASKS` or an LTLf formula over `ATOMS`.
         discount: in (0, 1).
-        max_steps: episode length limit.
+        max_steps: episode length limit, an integer in [1, 1e6].
 
     Raises:
-        InputError: a malformed or unsatisfiable specification, or atoms outside `ATOMS`.
+        InputError: a malformed or unsatisfiable specification (the message lists the task
+            names), atoms outside `ATOMS`, or a bad `discount` or `max_steps`.
     """
+    if not isinstance(name_or_spec, str):
+        raise InputError(f"an Office task is one of {sorted(TASKS)} or an LTLf formula over "
+                         f"{list(ATOMS)}, got {name_or_spec!r}")
+    max_steps = v.integer_in("max_steps", max_steps, 1, 10**6)
+    discount = v.real_scalar("discount", discount, low=0.0, high=1.0, expected="lie in (0, 1)")
     name = name_or_spec if name_or_spec in TASKS else "custom"
     spec = TASKS.get(name_or_spec, name_or_spec)
-    dfa = ltl.check_satisfiable(ltl.to_dfa(spec, atoms=ATOMS))
+    try:
+        dfa = ltl.check_satisfiable(ltl.to_dfa(spec, atoms=ATOMS))
+    except InputError as err:  # e.g. a misspelt task name, read as a formula
+        raise InputError(f"{err} (the Office tasks are {sorted(TASKS)}; anything else is read "
+                         f"as an LTLf formula over {list(ATOMS)})") from None
     mdp = office_mdp(discount=discount)
     labels = office_labels(dfa)
     letters, ids = ltl.alphabet(labels)

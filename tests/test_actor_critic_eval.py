@@ -34,9 +34,10 @@ def test_scores_the_greedy_actor_exactly():
     # the training metrics are the updates' (4 runs x 128 updates x 128 steps)
     assert out.metrics.env_steps.shape == (4, 128)
     assert int(out.metrics.env_steps[0, -1]) == 128 * 128 == int(out.eval_steps[-1])
-    with pytest.raises(InputError, match="eval_every"):
-        train_evaluated(key, task.params, task.prior, config=config, env=task.env,
-                        evaluate=evaluate, eval_every=129)
+    for every in (129, 3, 8.0, 0):  # out of range, not a divisor of 128 (dropped updates), float
+        with pytest.raises(InputError, match="eval_every"):
+            train_evaluated(key, task.params, task.prior, config=config, env=task.env,
+                            evaluate=evaluate, eval_every=every)
     with pytest.raises(InputError, match="prior"):
         train_evaluated(key, task.params, task.prior[:5], config=config, env=task.env,
                         evaluate=evaluate, eval_every=8)

@@ -40,6 +40,12 @@ def test_map_walls_doors_and_labels(coffee):
     assert coffee.optimal_return == pytest.approx(0.9 ** 14, rel=1e-5)
     with pytest.raises(InputError, match="unknown atom 'z'"):
         O.office_task("F z")
+    # a misspelt task name is read as a formula: the message names the tasks
+    with pytest.raises(InputError, match=r"the Office tasks are \['abcd', 'adcb', 'coffee'"):
+        O.office_task("cofee")
+    for bad in (dict(max_steps=2.5), dict(max_steps=10**12), dict(discount=float("nan"))):
+        with pytest.raises(InputError, match="max_steps|discount"):
+            O.office_task("coffee", **bad)
 
 
 def test_counterfactual_matches_the_automaton_stepped_by_hand(coffee):
