@@ -55,6 +55,23 @@ def load_benchmark():
 
 
 @pytest.fixture
+def one_line_error(capsys):
+    """`one_line_error(argv, command="fit")`: run `bcirl argv` in-process, assert exit 2 with
+    exactly one `bcirl COMMAND: error:` line on stderr and no traceback; return that line."""
+    from bcirl import cli
+
+    def check(argv, command="fit"):
+        status = cli.main(argv)
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert status == 2 and len(lines) == 1, err
+        assert lines[0].startswith(f"bcirl {command}: error: ") and "Traceback" not in err
+        return lines[0]
+
+    return check
+
+
+@pytest.fixture
 def x64():
     """Run the test with 64-bit JAX types (arrays must be built inside the test)."""
     with jax.enable_x64(True):

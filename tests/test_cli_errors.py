@@ -21,16 +21,6 @@ FIT = ["fit", "--mdp", MDP, "--demos", DEMOS, "--method", "maxent", "--max-itera
 ROOT = pathlib.Path(__file__).parent.parent
 
 
-def one_line_error(capsys, argv, command="fit"):
-    """Run `bcirl argv`; assert exit 2 with one `bcirl COMMAND: error:` line; return it."""
-    status = cli.main(argv)
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert status == 2 and len(lines) == 1, err
-    assert lines[0].startswith(f"bcirl {command}: error: ") and "Traceback" not in err
-    return lines[0]
-
-
 @pytest.fixture(scope="module")
 def fit_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cli-errors") / "fit"
@@ -47,20 +37,20 @@ def fit_folder(tmp_path_factory):
                                            ("--num-chains", "0"), ("--num-warmup", "-1"),
                                            ("--num-samples", "0"), ("--prior-scale", "0"),
                                            ("--temperature", "nan")])
-def test_bad_numbers_are_refused_at_parse_time(capsys, tmp_path, option, value):
-    line = one_line_error(capsys, [*FIT, f"{option}={value}", "--out", str(tmp_path / "o")])
+def test_bad_numbers_are_refused_at_parse_time(tmp_path, option, value, one_line_error):
+    line = one_line_error([*FIT, f"{option}={value}", "--out", str(tmp_path / "o")])
     assert f"argument {option}: must be" in line and "(see bcirl fit --help)" in line
     assert not (tmp_path / "o").exists()
 
 
-def test_a_diverged_fit_is_an_error_not_a_file(capsys, tmp_path, monkeypatch):
+def test_a_diverged_fit_is_an_error_not_a_file(tmp_path, monkeypatch, one_line_error):
     def diverged(key, mdp, features, demos, **options):
         n = demos.num_demos
         return IRLResult("maxent", np.full((1, 2), np.nan), np.ones(1), np.ones((n, 1)),
                          np.full(n, np.nan), features.names)
 
     monkeypatch.setitem(METHODS, "maxent", Method(diverged, ("max_iterations",), "diverges"))
-    line = one_line_error(capsys, [*FIT, "--out", str(tmp_path / "o")])
+    line = one_line_error([*FIT, "--out", str(tmp_path / "o")])
     assert "the fit produced non-finite weights" in line
     assert not (tmp_path / "o").exists()
 
@@ -77,13 +67,13 @@ def test_no_module_writes_json_past_the_strict_writer():
     ('{"weights": [[NaN, 1]], "mixing": [1]}', "token NaN"),
     ('{"weights": [[1, 1]], "mixing": [0]}', "mixing must be non-negative probabilities"),
 ])
-def test_predict_refuses_non_finite_weights_and_improper_mixing(capsys, tmp_path, fit_folder,
-                                                               summary, message):
+def test_predict_refuses_non_finite_weights_and_improper_mixing(
+        tmp_path, fit_folder, summary, message, one_line_error):
     fit = tmp_path / "fit"
     shutil.copytree(fit_folder, fit)
     (fit / "summary.json").write_text(summary)
     argv = ["predict", "--fit", str(fit), "--demos", DEMOS, "--out", str(tmp_path / "p")]
-    assert message in one_line_error(capsys, argv, "predict")
+    assert message in one_line_error(argv, "predict")
     assert not (tmp_path / "p").exists()
 
 
@@ -100,7 +90,7 @@ def test_refit_into_the_folder_holding_the_fits_own_mdp(capsys, tmp_path, fit_fo
 
 
 @pytest.mark.parametrize("command", ["fit", "predict", "demo"])
-def test_bad_out_is_refused_before_the_data_is_read(capsys, tmp_path, command):
+def test_bad_out_is_refused_before_the_data_is_read(tmp_path, command, one_line_error):
     (tmp_path / "file").write_text("x")
     missing = str(tmp_path / "missing.npz")  # read before --out was checked, it would fail
     argv = {"fit": ["fit", "--mdp", missing, "--demos", missing, "--method", "maxent"],
@@ -108,7 +98,7 @@ def test_bad_out_is_refused_before_the_data_is_read(capsys, tmp_path, command):
             "demo": ["demo"]}[command]
     for out, message in ((tmp_path / "file", "is a file"),
                          (tmp_path / "file" / "x", "lies under")):
-        line = one_line_error(capsys, [*argv, "--out", str(out)], command)
+        line = one_line_error([*argv, "--out", str(out)], command)
         assert message in line
     assert sorted(os.listdir(tmp_path)) == ["file"]
 
@@ -121,12 +111,13 @@ def test_bad_out_is_refused_before_the_data_is_read(capsys, tmp_path, command):
     ('{"weights": [[1, 2, 3]], "mixing": [1]}', r"shape (K, 2)"),
     ('{"weights": [[1, 2]], "mixing": [-1]}', "non-negative"),
 ])
-def test_predict_names_the_broken_summary_field(capsys, tmp_path, fit_folder, summary, message):
+def test_predict_names_the_broken_summary_field(
+        tmp_path, fit_folder, summary, message, one_line_error):
     fit = tmp_path / "fit"
     shutil.copytree(fit_folder, fit)
     (fit / "summary.json").write_text(summary)
     argv = ["predict", "--fit", str(fit), "--demos", DEMOS, "--out", str(tmp_path / "p")]
-    assert message in one_line_error(capsys, argv, "predict")
+    assert message in one_line_error(argv, "predict")
 
 
 # item 12: K is capped at the number of demonstrations, and the user is told
@@ -151,27 +142,27 @@ def test_max_clusters_is_capped_with_a_notice(capsys, tmp_path, monkeypatch):
     assert json.loads((out / "summary.json").read_text())["max_clusters_requested"] == 100000
 
 
-def test_sampler_options_are_refused_for_methods_that_ignore_them(capsys, tmp_path):
-    line = one_line_error(capsys, [*FIT, "--num-chains", "2", "--out", str(tmp_path / "o")])
+def test_sampler_options_are_refused_for_methods_that_ignore_them(tmp_path, one_line_error):
+    line = one_line_error([*FIT, "--num-chains", "2", "--out", str(tmp_path / "o")])
     assert line == ("bcirl fit: error: --num-chains is not an option of --method maxent (it "
                     "applies to: bayes, nuts)")
     assert not (tmp_path / "o").exists()
     # --max-iterations and --restarts reach maxent and em only (margin used to ignore them).
     margin = [a if a != "maxent" else "margin" for a in FIT]
-    line = one_line_error(capsys, [*margin, "--out", str(tmp_path / "o")])
+    line = one_line_error([*margin, "--out", str(tmp_path / "o")])
     assert line == ("bcirl fit: error: --max-iterations is not an option of --method margin "
                     "(it applies to: maxent, em, trajectory)")
-    line = one_line_error(capsys, [*FIT, "--restarts", "2", "--out", str(tmp_path / "o")])
+    line = one_line_error([*FIT, "--restarts", "2", "--out", str(tmp_path / "o")])
     assert line.endswith("--restarts is not an option of --method maxent (it applies to: em)")
     assert not (tmp_path / "o").exists()
     # The mixtures' options used to have defaults and were silently ignored by maxent.
-    line = one_line_error(capsys, [*FIT, "--alpha", "2", "--out", str(tmp_path / "o")])
+    line = one_line_error([*FIT, "--alpha", "2", "--out", str(tmp_path / "o")])
     assert line.endswith("--alpha is not an option of --method maxent (it applies to: em, svi, "
                          "nuts)")
-    line = one_line_error(capsys, [*FIT, "--max-clusters", "3", "--out", str(tmp_path / "o")])
+    line = one_line_error([*FIT, "--max-clusters", "3", "--out", str(tmp_path / "o")])
     assert line.endswith("--max-clusters is not an option of --method maxent (it applies to: "
                          "em, svi, nuts)")
-    line = one_line_error(capsys, [*margin, "--l2", "0.5", "--out", str(tmp_path / "o")])
+    line = one_line_error([*margin, "--l2", "0.5", "--out", str(tmp_path / "o")])
     assert "--l2 is not an option of --method margin (it applies to: maxent, trajectory)" in line
     assert not (tmp_path / "o").exists()
 
@@ -196,7 +187,8 @@ def test_usage_errors_are_one_line(capsys, argv, command, message):
     assert message in err and err.endswith(f"(see {prog} --help)\n")
 
 
-def test_impossible_demonstrations_are_refused_unless_allowed(capsys, tmp_path, fit_folder):
+def test_impossible_demonstrations_are_refused_unless_allowed(tmp_path, fit_folder,
+                                                              one_line_error):
     # A step to a state the demonstrated action cannot reach (issue 9, item 13): refused by
     # fit and predict, naming the demonstration; accepted with --allow-impossible.
     from bcirl.models import load_demos, load_mdp, save_demos
@@ -213,9 +205,9 @@ def test_impossible_demonstrations_are_refused_unless_allowed(capsys, tmp_path, 
     save_demos(path, Demonstrations(states, actions, np.asarray(demos.lengths)))
     fit = ["fit", "--mdp", MDP, "--demos", str(path), "--method", "maxent",
            "--max-iterations", "2"]
-    assert "demonstration 0" in one_line_error(capsys, [*fit, "--out", str(tmp_path / "a")])
+    assert "demonstration 0" in one_line_error([*fit, "--out", str(tmp_path / "a")])
     assert cli.main([*fit, "--allow-impossible", "--out", str(tmp_path / "b")]) == 0
     predict = ["predict", "--fit", str(fit_folder), "--demos", str(path)]
     assert "demonstration 0" in one_line_error(
-        capsys, [*predict, "--out", str(tmp_path / "c")], "predict")
+        [*predict, "--out", str(tmp_path / "c")], "predict")
     assert cli.main([*predict, "--allow-impossible", "--out", str(tmp_path / "d")]) == 0

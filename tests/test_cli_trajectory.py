@@ -16,16 +16,6 @@ GENERATE = ["tasks", "crossing", "generate", "--scenes", "12", "--agents", "2", 
             "20", "--seed", "0"]
 
 
-def one_line_error(capsys, argv, command="fit"):
-    """Run `bcirl argv`; assert exit 2 with one `bcirl COMMAND: error:` line; return it."""
-    status = cli.main(argv)
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert status == 2 and len(lines) == 1, err
-    assert lines[0].startswith(f"bcirl {command}: error: ") and "Traceback" not in err
-    return lines[0]
-
-
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
     folder = tmp_path_factory.mktemp("crossing") / "data"
@@ -73,31 +63,31 @@ def test_fit_recovers_the_demonstrators_weights(generated, tmp_path, capsys):
     (["--proposal-scale", "0.5"], "proposal_scale (--proposal-scale) is the importance "
                                   "sampler's: it applies to partition 'importance' only"),
 ])
-def test_options_that_do_not_apply_are_refused(capsys, tmp_path, argv, message):
+def test_options_that_do_not_apply_are_refused(tmp_path, argv, message, one_line_error):
     tiny = tmp_path / "tiny.npz"  # a valid file: the last case is refused once it is read
     model = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator")
     zeros = np.zeros
     save_trajectories(tiny, model, Scene(zeros((1, 4)), zeros((1, 2)), zeros((1, 1, 3, 2)),
                                          zeros((1, 1))), zeros((1, 2, 2)))
     inputs = [] if argv in ([], ["--mdp", "m.npz"]) else ["--trajectories", str(tiny)]
-    line = one_line_error(capsys, ["fit", "--method", "trajectory", *inputs, *argv,
+    line = one_line_error(["fit", "--method", "trajectory", *inputs, *argv,
                                    "--out", str(tmp_path / "o")])
     assert message in line
     assert not (tmp_path / "o").exists()
 
 
-def test_tabular_methods_refuse_trajectory_inputs(capsys, tmp_path):
-    line = one_line_error(capsys, ["fit", "--method", "maxent", "--trajectories", "t.npz",
+def test_tabular_methods_refuse_trajectory_inputs(tmp_path, one_line_error):
+    line = one_line_error(["fit", "--method", "maxent", "--trajectories", "t.npz",
                                    "--out", str(tmp_path / "o")])
     assert "--trajectories is not an input of --method maxent, which reads --mdp and --demos" \
         in line
-    line = one_line_error(capsys, ["fit", "--method", "maxent", "--mdp", "m", "--demos", "d",
+    line = one_line_error(["fit", "--method", "maxent", "--mdp", "m", "--demos", "d",
                                    "--partition", "laplace", "--out", str(tmp_path / "o")])
     assert line.endswith("--partition is not an option of --method maxent (it applies to: "
                          "trajectory)")
 
 
-def test_bad_trajectory_files_exit_2_naming_the_array(capsys, tmp_path):
+def test_bad_trajectory_files_exit_2_naming_the_array(tmp_path, one_line_error):
     arrays = {"start": np.zeros((2, 4)), "goal": np.zeros((2, 2)),
               "others": np.zeros((2, 1, 4, 2)), "others_mask": np.ones((2, 1)),
               "controls": np.zeros((2, 3, 2)), "feature_names": np.array(["goal", "effort"]),
@@ -105,31 +95,31 @@ def test_bad_trajectory_files_exit_2_naming_the_array(capsys, tmp_path):
     bad = dict(arrays, controls=np.full((2, 3, 2), np.nan))
     np.savez(tmp_path / "nan.npz", **bad)
     fit = ["fit", "--method", "trajectory", "--out", str(tmp_path / "o"), "--trajectories"]
-    line = one_line_error(capsys, [*fit, str(tmp_path / "nan.npz")])
+    line = one_line_error([*fit, str(tmp_path / "nan.npz")])
     assert line.endswith("nan.npz: controls has a non-finite value (nan) at index (0, 0, 0)")
     np.savez(tmp_path / "short.npz", **{k: a for k, a in arrays.items() if k != "goal"})
-    line = one_line_error(capsys, [*fit, str(tmp_path / "short.npz")])
+    line = one_line_error([*fit, str(tmp_path / "short.npz")])
     assert "short.npz lacks the array(s) ['goal']" in line
     assert not (tmp_path / "o").exists()
     # a fit of trajectories is no input for the tabular predict
     (tmp_path / "fit").mkdir()
     (tmp_path / "fit" / "summary.json").write_text('{"method": "trajectory"}')
-    line = one_line_error(capsys, ["predict", "--fit", str(tmp_path / "fit"), "--demos", "d",
+    line = one_line_error(["predict", "--fit", str(tmp_path / "fit"), "--demos", "d",
                                    "--out", str(tmp_path / "p")], "predict")
     assert "takes tabular fits only" in line
 
 
-def test_generate_refuses_a_foreign_output_folder(capsys, tmp_path):
+def test_generate_refuses_a_foreign_output_folder(tmp_path, one_line_error):
     (tmp_path / "o").mkdir()
     (tmp_path / "o" / "notes.txt").write_text("mine")
-    line = one_line_error(capsys, [*GENERATE, "--out", str(tmp_path / "o")], "tasks")
+    line = one_line_error([*GENERATE, "--out", str(tmp_path / "o")], "tasks")
     assert "holds 'notes.txt'" in line
-    line = one_line_error(capsys, [*GENERATE[:3], "--agents", "5", "--out", "x"],
+    line = one_line_error([*GENERATE[:3], "--agents", "5", "--out", "x"],
                           "tasks crossing generate")
     assert "argument --agents: must be an integer in [2, 4]" in line
 
 
-def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(capsys, tmp_path):
+def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(tmp_path, one_line_error):
     # Demonstrations at the exact optimum (zero controls at the goal): every perturbation has
     # more effort and more distance to the goal, so the sampled likelihood grows without bound
     # as the weights grow, and L-BFGS runs off (to |w| ~ 1e16) instead of finding weights.
@@ -139,7 +129,7 @@ def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(capsys, tm
     save_trajectories(tmp_path / "mode.npz", model, scenes, zeros((2, 3, 2)))
     fit = ["fit", "--trajectories", str(tmp_path / "mode.npz"), "--method", "trajectory",
            "--partition", "importance", "--seed", "1"]
-    line = one_line_error(capsys, [*fit, "--out", str(tmp_path / "o")])
+    line = one_line_error([*fit, "--out", str(tmp_path / "o")])
     assert "the importance-sampled fit diverged (largest |weight|" in line
     assert "use --partition laplace, a smaller --proposal-scale, or bound the weights with " \
         "--l2" in line
@@ -157,7 +147,7 @@ def test_importance_partition_refuses_a_diverged_fit_and_l2_bounds_it(capsys, tm
     assert np.all(np.isfinite(summary["per_demo_log_likelihood"]))
 
 
-def test_a_laplace_fit_that_runs_off_to_infinity_is_refused_not_written(capsys, tmp_path):
+def test_a_laplace_fit_that_runs_off_to_infinity_is_refused_not_written(tmp_path, one_line_error):
     # Zero controls with effort the only feature: the likelihood rises forever with the effort
     # weight, whose gradient shrinks like 1 / w, so L-BFGS's gradient tolerance reported the
     # weight 5e5 (still doubling every few steps) as converged.
@@ -165,14 +155,14 @@ def test_a_laplace_fit_that_runs_off_to_infinity_is_refused_not_written(capsys, 
     zeros = np.zeros
     scenes = Scene(zeros((2, 4)), zeros((2, 2)), zeros((2, 1, 4, 2)), zeros((2, 1)))
     save_trajectories(tmp_path / "still.npz", model, scenes, zeros((2, 3, 2)))
-    line = one_line_error(capsys, ["fit", "--trajectories", str(tmp_path / "still.npz"),
+    line = one_line_error(["fit", "--trajectories", str(tmp_path / "still.npz"),
                                    "--method", "trajectory", "--out", str(tmp_path / "o")])
     assert "the fit diverged (largest |weight|" in line and "still growing" in line
     assert not (tmp_path / "o").exists()
 
 
 def test_both_partitions_refuse_features_whose_maxent_distribution_is_improper(
-        generated, capsys, tmp_path):
+        generated, tmp_path, one_line_error):
     # No feature penalises the heading control: no weights give a finite Laplace likelihood,
     # and the importance sampler's finite estimate used to be fitted and written regardless.
     with np.load(generated) as f:
@@ -181,7 +171,7 @@ def test_both_partitions_refuse_features_whose_maxent_distribution_is_improper(
     np.savez(tmp_path / "improper.npz", **arrays)
     for partition in (["--partition", "laplace"],
                       ["--partition", "importance", "--proposal-scale", "0.3"]):
-        line = one_line_error(capsys, ["fit", "--trajectories", str(tmp_path / "improper.npz"),
+        line = one_line_error(["fit", "--trajectories", str(tmp_path / "improper.npz"),
                                        "--method", "trajectory", *partition, "--out",
                                        str(tmp_path / "o")])
         assert "the MaxEnt distribution is improper" in line
