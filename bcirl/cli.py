@@ -56,11 +56,10 @@ def _enable_compilation_cache(args) -> None:
 
 
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
+#: (flags such as --allow-impossible: default False, refused when set)
 _METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "prior_scale",
                    "temperature", "num_chains", "num_warmup", "num_samples", "partition",
-                   "proposal_scale")
-#: `fit` flags of the tabular methods, refused by the trajectory methods
-_TABULAR_ONLY = ("allow_impossible",)
+                   "proposal_scale", "allow_impossible")
 
 
 def _default(method, name: str):
@@ -91,8 +90,8 @@ def _cmd_fit(args) -> int:
     from bcirl.models import load_demos, load_mdp
 
     method = METHODS[args.method]
-    refused = [name for name in _METHOD_OPTIONS
-               if getattr(args, name) is not None and name not in method.options]
+    refused = [name for name in _METHOD_OPTIONS if name not in method.options
+               and getattr(args, name) is not None and getattr(args, name) is not False]
     if refused:  # an option the method would silently ignore
         takers = [m for m, entry in METHODS.items() if refused[0] in entry.options]
         raise InputError(f"{_option(refused[0])} is not an option of --method "
@@ -100,11 +99,6 @@ def _cmd_fit(args) -> int:
     if method.data == "trajectories":
         from bcirl.trajectory_command import fit_trajectories
 
-        given = [name for name in _TABULAR_ONLY if getattr(args, name) not in (None, False)]
-        if given:
-            raise InputError(f"{_option(given[0])} is not an option of --method {args.method}, "
-                             f"which fits continuous trajectories (it applies to the tabular "
-                             f"methods)")
         return fit_trajectories(args, method)
     check_output(args.out, "fit")  # before the data is read and the fit run
     mdp, features = load_mdp(args.mdp)
