@@ -95,12 +95,11 @@ def propose_each(propose, current: Clustering, args, fresh) -> Clustering:
     return jax.lax.map(one, (*args, fresh))
 
 
-def accept(candidates: Clustering, current: Clustering, score: jax.Array,
-           alive: jax.Array) -> tuple[Clustering, MoveInfo]:
+def accept(candidates: Clustering, current: Clustering) -> tuple[Clustering, MoveInfo]:
     """Keep the best of `candidates` (each leaf with a leading candidate axis) iff its score
-    beats `score`, the current clustering's, and there is more than one cluster to move."""
+    beats the current clustering's and there is more than one cluster to move."""
     best = jnp.argmax(candidates.score)
-    accepted = (candidates.score[best] > score) & (jnp.sum(alive) > 1)
+    accepted = (candidates.score[best] > current.score) & (jnp.sum(current.active) > 1)
     kept = jax.tree.map(lambda new, old: jnp.where(accepted, new[best], old), candidates,
                         current)
     return kept, MoveInfo(accepted, candidates.score[best])
@@ -324,7 +323,7 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
     num_slots = weights.shape[0]
     fresh = first_occurrences((first * num_slots + second) * 2 + flip)
     candidates = propose_each(propose, current, (first, second, flip), fresh)
-    return accept(candidates, current, score, alive)
+    return accept(candidates, current)
 
 
 def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering, MoveInfo]:
@@ -372,7 +371,7 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     fresh = first_occurrences(jnp.minimum(first, second) * weights.shape[0]
                               + jnp.maximum(first, second))
     candidates = propose_each(propose, current, (first, second), fresh)
-    return accept(candidates, current, score, alive)
+    return accept(candidates, current)
 
 
 def polish(state, problem, config):

@@ -228,6 +228,12 @@ def _every(period, phase, iteration, move, key, clustering, problem, config):
                         lambda c: (c, jnp.array(False)), clustering)
 
 
+def _reassign(key, clustering, problem, config):
+    """`reassign_test` from one more E-step under the clustering's current mass."""
+    resp, _ = refresh(clustering.loglik, clustering.mass, clustering.active, problem.demo_mask)
+    return reassign_test(key, clustering._replace(resp=resp), problem, config)
+
+
 def _parametric(key, state, problem, config):
     del key
     loglik = cluster_loglik(problem, state.weights, config.temperature)
@@ -290,13 +296,10 @@ def _nonparametric(key, state, problem, config):
         clustering, merged = _every(config.merge_every, 0, state.iteration, merge_test,
                                     k_merge, clustering, problem, config)
     if config.merge and config.reassign_every > 0:
-        # 5. Split-and-merge test every `reassign_every` iterations, from one more E-step
-        # under the current mass.
-        clustering = clustering._replace(resp=refresh(clustering.loglik, clustering.mass,
-                                                      clustering.active, mask)[0])
+        # 5. Split-and-merge test every `reassign_every` iterations.
         clustering, moved = _every(config.reassign_every, config.reassign_every - 1,
-                                   state.iteration, reassign_test,
-                                   jax.random.fold_in(k_merge, 1), clustering, problem, config)
+                                   state.iteration, _reassign, jax.random.fold_in(k_merge, 1),
+                                   clustering, problem, config)
     weights, alive, ll, score = (clustering.weights, clustering.active,
                                  clustering.log_likelihood, clustering.score)
     mass = jnp.where(alive, clustering.mass, 0.0)

@@ -252,16 +252,16 @@ def test_accept_keeps_the_best_candidate_only_when_it_beats_the_current_score():
     candidates = jax.tree.map(lambda *xs: jnp.stack(xs),
                               clustering(1.0, -12.0), clustering(2.0, -9.0),
                               clustering(3.0, -9.5))
-    kept, info = accept(candidates, current, current.score, current.active)
+    kept, info = accept(candidates, current)
     assert bool(info.accepted) and float(info.best_score) == -9.0
     assert all(np.all(np.asarray(leaf) == 2.0) for leaf in kept[:6] if leaf.dtype != bool)
     worse = jax.tree.map(lambda x: x[:1], candidates)
-    kept, info = accept(worse, current, current.score, current.active)
+    kept, info = accept(worse, current)
     assert not bool(info.accepted) and float(kept.score) == -10.0
     assert np.all(np.asarray(kept.weights) == 0.0)
     # One cluster cannot be merged or split into another: nothing moves.
-    alone = jnp.array([True, False, False])
-    kept, info = accept(candidates, current, current.score, alone)
+    alone = current._replace(active=jnp.array([True, False, False]))
+    kept, info = accept(candidates, alone)
     assert not bool(info.accepted) and np.all(np.asarray(kept.weights) == 0.0)
 
 
@@ -280,7 +280,7 @@ def test_repeated_move_candidates_are_skipped_without_changing_the_best():
     fresh = first_occurrences(codes)
     each = propose_each(propose, current, (codes,), fresh)
     assert np.asarray(each.score).tolist() == [3.0, 1.0, -np.inf, 2.0, -np.inf]
-    kept, info = accept(each, current, current.score, current.active)
+    kept, info = accept(each, current)
     everything = jax.lax.map(propose, codes)  # every candidate refitted
-    again, _ = accept(everything, current, current.score, current.active)
+    again, _ = accept(everything, current)
     assert bool(info.accepted) and np.array_equal(kept.weights, again.weights)
