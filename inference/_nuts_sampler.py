@@ -19,6 +19,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 from numpyro.distributions import constraints
 from numpyro.distributions.transforms import biject_to
 from numpyro.infer import NUTS
@@ -34,7 +36,7 @@ from bcirl.models.mixture import (
     mixture_log_likelihood,
 )
 
-__all__ = ["MODELS", "NUTSConfig", "Draws", "sample"]
+__all__ = ["MODELS", "NUTSConfig", "Draws", "CHAIN_AXIS", "chain_mesh", "sample"]
 
 #: the NumPyro programs `fit_nuts` samples, by name
 MODELS = ("bayes", "mixture", "dp")
@@ -193,23 +195,21 @@ def close_progress(token: int) -> None:
         bar.close()
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def sample(key, centre, spread, problem, token, *, config: NUTSConfig) -> Draws:
-    """Warmup and sampling of `config.num_chains` vectorized NUTS chains.
+#: The mesh axis that `sample` splits the chains along (`chain_mesh`).
+CHAIN_AXIS = "chains"
 
-    Args:
-        key: PRNG key.
-        centre: `{"weights": (K, D), "mixing": (K,)}` constrained start shared by the chains.
-        spread: scalar; per-chain uniform noise half-width in the unconstrained space.
-        problem: the bucketed `IRLProblem`.
-        token: int scalar naming the progress bar (`open_progress`), if `config.progress`.
-        config: `NUTSConfig`.
 
-    Returns:
-        `Draws`.
-    """
-    k_start, k_chains = jax.random.split(key)
-    start = _unconstrained_start(centre, spread, k_start, config)
+def chain_mesh(num_chains: int, devices=None) -> Mesh:
+    """A 1-D mesh named `CHAIN_AXIS` over as many of `devices` (default all) as divide
+    `num_chains` evenly (the largest such count; 1 when none does)."""
+    devices = jax.devices() if devices is None else list(devices)
+    used = max(d for d in range(1, min(len(devices), num_chains) + 1) if num_chains % d == 0)
+    return Mesh(np.asarray(devices[:used]), (CHAIN_AXIS,))
+
+
+def _run_chains(keys, start, problem, token, config: NUTSConfig) -> _Kept:
+    """Warmup then sampling of the chains of `keys (C,)` from `start` (leaves `(C, ...)`),
+    vectorized; returns the kept fields, each `(warmup + samples, C, ...)`."""
     model = functools.partial(_program, config=config)
     args = (problem,)
 
@@ -221,8 +221,7 @@ def sample(key, centre, spread, problem, token, *, config: NUTSConfig) -> Draws:
     # to the program, although the starts are given; it only costs compilation time.
     kernel = NUTS(potential_fn=potential, target_accept_prob=config.target_accept_prob,
                   max_tree_depth=config.max_tree_depth)
-    state = kernel.init(jax.random.split(k_chains, config.num_chains), config.num_warmup,
-                        start)
+    state = kernel.init(keys, config.num_warmup, start)
     total = config.num_warmup + config.num_samples
 
     def body(current, i):
@@ -238,6 +237,40 @@ def sample(key, centre, spread, problem, token, *, config: NUTSConfig) -> Draws:
     # One scan over warmup and sampling (the adaptation switches off by itself after
     # `num_warmup` steps): one copy of the kernel in the program, not two.
     _, trace = jax.lax.scan(body, state, jnp.arange(total))
+    return trace
+
+
+@functools.partial(jax.jit, static_argnames=("config", "mesh"))
+def sample(key, centre, spread, problem, token, *, config: NUTSConfig,
+           mesh: Mesh | None = None) -> Draws:
+    """Warmup and sampling of `config.num_chains` NUTS chains.
+
+    Args:
+        key: PRNG key.
+        centre: `{"weights": (K, D), "mixing": (K,)}` constrained start shared by the chains.
+        spread: scalar; per-chain uniform noise half-width in the unconstrained space.
+        problem: the bucketed `IRLProblem`.
+        token: int scalar naming the progress bar (`open_progress`), if `config.progress`.
+        config: `NUTSConfig`.
+        mesh: None: the chains side by side under `vmap` on one device (NumPyro's
+            "vectorized"). A `chain_mesh`: the chains split evenly over its devices
+            (`shard_map`; each device runs its own chains vectorized, with no communication
+            until the draws are gathered: NumPyro's "parallel"). The keys and starts are
+            the same either way, so the draws agree up to rounding (which NUTS trajectories
+            amplify over a long warmup: the draws then differ but follow one distribution).
+
+    Returns:
+        `Draws`.
+    """
+    k_start, k_chains = jax.random.split(key)
+    start = _unconstrained_start(centre, spread, k_start, config)
+    keys = jax.random.split(k_chains, config.num_chains)
+    chains = functools.partial(_run_chains, config=config)
+    if mesh is not None:
+        chains = jax.shard_map(chains, mesh=mesh,
+                               in_specs=(P(CHAIN_AXIS), P(CHAIN_AXIS), P(), P()),
+                               out_specs=P(None, CHAIN_AXIS), check_vma=False)
+    trace = chains(keys, start, problem, token)
     warm_diverging = trace.diverging[:config.num_warmup]
     chain = jax.tree.map(lambda x: x[config.num_warmup:], trace)
     transforms = _transforms(config)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
 
 import jax
 import numpy as np
@@ -31,6 +32,7 @@ from ._clustering import check_clustering_inputs, check_counts, check_positive, 
 from ._nuts_sampler import (
     MODELS,
     NUTSConfig,
+    chain_mesh,
     close_progress,
     open_progress,
     sample,
@@ -41,7 +43,10 @@ from .posterior_tree import posterior_tree
 from .relabel import relabel_draws
 from .results import IRLResult
 
-__all__ = ["MODELS", "NUTSConfig", "fit_nuts"]
+__all__ = ["MODELS", "CHAIN_METHODS", "NUTSConfig", "fit_nuts"]
+
+#: how `fit_nuts` runs its chains
+CHAIN_METHODS = ("vectorized", "parallel")
 
 #: a fit counts as converged when every kept weight's rank-normalised split r_hat is below
 #: this (Vehtari et al. 2021)
@@ -78,10 +83,10 @@ def _check_sampler(num_chains, num_warmup, num_samples, chain_method, target_acc
                    max_tree_depth, init_spread):
     check_counts(num_chains=num_chains, num_samples=num_samples, max_tree_depth=max_tree_depth)
     check_counts(minimum=0, num_warmup=num_warmup)
-    if chain_method != "vectorized":
-        raise InputError(f"chain_method must be 'vectorized' (chains side by side under vmap "
-                         f"on one device; 'parallel' and 'sequential' are not implemented), "
-                         f"got {chain_method!r}")
+    if chain_method not in CHAIN_METHODS:
+        raise InputError(f"chain_method must be one of {CHAIN_METHODS} ('vectorized': chains "
+                         f"side by side under vmap on one device; 'parallel': split across "
+                         f"the devices), got {chain_method!r}")
     if not 0.0 < float(target_accept_prob) < 1.0:
         raise InputError(f"target_accept_prob must lie in (0, 1), got {target_accept_prob!r}")
     if init_spread is not None:
@@ -90,7 +95,6 @@ def _check_sampler(num_chains, num_warmup, num_samples, chain_method, target_acc
 
 def _diagnostics(weights: np.ndarray) -> tuple[float, float]:
     """`(max r_hat, min bulk ESS)` over the entries of `(C, S, ...)` draws."""
-    import warnings
 
     import arviz
 
@@ -143,7 +147,14 @@ def fit_nuts(
         prior_mean, prior_scale: the Gaussian prior (base measure) over each cluster's
             weights.
         temperature: demonstrator temperature (fixed; see the module docstring).
-        chain_method: `"vectorized"` only, for now.
+        chain_method: `"vectorized"` (the chains side by side under `vmap` on one device)
+            or `"parallel"` (split evenly over as many of `jax.devices()` as divide
+            `num_chains`, each device running its share vectorized; with one such device it
+            warns and runs vectorized, as NumPyro does). The keys and starts do not depend
+            on it, so the draws agree up to rounding (bit for bit without warmup; NUTS
+            trajectories amplify rounding, so after a long warmup the draws differ while
+            following the same distribution). `extras["chain_devices"]` says how many
+            devices ran.
         init: a fitted `IRLResult` (e.g. `fit_em`, `fit_svi`, `fit_maxent` for one reward)
             whose clusters start the chains (free slots at the prior mean); None: the prior
             mean.
@@ -205,10 +216,20 @@ def fit_nuts(
     centre = _centre(init, config, features.num_features)
     spread = float(init_spread) if init_spread is not None else (2.0 if init is None else 0.1)
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
+    mesh = None
+    if chain_method == "parallel":
+        mesh = chain_mesh(config.num_chains)
+        if mesh.size == 1:
+            warnings.warn(f"chain_method='parallel': no more than one of the "
+                          f"{len(jax.devices())} device(s) divides num_chains="
+                          f"{config.num_chains} evenly; the chains run vectorized",
+                          stacklevel=2)
+            mesh = None
     token = open_progress(config) if config.progress else -1
     try:
         draws = jax.tree.map(np.asarray, sample(as_typed_key(key), centre, np.float32(spread),
-                                                problem, np.int32(token), config=config))
+                                                problem, np.int32(token), config=config,
+                                                mesh=mesh))
     finally:
         close_progress(token)
     n = demos.num_demos
@@ -220,7 +241,9 @@ def fit_nuts(
              "step_size": draws.step_size, "acceptance_rate": draws.acceptance_rate}
     extras = {"model": model, "num_chains": config.num_chains,
               "num_warmup": config.num_warmup, "num_samples": config.num_samples,
-              "chain_method": chain_method, "prior_mean": config.prior_mean,
+              "chain_method": chain_method,
+              "chain_devices": 1 if mesh is None else int(mesh.size),
+              "prior_mean": config.prior_mean,
               "prior_scale": config.prior_scale, "temperature": config.temperature,
               "likelihood_scale": config.likelihood_scale,
               "init": None if init is None else init.method, "init_spread": spread,

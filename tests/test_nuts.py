@@ -222,7 +222,7 @@ def test_bad_input_raises_named_errors(one_reward):
     task, demos = one_reward
     args = (jax.random.key(0), task.mdp, task.features, demos)
     for kw, message in ((dict(model="laplace"), "model must be one of"),
-                        (dict(chain_method="parallel"), "chain_method must be 'vectorized'"),
+                        (dict(chain_method="sequential"), "chain_method must be one of"),
                         (dict(num_chains=0), "num_chains must be an integer >= 1"),
                         (dict(num_warmup=-1), "num_warmup must be an integer >= 0"),
                         (dict(target_accept_prob=1.0), "target_accept_prob must lie"),

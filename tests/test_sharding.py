@@ -61,3 +61,51 @@ def test_one_device_and_bad_mesh():
         assert np.array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(InputError, match="axis named 'demos'"):
         shard_problem(plain, Mesh(np.asarray(jax.devices()[:1]), ("chains",)))
+
+
+NUTS_TWO_DEVICES = textwrap.dedent("""
+    import jax, numpy as np
+    from bcirl.inference.nuts import fit_nuts
+    from bcirl.tasks import colour_gridworld
+
+    assert len(jax.devices()) == 2, jax.devices()
+    task = colour_gridworld(4, 4, regions={"red": (0, 3, 1, 4), "yellow": (1, 0, 3, 4)},
+                            weights={"red": 1.0, "yellow": -0.5}, horizon=8)
+    demos = task.demonstrations(jax.random.key(0), 12)
+    args = (jax.random.key(1), task.mdp, task.features, demos)
+    for model, kw in (("bayes", {}), ("dp", dict(max_clusters=2))):
+        # Without warmup the draws are the same to the bit (same keys, starts and kernel);
+        # after a few warmup iterations they differ by rounding only. (NUTS trajectories
+        # amplify rounding: after 60 warmup iterations the two runs' draws differ by O(1)
+        # while following the same distribution.)
+        for warmup, tol in ((0, 1e-6), (5, 1e-3)):
+            common = dict(model=model, num_chains=4, num_warmup=warmup, num_samples=10, **kw)
+            one = fit_nuts(*args, chain_method="vectorized", **common)
+            two = fit_nuts(*args, chain_method="parallel", **common)
+            assert one.extras["chain_devices"] == 1 and two.extras["chain_devices"] == 2
+            a = one.posterior["posterior"]["weights"].values
+            b = two.posterior["posterior"]["weights"].values
+            assert a.shape == b.shape == (4, 10) + a.shape[2:], (a.shape, b.shape)
+            np.testing.assert_allclose(a, b, rtol=0, atol=tol)
+            assert not np.allclose(a[0], a[1])  # the chains are not copies of each other
+    print("ok")
+""")
+
+
+def test_nuts_chains_split_across_two_devices_give_the_draws_of_one():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", NUTS_TWO_DEVICES], capture_output=True,
+                          text=True, env=env, timeout=600)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
+
+
+def test_parallel_chains_on_one_device_warn_and_run_vectorized():
+    from bcirl.inference.nuts import fit_nuts
+
+    task = colour_gridworld(4, 4, horizon=6)
+    demos = task.demonstrations(jax.random.key(0), 5)
+    with pytest.warns(UserWarning, match="the chains run vectorized"):
+        fit = fit_nuts(jax.random.key(1), task.mdp, task.features, demos, model="bayes",
+                       num_chains=2, num_warmup=10, num_samples=10, chain_method="parallel")
+    assert fit.extras["chain_devices"] == 1
