@@ -148,7 +148,8 @@ def padded_leaves(demos: Demonstrations, num_demos: int, length: int) -> list[np
 
 
 def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
-                 bucket: bool = True, allow_impossible: bool = False) -> IRLProblem:
+                 bucket: bool = True, allow_impossible: bool = False,
+                 mesh=None) -> IRLProblem:
     """Validate the data and pad the demonstrations to bucketed shapes.
 
     Args:
@@ -157,6 +158,8 @@ def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
             keeps the shapes as given.
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
+        mesh: a `jax.sharding.Mesh` with a `"demos"` axis (`sharding.demo_mesh()`): the
+            demonstrations are split across its devices (`sharding.shard_problem`).
 
     Returns:
         An `IRLProblem` whose first `demos.num_demos` rows are the given demonstrations.
@@ -175,8 +178,13 @@ def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
         # `device_put`, not `jnp.asarray`, which compiles a small program per new shape.
         demos = jax.tree.unflatten(jax.tree.structure(demos),
                                    [jax.device_put(x) for x in padded_leaves(demos, n_b, t_b)])
-    return IRLProblem(mdp, features, demos,
-                      jax.device_put(mask.astype(jnp.result_type(float))))
+    problem = IRLProblem(mdp, features, demos,
+                         jax.device_put(mask.astype(jnp.result_type(float))))
+    if mesh is None:
+        return problem
+    from .sharding import shard_problem  # sharding builds on this module
+
+    return shard_problem(problem, mesh)
 
 
 class RunOutput(NamedTuple):

@@ -132,6 +132,7 @@ def fit_em(
     parallel_restarts: bool = False,
     progress: bool | None = None,
     allow_impossible: bool = False,
+    mesh=None,
 ) -> IRLResult:
     """Fit a mixture of rewards by EM (non-parametric CRP by default).
 
@@ -171,6 +172,9 @@ def fit_em(
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
+        mesh: a `jax.sharding.Mesh` with a `"demos"` axis (`sharding.demo_mesh()`) to split
+            the demonstrations across its devices (`sharding.shard_problem`); the numbers
+            are those of one device up to rounding.
 
     Returns:
         `IRLResult` (method `"em"`) with the learned clusters only, sorted by mass: `weights
@@ -210,7 +214,7 @@ def fit_em(
                       min_iterations=int(min_iterations), tol=float(tol))
     # Padded to bucketed N and T (the padding weighs nothing), so data sets of similar sizes
     # share compiled programs.
-    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
+    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible, mesh=mesh)
     keys = jnp.stack([jax.random.fold_in(key, r) for r in range(int(restarts))])
     kw = dict(max_iterations=int(max_iterations), settle_iterations=int(settle_iterations),
               progress=progress)

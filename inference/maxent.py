@@ -203,6 +203,7 @@ def fit_maxent(
     init_weights=None,
     progress: bool | None = None,
     allow_impossible: bool = False,
+    mesh=None,
 ) -> IRLResult:
     """Fit maximum (causal) entropy IRL.
 
@@ -222,6 +223,9 @@ def fit_maxent(
         progress: show a progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
+        mesh: a `jax.sharding.Mesh` with a `"demos"` axis (`sharding.demo_mesh()`) to split
+            the demonstrations across its devices (`sharding.shard_problem`); the numbers
+            are those of one device up to rounding.
 
     Returns:
         `IRLResult` with K = 1: `weights (1, D)`, per-demonstration log-likelihood,
@@ -239,7 +243,7 @@ def fit_maxent(
         raise InputError(f"max_iterations must be an integer >= 1, got {max_iterations}")
     make_optimizer(optimizer, learning_rate)  # names a bad optimizer before any work
     start = time.perf_counter()
-    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
+    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible, mesh=mesh)
     config = MaxEntConfig(l2=float(l2), optimizer=optimizer, learning_rate=float(learning_rate),
                           gtol=float(gtol), ftol=float(ftol), temperature=float(temperature),
                           causal=model == "causal")

@@ -45,6 +45,46 @@ TWO_DEVICES = textwrap.dedent("""
 """)
 
 
+FITS_TWO_DEVICES = textwrap.dedent("""
+    import jax, numpy as np
+    from bcirl.inference import fit_em, fit_maxent
+    from bcirl.inference.sharding import demo_mesh
+    from bcirl.tasks import block_gridworld, colour_gridworld
+
+    assert len(jax.devices()) == 2, jax.devices()
+    task = colour_gridworld(4, 4, horizon=6)
+    demos = task.demonstrations(jax.random.key(0), 5)
+    one = fit_maxent(task.mdp, task.features, demos, l2=1.0)
+    two = fit_maxent(task.mdp, task.features, demos, l2=1.0, mesh=demo_mesh())
+    np.testing.assert_allclose(one.weights, two.weights, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(one.per_demo_log_likelihood, two.per_demo_log_likelihood,
+                               rtol=1e-5)
+    assert two.per_demo_log_likelihood.shape == (5,)
+    # The small EM problem of the quick tests (tests/conftest.py SmallEM), 11 demonstrations:
+    # padded to 12, 6 per device.
+    task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0, horizon=8)
+    demos, labels = task.labelled_demonstrations(jax.random.key(1), 6)
+    demos = demos.take(np.arange(11))
+    kw = dict(max_clusters=4, prior_scale=3.0, restarts=2, max_iterations=10,
+              min_iterations=10, settle_iterations=5)
+    one = fit_em(jax.random.key(0), task.mdp, task.features, demos, **kw)
+    two = fit_em(jax.random.key(0), task.mdp, task.features, demos, mesh=demo_mesh(), **kw)
+    assert one.num_clusters == two.num_clusters
+    assert np.array_equal(one.assignments, two.assignments)
+    np.testing.assert_allclose(one.weights, two.weights, rtol=1e-3, atol=1e-3)
+    assert two.responsibilities.shape == (11, two.num_clusters)
+    print("ok")
+""")
+
+
+def test_fits_with_a_mesh_give_the_numbers_of_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", FITS_TWO_DEVICES], capture_output=True,
+                          text=True, env=env, timeout=600)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
+
+
 def test_two_devices_give_the_numbers_of_one():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                JAX_PLATFORMS="cpu")
