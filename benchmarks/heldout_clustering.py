@@ -3,7 +3,9 @@
 The seeds 100-109 were fixed before any of them was run; development used seeds 0-9. After
 seeds 101 and 103 failed and were diagnosed (2026-12-15), a second held-out set, seeds 110-119
 (`--second`), was fixed before any of it was run, for the algorithm changes made after that
-diagnosis; both sets are reported. Data as
+diagnosis; both sets are reported. A third set, seeds 120-129 (`--third`), was fixed
+(2026-12-15, 12:06 UTC) before any was run, for the merge proposals ranked by `cross_fit`;
+all three sets are reported. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults and key = seed. For each seed it records EM's ARI
@@ -12,6 +14,7 @@ number of clusters and the wall time.
 
     python benchmarks/heldout_clustering.py            # seeds 100-109
     python benchmarks/heldout_clustering.py --second   # seeds 110-119
+    python benchmarks/heldout_clustering.py --third    # seeds 120-129
     python benchmarks/heldout_clustering.py --quick    # one small seed (smoke test)
 
 Writes `benchmarks/results/heldout_clustering.json` (or `--out`).
@@ -35,6 +38,7 @@ from bcirl.tasks import block_gridworld
 
 SEEDS = tuple(range(100, 110))
 SECOND_SEEDS = tuple(range(110, 120))  # fixed 2026-12-15 before any was run
+THIRD_SEEDS = tuple(range(120, 130))   # fixed 2026-12-15 12:06 UTC before any was run
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
@@ -65,12 +69,17 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="one small seed (smoke test)")
     parser.add_argument("--second", action="store_true",
                         help="the second held-out set, seeds 110-119")
+    parser.add_argument("--third", action="store_true",
+                        help="the third held-out set, seeds 120-129")
     parser.add_argument("--out", default=None, help="results file (default "
-                        "benchmarks/results/heldout_clustering.json, _second.json with --second)")
+                        "benchmarks/results/heldout_clustering.json, _second.json with "
+                        "--second, _third.json with --third)")
     args = parser.parse_args(argv)
+    if args.second and args.third:
+        parser.error("--second and --third name different seed sets; give one")
+    suffix = "_second" if args.second else "_third" if args.third else ""
     if args.out is None:
-        name = "heldout_clustering_second.json" if args.second else "heldout_clustering.json"
-        args.out = str(Path(__file__).parent / "results" / name)
+        args.out = str(Path(__file__).parent / "results" / f"heldout_clustering{suffix}.json")
     if args.quick:
         # The small EM problem of the other smoke tests (tests/conftest.py SMALL_EM: 4x4,
         # horizon 8, 12 demonstrations, K = 4), so one compiled program serves them all.
@@ -78,7 +87,7 @@ def main(argv=None) -> int:
                          max_iterations=10, min_iterations=10, settle_iterations=5)]
     else:
         rows = []
-        for seed in SECOND_SEEDS if args.second else SEEDS:
+        for seed in SECOND_SEEDS if args.second else THIRD_SEEDS if args.third else SEEDS:
             rows.append(evaluate(seed))
             r = rows[-1]
             print(f"seed {seed}: oracle ARI {r['oracle_ari']:.3f}  EM ARI {r['em_ari']:.3f}  "

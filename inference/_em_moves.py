@@ -29,7 +29,7 @@ from bcirl.models.mixture import (
 )
 
 __all__ = ["Clustering", "MoveInfo", "accept", "first_occurrences", "propose_each",
-           "demo_log_likelihood", "cluster_loglik",
+           "demo_log_likelihood", "cluster_loglik", "cross_fit", "merge_pairs",
            "total_log_likelihood", "log_mixing", "refresh", "crp_log_prior", "demo_gradients",
            "log_evidence", "refit_one",
            "propose_cluster", "split_side", "split_by_gradients", "merge_test", "reassign_test",
@@ -326,11 +326,51 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
     return accept(candidates, current)
 
 
+def cross_fit(loglik, resp, mass) -> jax.Array:
+    """`(K, K)` symmetric: the mean per-demonstration log-likelihood lost if clusters k and j
+    swapped rewards, `(sum_n r_nj (l_nk - l_nj) + r_nk (l_nj - l_nk)) / (m_k + m_j)` (<= 0
+    when each cluster's reward fits its own demonstrations best).
+
+    It ranks merges from the `(N, K)` matrices at hand: near 0 where one reward explains both
+    clusters' demonstrations (the same behaviour), large and negative where they conflict,
+    in between where the clusters' demonstrations share no features (nothing to agree on).
+    """
+    loglik = jnp.maximum(loglik, -1e20)           # impossible moves: finite, 0 * l = 0
+    own = jnp.sum(resp * loglik, axis=0)          # (K,) sum_n r_nk l_nk
+    other = resp.T @ loglik                       # (K, K): [j, k] = sum_n r_nj l_nk
+    loss = other - own[:, None]                   # [j, k]: j's demonstrations under w_k
+    total = jnp.maximum(mass[:, None] + mass[None, :], 1e-12)
+    return (loss + loss.T) / total
+
+
+def merge_pairs(key, loglik, resp, mass, active, num):
+    """`num` distinct pairs `(k, j)` of active clusters to try merging: drawn without
+    replacement (Gumbel top-k) with log-weights `cross_fit`, so pairs whose rewards explain
+    each other's demonstrations come first. Returns `(k (num,), j (num,))`; with fewer pairs
+    than `num` the draws repeat the best one (skipped by `first_occurrences`)."""
+    num_slots = loglik.shape[1]
+    slots = jnp.arange(num_slots)
+    valid = active[:, None] & active[None, :] & (slots[:, None] < slots[None, :])
+    logits = jnp.where(valid, cross_fit(loglik, resp, mass), -jnp.inf).reshape(-1)
+    noisy = logits + jax.random.gumbel(key, logits.shape)
+    _, flat = jax.lax.top_k(noisy, num)
+    flat = jnp.where(jnp.isfinite(logits[flat]), flat, flat[0])
+    # k is the smaller cluster: it is the one that goes (its slot becomes free).
+    a, b = flat // num_slots, flat % num_slots
+    small = mass[a] <= mass[b]
+    return jnp.where(small, a, b), jnp.where(small, b, a)
+
+
 def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering, MoveInfo]:
     """Propose `merge_candidates` pair merges at once; keep the best iff the evidence rises.
 
-    Each candidate pair (k, j) is drawn with k proportional to 1 / mass (small clusters are
-    the likely over-fits) and j uniform among the other clusters. Cluster j takes k's
+    The candidate pairs are drawn without replacement with log-weights `cross_fit`
+    (`merge_pairs`): pairs whose rewards explain each other's demonstrations come first, pairs
+    that share nothing next, conflicting pairs last. (Drawn blindly, k proportional to
+    1 / mass and j uniform, the test kept the first merge that raised the evidence, and on
+    large worlds, where most pairs of clusters share no features and any such merge gains
+    the CRP's rich-get-richer term, that was often a merge of two behaviours.) The smaller
+    cluster k of a pair goes; j takes k's
     responsibilities, starts at the mass-weighted mean of both rewards and is refitted by
     `merge_steps` L-BFGS iterations (a merged reward can lie far from both parts); the
     candidates are refitted one after another (`lax.map`). The best merge is kept iff the
@@ -347,10 +387,7 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     grads = demo_gradients(problem, weights, config.temperature, alive)
     score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
                             problem.demo_mask)
-    first = jax.random.categorical(
-        k_first, jnp.where(alive, -jnp.log(jnp.maximum(mass, 1e-6)), -jnp.inf), shape=(num,))
-    others = alive[None, :] & (slots[None, :] != first[:, None])
-    second = jax.random.categorical(k_second, jnp.where(others, 0.0, -jnp.inf), axis=1)
+    first, second = merge_pairs(k_first, loglik, resp, mass, alive, num)
 
     ll_of = demo_log_likelihood(problem, config.temperature)
 

@@ -284,3 +284,45 @@ def test_repeated_move_candidates_are_skipped_without_changing_the_best():
     everything = jax.lax.map(propose, codes)  # every candidate refitted
     again, _ = accept(everything, current)
     assert bool(info.accepted) and np.array_equal(kept.weights, again.weights)
+
+
+def test_cross_fit_equals_a_loop_and_ranks_agreeing_clusters_first():
+    from bcirl.inference._em_moves import cross_fit, merge_pairs
+
+    rng = np.random.default_rng(0)
+    n, k = 7, 4
+    loglik = rng.normal(-10.0, 3.0, (n, k))
+    resp = rng.dirichlet(np.ones(k), n)
+    mass = resp.sum(axis=0)
+    got = np.asarray(cross_fit(jnp.asarray(loglik), jnp.asarray(resp), jnp.asarray(mass)))
+    for a in range(k):
+        for b in range(k):
+            swap = sum(resp[i, b] * (loglik[i, a] - loglik[i, b])
+                       + resp[i, a] * (loglik[i, b] - loglik[i, a]) for i in range(n))
+            assert got[a, b] == pytest.approx(swap / (mass[a] + mass[b]), rel=1e-4, abs=1e-4)
+    # Hard clusters {0, 1}, {2, 3}, {4}, {5, 6} (slot 4 inactive): slots 0 and 2 fit each
+    # other's demonstrations almost as well as their own, slot 3 conflicts with both.
+    hard = np.zeros((n, 5))
+    hard[[0, 1], 0] = hard[[2, 3], 1] = hard[[4], 2] = hard[[5, 6], 3] = 1.0
+    active = jnp.array([True, True, True, True, False])
+    ll = np.full((n, 5), -20.0)
+    ll[:, 4] = 0.0  # an inactive slot's column is ignored however good it looks
+    ll[hard[:, 0] > 0, 0] = ll[hard[:, 2] > 0, 2] = -5.0
+    ll[hard[:, 0] > 0, 2] = ll[hard[:, 2] > 0, 0] = -5.5    # 0 and 2 agree
+    ll[hard[:, 1] > 0, 1] = ll[hard[:, 3] > 0, 3] = -5.0
+    ll[hard[:, 3] > 0, :3] = -40.0                           # 3 conflicts with the others
+    mass = jnp.asarray(hard.sum(axis=0))
+    for seed in range(5):
+        first, second = merge_pairs(jax.random.key(seed), jnp.asarray(ll), jnp.asarray(hard),
+                                    mass, active, 3)
+        pairs = [tuple(sorted(p)) for p in zip(np.asarray(first).tolist(),
+                                               np.asarray(second).tolist(), strict=True)]
+        assert len(set(pairs)) == 3 and all(4 not in p and p[0] != p[1] for p in pairs)
+        assert pairs[0] == (0, 2)  # the agreeing pair comes first...
+        assert np.all(np.asarray(mass)[np.asarray(first)] <= np.asarray(mass)[np.asarray(second)])
+    # ...and with fewer pairs than asked, the extra draws repeat a valid pair.
+    two = jnp.array([True, False, True, False, False])
+    first, second = merge_pairs(jax.random.key(0), jnp.asarray(ll), jnp.asarray(hard), mass,
+                                two, 3)
+    assert {tuple(sorted(p)) for p in zip(np.asarray(first).tolist(),
+                                          np.asarray(second).tolist(), strict=True)} == {(0, 2)}
