@@ -167,6 +167,29 @@ def test_tempered_program_scales_only_the_likelihood(x64, model, extra, kw, para
     assert float(half - prior) == pytest.approx(0.5 * float(full - prior), rel=1e-9)
 
 
+@pytest.mark.parametrize("model, extra, kw, params, log_prior", _TEMPERED,
+                         ids=["bayesian_irl", "mixture_irl", "dp_mixture_irl"])
+def test_the_built_in_priors_non_centre_with_numpyro_reparam(x64, model, extra, kw, params,
+                                                           log_prior):
+    """`reparam(model, {"weights": LocScaleReparam(0)})` samples `weights = mean + scale * z`
+    with `z ~ N(0, 1)`: the same density up to the Jacobian `scale^size(weights)`."""
+    from numpyro.handlers import reparam, seed, trace
+    from numpyro.infer.reparam import LocScaleReparam
+
+    task, demos = _tiny(3)
+    args = (task.mdp, task.features, demos, *extra)
+    kw = {**kw, "prior_mean": 0.5, "prior_scale": 2.0}
+    noncentred = reparam(model, config={"weights": LocScaleReparam(centered=0)})
+    sites = trace(seed(noncentred, 0)).get_trace(*args, **kw)
+    assert sites["weights_decentered"]["type"] == "sample"
+    assert sites["weights"]["type"] == "deterministic"
+    z = np.linspace(-1.0, 1.0, np.size(params["weights"])).reshape(np.shape(params["weights"]))
+    rest = {name: value for name, value in params.items() if name != "weights"}
+    centred, _ = log_density(model, args, kw, {**rest, "weights": 0.5 + 2.0 * z})
+    moved, _ = log_density(noncentred, args, kw, {**rest, "weights_decentered": z})
+    assert float(moved) == pytest.approx(float(centred) + z.size * np.log(2.0), rel=1e-9)
+
+
 def test_one_program_serves_map_svi_and_nuts_with_arviz_loo():
     import arviz
 
