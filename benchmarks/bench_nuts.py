@@ -1,0 +1,214 @@
+"""Benchmark: NUTS on Bayesian IRL, effective samples per second, against NumPyro's NUTS on a
+dense-transition version of the same model (issue 11).
+
+Data: colour gridworlds of S = 100 (10 x 10) and S = 2500 (50 x 50) states, 4 colour regions
+(D = 4 indicator features) with known weights, horizon `--horizon`, N demonstrations sampled
+from the soft-optimal policy. The model is `bayesian_irl`: `weights ~ N(0, 3^2 I)`, the
+finite-horizon soft-Bellman likelihood.
+
+- **bcirl**: `fit_nuts(model="bayes")`, its sparse successor lists (K = 1 here), one
+  module-level compiled program (a first call, compilation included, then a second call
+  with another key: nothing compiles).
+- **NumPyro, dense**: the same model written as a user would with a dense `(S, A, S)`
+  transition tensor (backups by `P @ v`), run by `numpyro.infer.MCMC(NUTS(model))` with the
+  same chains, warmup and draws, NumPyro's vectorized chains and `init_to_uniform` (the same
+  start rule as `fit_nuts`). `MCMC.run` compiles a new program for every `MCMC` object, as a
+  second fit by a user does; its first and second runs are both timed.
+
+Before timing, the dense log-likelihood is checked against `bcirl.models.log_likelihood` at
+random weights (float32, relative 1e-5), so both samplers target the same posterior. For each:
+wall time, the minimum bulk ESS over the weights (ArviZ, after the run), ESS per second of
+wall time, and leapfrog steps (gradient evaluations) per second: the kept draws' steps over
+the whole run's time (warmup steps are not returned by either sampler, so this is a lower
+bound for both). Ratios bcirl / NumPyro are of the second calls, in one process. At S = 2500
+the dense backups cost 31M multiply-adds each, so both samplers run 2 chains x 100 warmup x
+100 draws there and NumPyro runs once (its first run is the timed one).
+
+    python benchmarks/bench_nuts.py            # S = 100 and S = 2500
+    python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test)
+
+Writes `benchmarks/results/nuts.json` (or `--out`) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import arviz
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+from jax.scipy.special import logsumexp
+from numpyro.infer import MCMC, NUTS
+
+from bcirl.inference.nuts import fit_nuts
+from bcirl.models import log_likelihood
+from bcirl.tasks import colour_gridworld
+
+PRIOR_SCALE = 3.0
+WEIGHTS = {"red": 2.0, "green": 1.0, "blue": -1.0, "yellow": -2.0}
+
+
+def task_of(side: int, horizon: int):
+    """A `side x side` colour world with four regions (D = 4), one per quadrant-ish band."""
+    half = side // 2
+    regions = {"red": (0, half, half, side), "green": (half, half, side, side),
+               "blue": (half, 0, side, half), "yellow": (0, 0, half // 2 + 1, half)}
+    return colour_gridworld(side, side, regions=regions, weights=WEIGHTS, horizon=horizon)
+
+
+def dense_tensors(task):
+    """`(P (S, A, S), phi (S, A, D))` from the sparse successor lists."""
+    mdp = task.mdp
+    ns, pr = np.asarray(mdp.next_states), np.asarray(mdp.next_probs)
+    s, a, k = ns.shape
+    dense = np.zeros((s, a, s), np.float32)
+    np.add.at(dense, (np.arange(s)[:, None, None], np.arange(a)[None, :, None], ns), pr)
+    return jnp.asarray(dense), jnp.asarray(task.features.values, jnp.float32)
+
+
+def dense_log_likelihood(P, phi, w, states, actions, lengths):
+    """Finite-horizon soft-Bellman log-likelihood (temperature 1, no terminal states) with
+    dense backups `q = r + P v`; `states, actions (N, T)`, `lengths (N,)`."""
+    horizon = states.shape[1]
+    reward = phi @ w
+
+    def backup(v_next, _):
+        q = reward + P @ v_next
+        v = logsumexp(q, axis=1)
+        return v, q - v[:, None]
+
+    _, log_pi = jax.lax.scan(backup, jnp.zeros(P.shape[0], P.dtype), None, length=horizon)
+    log_pi = log_pi[::-1]  # log_pi[t] acts with horizon - t steps to go
+    steps = jnp.broadcast_to(jnp.arange(horizon), states.shape)
+    mask = steps < lengths[:, None]
+    return jnp.sum(jnp.where(mask, log_pi[steps, states, actions], 0.0))
+
+
+def dense_model(P, phi, states, actions, lengths):
+    weights = numpyro.sample("weights", dist.Normal(0.0, PRIOR_SCALE).expand([phi.shape[-1]])
+                             .to_event(1))
+    numpyro.factor("demonstrations", dense_log_likelihood(P, phi, weights, states, actions,
+                                                          lengths))
+
+
+def _ess(draws: np.ndarray) -> float:
+    """Minimum bulk ESS over the weights of `(C, S, D)` draws."""
+    return float(np.min(np.asarray(arviz.ess(draws))))
+
+
+def _row(seconds: float, draws: np.ndarray, leapfrog_steps: int) -> dict:
+    ess = _ess(draws)
+    return {"seconds": seconds, "ess_bulk_min": ess, "ess_per_s": ess / seconds,
+            "leapfrog_steps": int(leapfrog_steps),
+            "gradient_evaluations_per_s": leapfrog_steps / seconds,
+            "posterior_mean": draws.reshape(-1, draws.shape[-1]).mean(axis=0).tolist()}
+
+
+def run_bcirl(task, demos, key, sampler: dict) -> tuple[float, dict]:
+    start = time.perf_counter()
+    fit = fit_nuts(key, task.mdp, task.features, demos, model="bayes",
+                   prior_scale=PRIOR_SCALE, **sampler)
+    seconds = time.perf_counter() - start
+    post = fit.posterior
+    draws = np.asarray(post["posterior"]["weights"].values)[:, :, 0, :]  # (C, S, D)
+    steps = int(np.asarray(post["sample_stats"]["n_steps"].values).sum())
+    return seconds, _row(seconds, draws, steps)
+
+
+def run_numpyro(dense, demos, key, sampler: dict) -> tuple[float, dict]:
+    P, phi = dense
+    args = (P, phi, jnp.asarray(demos.states), jnp.asarray(demos.actions),
+            jnp.asarray(demos.lengths))
+    mcmc = MCMC(NUTS(dense_model), num_warmup=sampler["num_warmup"],
+                num_samples=sampler["num_samples"], num_chains=sampler["num_chains"],
+                chain_method="vectorized", progress_bar=False)
+    start = time.perf_counter()
+    mcmc.run(key, *args, extra_fields=("num_steps",))
+    draws = np.asarray(mcmc.get_samples(group_by_chain=True)["weights"])
+    seconds = time.perf_counter() - start
+    steps = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
+    return seconds, _row(seconds, draws, steps)
+
+
+def bench_size(side: int, *, horizon: int, num_demos: int, sampler: dict,
+               dense_twice: bool = True) -> dict:
+    task = task_of(side, horizon)
+    demos = task.demonstrations(jax.random.key(side), num_demos)
+    dense = dense_tensors(task)
+    # The same target: the dense likelihood equals the library's at random weights.
+    for i in range(3):
+        w = jax.random.normal(jax.random.key(100 + i), (task.features.num_features,))
+        ours = float(jnp.sum(log_likelihood(task.mdp, task.features.reward(w), demos)))
+        theirs = float(dense_log_likelihood(*dense, w, jnp.asarray(demos.states),
+                                            jnp.asarray(demos.actions),
+                                            jnp.asarray(demos.lengths)))
+        if not np.isclose(ours, theirs, rtol=1e-5, atol=1e-3):
+            raise AssertionError(f"dense likelihood {theirs} != bcirl's {ours} at S={side**2}")
+    row = {"states": side * side, "features": task.features.num_features,
+           "demos": num_demos, "horizon": horizon, **sampler,
+           "true_weights": [WEIGHTS[n] for n in task.features.names]}
+    for name, fn, data in (("bcirl", run_bcirl, task), ("numpyro_dense", run_numpyro, dense)):
+        first, timed = fn(data, demos, jax.random.key(0), sampler)
+        if name == "bcirl" or dense_twice:
+            _, timed = fn(data, demos, jax.random.key(1), sampler)
+        # Without a second dense run its first run is the timed one (a new `MCMC` object
+        # compiles again, so a second run costs about as much).
+        row[name] = {"first_call_s": first, "second_call": name == "bcirl" or dense_twice,
+                     **timed}
+    ours, theirs = row["bcirl"], row["numpyro_dense"]
+    row["ratio_ess_per_s"] = ours["ess_per_s"] / theirs["ess_per_s"]
+    row["ratio_gradient_evaluations_per_s"] = (ours["gradient_evaluations_per_s"]
+                                               / theirs["gradient_evaluations_per_s"])
+    row["ratio_first_call"] = theirs["first_call_s"] / ours["first_call_s"]
+    return row
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--demos", type=int, default=20)
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "nuts.json"))
+    args = parser.parse_args(argv)
+    if args.quick:
+        sizes, horizon, num_demos = [4], 6, 5
+        sampler = dict(num_chains=2, num_warmup=20, num_samples=20)
+    else:
+        sizes, horizon, num_demos = [10, 50], args.horizon, args.demos
+        sampler = dict(num_chains=4, num_warmup=300, num_samples=300)
+    rows = []
+    for side in sizes:
+        # At S = 2500 a dense backup is 31M multiply-adds: fewer draws, and NumPyro once.
+        large = side * side > 1000
+        row = bench_size(side, horizon=horizon, num_demos=num_demos,
+                         sampler=dict(num_chains=2, num_warmup=100, num_samples=100)
+                         if large else sampler, dense_twice=not large)
+        rows.append(row)
+        ours, theirs = row["bcirl"], row["numpyro_dense"]
+        print(f"S={row['states']:5d}: bcirl {ours['seconds']:.1f}s (first "
+              f"{ours['first_call_s']:.1f}s) ESS {ours['ess_bulk_min']:.0f} = "
+              f"{ours['ess_per_s']:.1f}/s, {ours['gradient_evaluations_per_s']:.0f} grad/s | "
+              f"NumPyro dense {theirs['seconds']:.1f}s (first {theirs['first_call_s']:.1f}s) "
+              f"ESS {theirs['ess_bulk_min']:.0f} = {theirs['ess_per_s']:.1f}/s, "
+              f"{theirs['gradient_evaluations_per_s']:.0f} grad/s | ESS/s ratio "
+              f"{row['ratio_ess_per_s']:.1f}x", flush=True)
+    out = {"quick": args.quick, "rows": rows,
+           "command": " ".join(["python", "benchmarks/bench_nuts.py", *(argv or [])]),
+           "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                       "jax": jax.__version__, "numpyro": numpyro.__version__,
+                       "devices": [str(d) for d in jax.devices()]}}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()
