@@ -9,6 +9,9 @@ finite-horizon soft-Bellman likelihood.
 - **bcirl**: `fit_nuts(model="bayes")`, its sparse successor lists (K = 1 here), one
   module-level compiled program (a first call, compilation included, then a second call
   with another key: nothing compiles).
+- The 3-behaviour block world (8 x 8, D = 16, N = 60, horizon 30) under `mixture_irl`
+  with K = 3, by both samplers; both samplers' draws relabelled the same way
+  (`relabel_draws` by responsibilities, as `fit_nuts` does) before the ESS.
 - **NumPyro, dense**: the same model written as a user would with a dense `(S, A, S)`
   transition tensor (backups by `P @ v`), run by `numpyro.infer.MCMC(NUTS(model))` with the
   same chains, warmup and draws, NumPyro's vectorized chains and `init_to_uniform` (the same
@@ -49,8 +52,10 @@ from jax.scipy.special import logsumexp
 from numpyro.infer import MCMC, NUTS
 
 from bcirl.inference.nuts import fit_nuts
+from bcirl.inference.relabel import relabel_draws
 from bcirl.models import log_likelihood
-from bcirl.tasks import colour_gridworld
+from bcirl.models.mixture import cluster_log_likelihoods, cluster_responsibilities
+from bcirl.tasks import block_gridworld, colour_gridworld
 
 PRIOR_SCALE = 3.0
 WEIGHTS = {"red": 2.0, "green": 1.0, "blue": -1.0, "yellow": -2.0}
@@ -74,9 +79,9 @@ def dense_tensors(task):
     return jnp.asarray(dense), jnp.asarray(task.features.values, jnp.float32)
 
 
-def dense_log_likelihood(P, phi, w, states, actions, lengths):
-    """Finite-horizon soft-Bellman log-likelihood (temperature 1, no terminal states) with
-    dense backups `q = r + P v`; `states, actions (N, T)`, `lengths (N,)`."""
+def dense_demo_log_likelihoods(P, phi, w, states, actions, lengths):
+    """`(N,)` finite-horizon soft-Bellman log-likelihoods (temperature 1, no terminal states)
+    with dense backups `q = r + P v`; `states, actions (N, T)`, `lengths (N,)`."""
     horizon = states.shape[1]
     reward = phi @ w
 
@@ -89,7 +94,12 @@ def dense_log_likelihood(P, phi, w, states, actions, lengths):
     log_pi = log_pi[::-1]  # log_pi[t] acts with horizon - t steps to go
     steps = jnp.broadcast_to(jnp.arange(horizon), states.shape)
     mask = steps < lengths[:, None]
-    return jnp.sum(jnp.where(mask, log_pi[steps, states, actions], 0.0))
+    return jnp.sum(jnp.where(mask, log_pi[steps, states, actions], 0.0), axis=1)
+
+
+def dense_log_likelihood(P, phi, w, states, actions, lengths):
+    """The summed log-likelihood of `dense_demo_log_likelihoods`."""
+    return jnp.sum(dense_demo_log_likelihoods(P, phi, w, states, actions, lengths))
 
 
 def dense_model(P, phi, states, actions, lengths):
@@ -97,6 +107,19 @@ def dense_model(P, phi, states, actions, lengths):
                              .to_event(1))
     numpyro.factor("demonstrations", dense_log_likelihood(P, phi, weights, states, actions,
                                                           lengths))
+
+
+def dense_mixture_model(P, phi, states, actions, lengths, num_clusters):
+    """The finite mixture (`mixture_irl`'s prior: Dirichlet(1) mixing, N(0, 3^2) weights) with
+    the assignments summed out by logsumexp, on dense backups."""
+    mixing = numpyro.sample("mixing", dist.Dirichlet(jnp.ones(num_clusters)))
+    with numpyro.plate("clusters", num_clusters):
+        weights = numpyro.sample("weights", dist.Normal(0.0, PRIOR_SCALE)
+                                 .expand([phi.shape[-1]]).to_event(1))
+
+    loglik = jax.vmap(lambda w: dense_demo_log_likelihoods(P, phi, w, states, actions,
+                                                           lengths), out_axes=1)(weights)
+    numpyro.factor("demonstrations", jnp.sum(logsumexp(jnp.log(mixing) + loglik, axis=1)))
 
 
 def _ess(draws: np.ndarray) -> float:
@@ -136,6 +159,65 @@ def run_numpyro(dense, demos, key, sampler: dict) -> tuple[float, dict]:
     seconds = time.perf_counter() - start
     steps = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
     return seconds, _row(seconds, draws, steps)
+
+
+def _relabelled_ess(task, demos, weights, mixing) -> tuple[float, int]:
+    """Minimum bulk ESS over the kept clusters' weights after relabelling `(C, S, K, D)` draws
+    (`relabel_draws` by responsibilities, as `fit_nuts` does); also the clusters kept."""
+    ll = jax.vmap(jax.vmap(lambda w: cluster_log_likelihoods(task.mdp, task.features, demos,
+                                                             w)))(jnp.asarray(weights))
+    resp = jax.vmap(jax.vmap(cluster_responsibilities))(jnp.log(jnp.asarray(mixing)), ll)
+    out = relabel_draws(np.asarray(weights, float), np.asarray(mixing, float),
+                        np.asarray(resp, float), min_mass=0.05 * demos.num_demos)
+    return _ess(out.weights.reshape(out.weights.shape[:2] + (-1,))), int(out.weights.shape[2])
+
+
+def bench_mixture(*, sampler: dict, size: int = 8, per_expert: int = 20,
+                  horizon: int = 30) -> dict:
+    """NUTS on the 3-behaviour block world (`mixture_irl`, K = 3), both samplers; ESS after
+    relabelling both samplers' draws the same way."""
+    task = block_gridworld(jax.random.key(0), 3, size=size, block=2, reward_scale=3.0,
+                           horizon=horizon)
+    demos, _ = task.labelled_demonstrations(jax.random.key(1000), per_expert)
+    P, phi = dense_tensors(task)
+    args = (P, phi, jnp.asarray(demos.states), jnp.asarray(demos.actions),
+            jnp.asarray(demos.lengths), 3)
+    row = {"states": task.mdp.num_states, "features": task.features.num_features,
+           "demos": demos.num_demos, "horizon": horizon, "clusters": 3, **sampler}
+    for name in ("bcirl", "numpyro_dense"):
+        times = []
+        for key in (0, 1):
+            start = time.perf_counter()
+            if name == "bcirl":
+                fit = fit_nuts(jax.random.key(key), task.mdp, task.features, demos,
+                               model="mixture", max_clusters=3, prior_scale=PRIOR_SCALE,
+                               **sampler)
+                times.append(time.perf_counter() - start)
+                post = fit.posterior
+                ess = _ess(np.asarray(post["posterior"]["weights"].values).reshape(
+                    post["posterior"]["weights"].shape[:2] + (-1,)))
+                kept = int(post["posterior"]["weights"].shape[2])
+                steps = int(np.asarray(post["sample_stats"]["n_steps"].values).sum())
+            else:
+                mcmc = MCMC(NUTS(dense_mixture_model), num_warmup=sampler["num_warmup"],
+                            num_samples=sampler["num_samples"],
+                            num_chains=sampler["num_chains"], chain_method="vectorized",
+                            progress_bar=False)
+                mcmc.run(jax.random.key(key), *args, extra_fields=("num_steps",))
+                samples = mcmc.get_samples(group_by_chain=True)
+                jax.block_until_ready(samples)
+                times.append(time.perf_counter() - start)
+                ess, kept = _relabelled_ess(task, demos, samples["weights"], samples["mixing"])
+                steps = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
+        seconds = times[1]
+        row[name] = {"first_call_s": times[0], "seconds": seconds, "ess_bulk_min": ess,
+                     "ess_per_s": ess / seconds, "kept_clusters": kept,
+                     "leapfrog_steps": steps, "gradient_evaluations_per_s": steps / seconds}
+    row["ratio_ess_per_s"] = row["bcirl"]["ess_per_s"] / row["numpyro_dense"]["ess_per_s"]
+    row["ratio_gradient_evaluations_per_s"] = (
+        row["bcirl"]["gradient_evaluations_per_s"]
+        / row["numpyro_dense"]["gradient_evaluations_per_s"])
+    return row
 
 
 def bench_size(side: int, *, horizon: int, num_demos: int, sampler: dict,
@@ -200,7 +282,15 @@ def main(argv: list[str] | None = None) -> dict:
               f"ESS {theirs['ess_bulk_min']:.0f} = {theirs['ess_per_s']:.1f}/s, "
               f"{theirs['gradient_evaluations_per_s']:.0f} grad/s | ESS/s ratio "
               f"{row['ratio_ess_per_s']:.1f}x", flush=True)
-    out = {"quick": args.quick, "rows": rows,
+    mixture = bench_mixture(sampler=sampler, **(dict(size=4, per_expert=4, horizon=6)
+                                                if args.quick else {}))
+    ours, theirs = mixture["bcirl"], mixture["numpyro_dense"]
+    print(f"mixture S={mixture['states']} K=3: bcirl {ours['seconds']:.1f}s ESS "
+          f"{ours['ess_bulk_min']:.0f} = {ours['ess_per_s']:.1f}/s ({ours['kept_clusters']} "
+          f"kept) | NumPyro dense {theirs['seconds']:.1f}s ESS {theirs['ess_bulk_min']:.0f} = "
+          f"{theirs['ess_per_s']:.1f}/s ({theirs['kept_clusters']} kept) | ESS/s ratio "
+          f"{mixture['ratio_ess_per_s']:.1f}x", flush=True)
+    out = {"quick": args.quick, "rows": rows, "mixture": mixture,
            "command": " ".join(["python", "benchmarks/bench_nuts.py", *(argv or [])]),
            "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                        "jax": jax.__version__, "numpyro": numpyro.__version__,

@@ -20,6 +20,11 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
         assert len(r["posterior_mean"]) == 4
     assert np.isclose(row["ratio_ess_per_s"], row["bcirl"]["ess_per_s"]
                       / row["numpyro_dense"]["ess_per_s"])
+    mixture = saved["mixture"]
+    assert mixture["clusters"] == 3 and mixture["states"] == 16
+    for name in ("bcirl", "numpyro_dense"):
+        r = mixture[name]
+        assert r["ess_bulk_min"] > 0 and 1 <= r["kept_clusters"] <= 3 and r["seconds"] > 0
 
 
 def test_the_dense_likelihood_is_the_library_one(load_benchmark):
