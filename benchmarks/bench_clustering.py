@@ -63,6 +63,31 @@ def problem(size: int, block: int, per_expert: int, horizon: int, seed: int = 0,
     return task, demos, labels
 
 
+def overlap_components(task, demos, labels) -> dict:
+    """How much the data can tell apart at all: the connected components of the graph that
+    links two demonstrations when they visit a common feature (block).
+
+    The likelihood of a clustering does not change when the cluster labels of one component
+    are permuted independently of the others (nothing ties their rewards together, only the
+    CRP prior on cluster sizes), so with several components the oracle ARI of the true
+    rewards, which are known everywhere, is out of reach of any fit from these demonstrations.
+    Also reported: the components of each expert's own demonstrations (links within an
+    expert only), which a fit must join through the conflicts with the other experts.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    phi = np.asarray(task.features.values)[:, 0, :] != 0          # (S, D) state features
+    states, lengths = np.asarray(demos.states), np.asarray(demos.lengths)
+    visited = np.stack([phi[states[i, :lengths[i]]].any(axis=0) for i in range(len(lengths))])
+    linked = (visited.astype(int) @ visited.T.astype(int)) > 0
+    labels = np.asarray(labels)
+    per_expert = [int(connected_components(linked[np.ix_(labels == e, labels == e)])[0])
+                  for e in np.unique(labels)]
+    return {"components": int(connected_components(linked)[0]),
+            "expert_components": per_expert,
+            "features_per_demo": float(visited.sum(axis=1).mean())}
+
+
 def _timed(fn, *args, **kwargs):
     start = time.perf_counter()
     out = fn(*args, **kwargs)
@@ -186,6 +211,7 @@ def main(argv: list[str] | None = None) -> dict:
         true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
                                           jnp.asarray(task.true_weights))
         row["oracle_ari"] = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+        row["overlap"] = overlap_components(task, demos, labels)
         row["iteration"] = time_iteration(task, demos, truncation=spec["truncation"],
                                           inner_steps=5, repeats=args.repeats)
         row.update(time_fits(task, demos, labels, truncation=spec["truncation"],
@@ -193,7 +219,8 @@ def main(argv: list[str] | None = None) -> dict:
         rows.append(row)
         it = row["iteration"]
         print(f"S={row['states']:5d} D={row['features']:3d} N={row['demos']} "
-              f"K={row['truncation']} oracle ARI {row['oracle_ari']:.2f}: "
+              f"K={row['truncation']} oracle ARI {row['oracle_ari']:.2f} "
+              f"({row['overlap']['components']} overlap components): "
               f"EM {row['em']['seconds']:.1f}s "
               f"(first {row['em']['first_call_s']:.1f}s, {row['em']['num_clusters']} clusters, "
               f"ARI {row['em']['ari']:.2f}) | SVI {row['svi']['seconds']:.1f}s "
