@@ -27,7 +27,7 @@ from bcirl.models.mixture import (
     log_stick_breaking,
     mixture_irl,
 )
-from bcirl.tasks import block_gridworld
+from bcirl.tasks import block_gridworld, colour_gridworld
 
 
 def _tiny(num_demos=3, seed=0):
@@ -225,3 +225,34 @@ def test_bad_static_arguments_raise_input_error():
     bad = type(demos)(np.full_like(demos.states, 99), demos.actions, demos.lengths)
     with pytest.raises(InputError, match="state index 99"):
         check_problem(task.mdp, task.features, bad)
+
+
+def test_built_in_programs_compose_under_numpyro_scope_with_arviz_loo():
+    """Two `bayesian_irl`s in one user model, under `numpyro.handlers.scope` with a divider
+    other than '/' (which ArviZ's DataTree reads as a group path): `from_numpyro` and
+    `az.loo` of each part's pointwise log-likelihood work."""
+    import arviz as az
+    from numpyro.handlers import scope
+
+    task = colour_gridworld(4, 4, regions={"red": (0, 3, 1, 4), "yellow": (1, 0, 3, 4)},
+                            weights={"red": 1.0, "yellow": -0.5}, horizon=6)
+    morning = task.demonstrations(jax.random.key(0), 6)
+    evening = task.demonstrations(jax.random.key(1), 5)
+
+    def model(mdp, features, morning, evening):
+        scope(bayesian_irl, prefix="morning", divider=".")(mdp, features, morning,
+                                                           prior_scale=3.0)
+        scope(bayesian_irl, prefix="evening", divider=".")(mdp, features, evening,
+                                                           prior_scale=3.0)
+
+    mcmc = MCMC(NUTS(model), num_warmup=30, num_samples=30, num_chains=1, progress_bar=False)
+    mcmc.run(jax.random.key(2), task.mdp, task.features, morning, evening)
+    tree = az.from_numpyro(mcmc, log_likelihood=True)
+    assert set(tree["posterior"].data_vars) == {"morning.weights", "evening.weights"}
+    for part, n in (("morning", 6), ("evening", 5)):
+        pointwise = tree["log_likelihood"][f"{part}.demonstrations"]
+        assert pointwise.shape == (1, 30, n)
+        with warnings.catch_warnings():  # Pareto k warnings: 30 draws
+            warnings.simplefilter("ignore")
+            loo = az.loo(tree, var_name=f"{part}.demonstrations")
+        assert np.isfinite(float(loo.elpd)) and loo.n_data_points == n
