@@ -16,7 +16,9 @@ finite-horizon soft-Bellman likelihood.
   transition tensor (backups by `P @ v`), run by `numpyro.infer.MCMC(NUTS(model))` with the
   same chains, warmup and draws, NumPyro's vectorized chains and `init_to_uniform` (the same
   start rule as `fit_nuts`). `MCMC.run` compiles a new program for every `MCMC` object, as a
-  second fit by a user does; its first and second runs are both timed.
+  second fit by a user does; its first and second runs are both timed. Separately, at
+  S = 100, NumPyro's sampling alone: one `MCMC` object with `jit_model_args=True`, its
+  second run (nothing compiles), `numpyro_dense_warm`.
 
 Before timing, the dense log-likelihood is checked against `bcirl.models.log_likelihood` at
 random weights (float32, relative 1e-5), so both samplers target the same posterior. For each:
@@ -146,19 +148,32 @@ def run_bcirl(task, demos, key, sampler: dict) -> tuple[float, dict]:
     return seconds, _row(seconds, draws, steps)
 
 
-def run_numpyro(dense, demos, key, sampler: dict) -> tuple[float, dict]:
+def run_numpyro(dense, demos, key, sampler: dict, mcmc: MCMC | None = None
+                ) -> tuple[float, dict]:
+    """One `MCMC.run` of the dense model (a new `MCMC` object unless `mcmc` is given)."""
     P, phi = dense
     args = (P, phi, jnp.asarray(demos.states), jnp.asarray(demos.actions),
             jnp.asarray(demos.lengths))
-    mcmc = MCMC(NUTS(dense_model), num_warmup=sampler["num_warmup"],
-                num_samples=sampler["num_samples"], num_chains=sampler["num_chains"],
-                chain_method="vectorized", progress_bar=False)
+    if mcmc is None:
+        mcmc = MCMC(NUTS(dense_model), num_warmup=sampler["num_warmup"],
+                    num_samples=sampler["num_samples"], num_chains=sampler["num_chains"],
+                    chain_method="vectorized", progress_bar=False)
     start = time.perf_counter()
     mcmc.run(key, *args, extra_fields=("num_steps",))
     draws = np.asarray(mcmc.get_samples(group_by_chain=True)["weights"])
     seconds = time.perf_counter() - start
     steps = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
     return seconds, _row(seconds, draws, steps)
+
+
+def run_numpyro_warm(dense, demos, sampler: dict) -> dict:
+    """NumPyro's sampling alone: one `MCMC` object with `jit_model_args=True` (the data are
+    arguments of its compiled program), run once to compile, then timed on a second key."""
+    mcmc = MCMC(NUTS(dense_model), num_warmup=sampler["num_warmup"],
+                num_samples=sampler["num_samples"], num_chains=sampler["num_chains"],
+                chain_method="vectorized", progress_bar=False, jit_model_args=True)
+    run_numpyro(dense, demos, jax.random.key(0), sampler, mcmc)
+    return run_numpyro(dense, demos, jax.random.key(1), sampler, mcmc)[1]
 
 
 def _relabelled_ess(task, demos, weights, mixing) -> tuple[float, int]:
@@ -245,6 +260,10 @@ def bench_size(side: int, *, horizon: int, num_demos: int, sampler: dict,
         # compiles again, so a second run costs about as much).
         row[name] = {"first_call_s": first, "second_call": name == "bcirl" or dense_twice,
                      **timed}
+    if dense_twice:
+        row["numpyro_dense_warm"] = run_numpyro_warm(dense, demos, sampler)
+        row["ratio_ess_per_s_warm"] = (row["bcirl"]["ess_per_s"]
+                                       / row["numpyro_dense_warm"]["ess_per_s"])
     ours, theirs = row["bcirl"], row["numpyro_dense"]
     row["ratio_ess_per_s"] = ours["ess_per_s"] / theirs["ess_per_s"]
     row["ratio_gradient_evaluations_per_s"] = (ours["gradient_evaluations_per_s"]
@@ -282,6 +301,12 @@ def main(argv: list[str] | None = None) -> dict:
               f"ESS {theirs['ess_bulk_min']:.0f} = {theirs['ess_per_s']:.1f}/s, "
               f"{theirs['gradient_evaluations_per_s']:.0f} grad/s | ESS/s ratio "
               f"{row['ratio_ess_per_s']:.1f}x", flush=True)
+        if "numpyro_dense_warm" in row:
+            warm = row["numpyro_dense_warm"]
+            print(f"    NumPyro dense, one MCMC object with jit_model_args (compiled once): "
+                  f"{warm['seconds']:.1f}s ESS {warm['ess_bulk_min']:.0f} = "
+                  f"{warm['ess_per_s']:.1f}/s, {warm['gradient_evaluations_per_s']:.0f} grad/s"
+                  f" | ESS/s ratio {row['ratio_ess_per_s_warm']:.1f}x", flush=True)
     mixture = bench_mixture(sampler=sampler, **(dict(size=4, per_expert=4, horizon=6)
                                                 if args.quick else {}))
     ours, theirs = mixture["bcirl"], mixture["numpyro_dense"]

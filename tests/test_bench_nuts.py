@@ -20,6 +20,7 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
         assert len(r["posterior_mean"]) == 4
     assert np.isclose(row["ratio_ess_per_s"], row["bcirl"]["ess_per_s"]
                       / row["numpyro_dense"]["ess_per_s"])
+    assert row["numpyro_dense_warm"]["seconds"] > 0 and row["ratio_ess_per_s_warm"] > 0
     mixture = saved["mixture"]
     assert mixture["clusters"] == 3 and mixture["states"] == 16
     for name in ("bcirl", "numpyro_dense"):
