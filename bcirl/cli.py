@@ -319,6 +319,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_name(args: argparse.Namespace) -> str:
+    """`bcirl tasks crossing generate`: the sub-commands as typed, as argparse's own usage
+    errors name them (not just `bcirl tasks`)."""
+    parts = [args.command, getattr(args, "task", None), getattr(args, "action", None)]
+    return " ".join(["bcirl", *(p for p in parts if p)])
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run `bcirl` with `argv` (default: the process arguments); returns the exit status."""
     parser = build_parser()
@@ -334,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.run(args) or 0)
     except (InputError, OSError) as err:  # OSError: an output folder that cannot be written
         message = " ".join(str(err).split())  # one line, whatever the message holds
-        print(f"bcirl {args.command}: error: {message}", file=sys.stderr)
+        print(f"{_command_name(args)}: error: {message}", file=sys.stderr)
         return 2
 
 

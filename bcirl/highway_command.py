@@ -47,12 +47,12 @@ def run(args) -> int:
     from bcirl.outputs import check_output, staged_output, write_json
     from bcirl.tasks.highway import SimulatorConfig, generate_highway
 
-    check_output(args.out, "tasks-highway")
+    check_output(args.out, "tasks highway generate")
     exploration = 2 * args.episodes if args.exploration is None else args.exploration
     data = generate_highway(args.seed, split_episodes(args.episodes), exploration,
                             SimulatorConfig(duration=args.duration), workers=args.workers,
                             progress=True)
-    with staged_output(args.out, "tasks-highway") as folder:
+    with staged_output(args.out, "tasks highway generate") as folder:
         save_mdp(os.path.join(folder, "mdp.npz"), data.mdp, data.features)
         data.demos.save(os.path.join(folder, "demos.npz"), data.labels, data.label_names)
         write_json(os.path.join(folder, "report.json"), data.report)

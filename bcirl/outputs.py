@@ -27,7 +27,8 @@ from bcirl.models.jsonio import write_json
 
 __all__ = ["LAYOUTS", "check_output", "staged_output", "write_json"]
 
-#: command -> (files marking a previous output: at least one; every file it may hold)
+#: command (as typed after `bcirl`, so messages name it) -> (files marking a previous output:
+#: at least one; every file it may hold)
 LAYOUTS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
     "fit": (frozenset({"summary.json"}),
             frozenset({"summary.json", "mdp.npz", "posterior.nc"})),
@@ -37,9 +38,9 @@ LAYOUTS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
                         "report.json", "weights.png", "assignments.png", "assignments.csv",
                         "trajectories.png", "likelihood.png"})),
     "ltl": (frozenset({"curves.json"}), frozenset({"curves.json", "curves.png"})),
-    "tasks-highway": (frozenset({"demos.npz"}),
+    "tasks highway generate": (frozenset({"demos.npz"}),
                       frozenset({"mdp.npz", "demos.npz", "tracks.npz", "report.json"})),
-    "tasks-crossing": (frozenset({"trajectories.npz"}), frozenset({"trajectories.npz"})),
+    "tasks crossing generate": (frozenset({"trajectories.npz"}), frozenset({"trajectories.npz"})),
 }
 
 

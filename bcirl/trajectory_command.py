@@ -65,12 +65,12 @@ def generate(args) -> int:
     from bcirl.outputs import check_output, staged_output
     from bcirl.tasks.crossing import crossing_task
 
-    check_output(args.out, "tasks-crossing")
+    check_output(args.out, "tasks crossing generate")
     start = time.perf_counter()
     task = crossing_task(jax.random.key(args.seed), args.scenes, num_agents=args.agents,
                          horizon=args.horizon)
     seconds = time.perf_counter() - start
-    with staged_output(args.out, "tasks-crossing") as folder:
+    with staged_output(args.out, "tasks crossing generate") as folder:
         save_trajectories(os.path.join(folder, "trajectories.npz"), task.model, task.scenes,
                           task.controls, true_weights=task.weights)
     w = ", ".join(f"{n} {x:g}" for n, x in zip(task.model.features, np.asarray(task.weights),

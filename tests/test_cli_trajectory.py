@@ -112,7 +112,7 @@ def test_bad_trajectory_files_exit_2_naming_the_array(tmp_path, one_line_error):
 def test_generate_refuses_a_foreign_output_folder(tmp_path, one_line_error):
     (tmp_path / "o").mkdir()
     (tmp_path / "o" / "notes.txt").write_text("mine")
-    line = one_line_error([*GENERATE, "--out", str(tmp_path / "o")], "tasks")
+    line = one_line_error([*GENERATE, "--out", str(tmp_path / "o")], "tasks crossing generate")
     assert "holds 'notes.txt'" in line
     line = one_line_error([*GENERATE[:3], "--agents", "5", "--out", "x"],
                           "tasks crossing generate")
