@@ -194,21 +194,16 @@ class DFA:
     def check_letters(self, letters, name: str = "letters") -> np.ndarray:
         """Validate integer labels (any shape) against the alphabet; returns them as int64.
 
+        Any integer type is accepted (NumPy signed or unsigned, Python ints of any size);
+        booleans, floats (even whole ones: a float holds no 62-bit pattern exactly), strings
+        and objects are refused.
+
         Raises:
-            InputError: non-integers, or a label outside `[0, 2 ** len(atoms))`.
+            InputError: non-integers, or a label outside `[0, 2 ** len(atoms))`, naming the
+                first offending index and its value as given.
         """
-        arr = np.asarray(letters)
-        if arr.size and not np.issubdtype(arr.dtype, np.integer):
-            raise InputError(f"{name} must be integers (bit i = atom {list(self.atoms)}"
-                             f"[i]), got dtype {arr.dtype}")
-        arr = arr.astype(np.int64)
-        bad = (arr < 0) | (arr >= self.num_labels)
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            where = f"[{idx[0]}]" if len(idx) == 1 else str(list(idx))
-            raise InputError(f"{name}{where} = {int(arr[idx])} lies outside [0, "
-                             f"{self.num_labels}) for atoms {list(self.atoms)}")
-        return arr
+        return check_label_values(letters, self.num_labels, name,
+                                  f" for atoms {list(self.atoms)}")
 
     def table(self, letters) -> np.ndarray:
         """`(Q, L)` int32 successors on the labels `letters (L,)` (column j: `letters[j]`).
@@ -220,10 +215,14 @@ class DFA:
         return _guards.evaluate(self.cubes, letters)
 
     def step(self, q: int, label: int) -> int:
-        """The successor of state `q` on `label`."""
-        if not (0 <= q < self.num_states and 0 <= label < self.num_labels):
-            raise InputError(f"state {q} or label {label} out of range "
-                             f"([0, {self.num_states}) and [0, {self.num_labels}))")
+        """The successor of state `q` on `label`.
+
+        Raises:
+            InputError: `q` or `label` not an integer (booleans and floats included) or out of
+                range (`[0, Q)` and `[0, 2 ** len(atoms))`).
+        """
+        q = _index("state", q, self.num_states)
+        label = _index("label", label, self.num_labels)
         for mask, value, target in self.cubes[q]:
             if label & mask == value:
                 return target
@@ -287,6 +286,60 @@ class DFA:
         from ._draw import draw_dfa
 
         return draw_dfa(self, ax, **kwargs)
+
+
+def _index(name: str, value, upper: int) -> int:
+    """A Python or NumPy integer (not a boolean) in `[0, upper)`, as an int."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise InputError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    if not 0 <= int(value) < upper:  # int() is exact for every NumPy integer type
+        raise InputError(f"{name} {int(value)} lies outside [0, {upper})")
+    return int(value)
+
+
+def check_label_values(values, num_labels: int, name: str = "labels",
+                       context: str = "") -> np.ndarray:
+    """Validate integer labels (any shape) in `[0, num_labels)`; returns them as int64.
+
+    Checked in the values' own type before any cast: a uint64 label of 2 ** 63 cast first
+    would read as a negative int64, and Python ints beyond the int64 range arrive as float64
+    or object arrays, which are read exactly here.
+
+    Raises:
+        InputError: booleans, floats, strings or objects, or a label out of range (naming
+            the first offending index and the value as given).
+    """
+    try:
+        arr = values if isinstance(values, np.ndarray) else np.asarray(values)
+    except (ValueError, TypeError) as err:  # ragged
+        raise InputError(f"{name} is not a rectangular array of integers ({err})") from None
+    if arr.size and (arr.dtype.kind == "O" or (arr.dtype.kind == "f"
+                                               and not isinstance(values, np.ndarray))):
+        # Python ints beyond the int64 range arrive as float64 or objects: read them exactly.
+        exact = np.asarray(values, dtype=object)
+        if not all(isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
+                   for x in exact.reshape(-1)):
+            shown = "Python objects" if arr.dtype.kind == "O" else f"dtype {arr.dtype}"
+            raise InputError(f"{name} must be integers (bit i = atom i), got {shown}")
+        arr = exact
+    kind = arr.dtype.kind
+    if kind == "b" and arr.size:
+        raise InputError(f"{name} must be integers (bit i = atom i), not booleans")
+    if kind not in "iuO" and arr.size:
+        raise InputError(f"{name} must be integers (bit i = atom i), got dtype {arr.dtype}")
+    if not arr.size:
+        return np.zeros(arr.shape, np.int64)
+    bad = arr < 0 if kind in "iO" else np.zeros(arr.shape, bool)
+    # Compare in the array's own dtype only where the bound fits in it (no uint8 can exceed
+    # 2 ** 62, and NumPy refuses to compare one with it).
+    if kind == "O" or num_labels <= np.iinfo(arr.dtype).max:
+        bad = bad | (arr >= num_labels)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = f"[{idx[0]}]" if len(idx) == 1 else str(list(idx))
+        raise InputError(f"{name}{where} = {int(arr[idx])} lies outside [0, {num_labels})"
+                         f"{context}")
+    return arr.astype(np.int64)
 
 
 def _escape(text: str) -> str:

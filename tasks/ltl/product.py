@@ -19,7 +19,7 @@ import numpy as np
 
 from bcirl.models import InputError, TabularMDP
 
-from .dfa import DFA, _check_atoms, check_satisfiable
+from .dfa import DFA, MAX_ATOMS, _check_atoms, check_label_values, check_satisfiable
 
 __all__ = ["product_mdp", "table_product_mdp", "product_state", "labels_from_regions",
            "check_labels", "alphabet"]
@@ -57,14 +57,15 @@ def alphabet(labels) -> tuple[np.ndarray, np.ndarray]:
         position of its label in `letters` (`letters[ids] == labels`).
 
     Raises:
-        InputError: labels that are not a 1-D array of non-negative integers.
+        InputError: labels that are not a 1-D array of integers in `[0, 2 ** MAX_ATOMS)`
+            (any integer type; booleans and floats refused, see `DFA.check_letters`).
     """
-    arr = np.asarray(labels)
-    if arr.ndim != 1 or arr.size == 0 or not np.issubdtype(arr.dtype, np.integer) or (
-            arr < 0).any():
+    arr = check_label_values(labels, 1 << MAX_ATOMS, "labels",
+                             f" (atom valuations over at most {MAX_ATOMS} atoms)")
+    if arr.ndim != 1 or arr.size == 0:
         raise InputError(f"labels must be a non-empty (S,) array of non-negative integers, got "
-                         f"shape {arr.shape} and dtype {arr.dtype}")
-    letters, ids = np.unique(arr.astype(np.int64), return_inverse=True)
+                         f"shape {arr.shape}")
+    letters, ids = np.unique(arr, return_inverse=True)
     return letters, ids.astype(np.int32)
 
 
