@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcirl.models import InputError
+from bcirl.models import _validation as v
 
 from . import _construct, _guards
 from ._construct import MAX_EXPLICIT_ATOMS
@@ -61,7 +62,8 @@ class DFA:
     cubes covering every label. Instances are immutable; equality is identity.
 
     Attributes:
-        atoms: sorted atom names; bit i of a label is `atoms[i]`.
+        atoms: atom names; bit i of a label is `atoms[i]` (`to_dfa` sorts them; a hand-built
+            DFA keeps the order given).
         cubes: per state, a tuple of `(mask, value, target)` cubes (the guards).
         accepting: `(Q,)` bool (read-only).
         initial: the state of the empty prefix (0 for automata built by `to_dfa`).
@@ -70,47 +72,54 @@ class DFA:
         residuals: per state, the formula the rest of the trace must satisfy (for display).
 
     Raises:
-        InputError: a table of the wrong shape, states out of range, guards that overlap
-            or leave a label without successor, or a `sink` that is not one.
+        InputError: bad atom names (or repeated, or more than `MAX_ATOMS`); a table of the
+            wrong shape or dtype (booleans, non-whole floats, strings) or with states out of
+            range; cubes that are not `(mask, value, target)` integer triples, name bits
+            outside the atoms, lead outside `[0, Q)`, overlap or leave a label without
+            successor; `accepting` not `(Q,)` booleans (or 0 / 1); `initial` or `sink` not an
+            integer state in range (booleans refused), or a `sink` that is not a rejecting
+            sink; `residuals` not one string per state.
     """
 
     def __init__(self, atoms: Sequence[str], delta=None, accepting=None, initial: int = 0,
                  sink: int | None = None, formula: str = "", residuals: Sequence[str] = (),
                  *, cubes=None):
-        atoms = tuple(atoms)
+        # Every argument is checked here, before anything is derived from it.
+        atoms = _check_atom_names(atoms, "the DFA's atoms")
+        if len(set(atoms)) != len(atoms):
+            raise InputError(f"the DFA's atoms name an atom twice: {list(atoms)} (atom i is "
+                             "bit i of a label)")
+        if len(atoms) > MAX_ATOMS:
+            raise InputError(f"{len(atoms)} atoms: labels are 64-bit integers, so at most "
+                             f"{MAX_ATOMS} atoms are supported")
         if (delta is None) == (cubes is None):
             raise InputError("give the transitions either as delta (Q, 2 ** n) or as cubes")
         table = None
         if delta is not None:
-            if len(atoms) > MAX_EXPLICIT_ATOMS:
-                raise InputError(f"an explicit table over {len(atoms)} atoms has 2 ** "
-                                 f"{len(atoms)} columns; give cubes instead (at most "
-                                 f"{MAX_EXPLICIT_ATOMS} atoms for delta)")
-            table = np.array(delta, dtype=np.int32)
-            num_labels = 1 << len(atoms)
-            if table.ndim != 2 or table.shape[1] != num_labels or table.shape[0] == 0:
-                raise InputError(f"delta must have shape (Q, 2 ** {len(atoms)} = {num_labels}) "
-                                 f"with Q >= 1, got {table.shape}")
-            bad = (table < 0) | (table >= table.shape[0])
-            if bad.any():
-                idx = tuple(int(i) for i in np.argwhere(bad)[0])
-                raise InputError(f"delta has state {int(table[idx])} at {idx}, outside "
-                                 f"[0, {table.shape[0]})")
+            table = _check_delta(delta, len(atoms))
             diagrams = _guards.Diagrams()
             cubes = [sorted(diagrams.cubes(diagrams.from_table(row))) for row in table]
             table.setflags(write=False)
+        else:
+            cubes = _check_cube_rows(cubes)
         cubes = _guards.check_cubes(cubes, len(atoms))
         q = len(cubes)
-        accepting = np.array(accepting, dtype=bool)
-        if accepting.shape != (q,):
-            raise InputError(f"accepting must have shape ({q},), got {accepting.shape}")
-        if not 0 <= int(initial) < q:
-            raise InputError(f"initial state {initial} lies outside [0, {q})")
-        if sink is not None and (accepting[sink] or any(t != sink for _, _, t in cubes[sink])):
-            raise InputError(f"state {sink} is not a rejecting sink")
+        accepting = _check_accepting(accepting, q)
+        initial = _index("initial state", initial, q)
+        if sink is not None:
+            sink = _index("sink", sink, q)
+            if accepting[sink] or any(t != sink for _, _, t in cubes[sink]):
+                raise InputError(f"state {sink} is not a rejecting sink")
+        if not isinstance(formula, str):
+            raise InputError(f"formula must be the specification's text, got "
+                             f"{type(formula).__name__}")
+        if isinstance(residuals, str) or not all(isinstance(r, str) for r in residuals):
+            raise InputError("residuals must be a sequence of strings, one per state")
+        if residuals and len(residuals) != q:
+            raise InputError(f"residuals has {len(residuals)} entries for {q} states")
         accepting.setflags(write=False)
         self.atoms, self.cubes, self.accepting = atoms, cubes, accepting
-        self.initial, self.sink, self.formula = int(initial), sink, formula
+        self.initial, self.sink, self.formula = initial, sink, formula
         self.residuals = tuple(residuals) or tuple(f"q{i}" for i in range(q))
         self._delta = table
 
@@ -346,18 +355,79 @@ def _escape(text: str) -> str:
     return text.replace("\\", "\\\\").replace('"', '\\"')
 
 
-def _check_atoms(atoms: Iterable[str]) -> tuple[str, ...]:
+def _check_atom_names(atoms: Iterable[str], what: str = "atoms") -> tuple[str, ...]:
+    """The atom names in the order given, each a lower-case name other than true/false."""
     if isinstance(atoms, str):
-        raise InputError(f"atoms must be a collection of names, got the string {atoms!r}")
+        raise InputError(f"{what} must be a collection of names, got the string {atoms!r}")
     try:
-        given = list(atoms)
+        given = tuple(atoms)
     except TypeError:
-        raise InputError(f"atoms must be a collection of names, got {atoms!r}") from None
+        raise InputError(f"{what} must be a collection of names, got {atoms!r}") from None
     for name in given:  # before sorting, which would fail on mixed types with a TypeError
         if not isinstance(name, str) or not ATOM_PATTERN.fullmatch(name) or name in (
                 "true", "false"):
             raise InputError(f"atom {name!r} is not a lower-case name [a-z][a-z0-9_]*")
-    names = sorted(set(given))
+    return given
+
+
+def _check_delta(delta, num_atoms: int) -> np.ndarray:
+    """`(Q, 2 ** n)` integer states in `[0, Q)`, checked in their own dtype, as int32."""
+    if num_atoms > MAX_EXPLICIT_ATOMS:
+        raise InputError(f"an explicit table over {num_atoms} atoms has 2 ** {num_atoms} "
+                         f"columns; give cubes instead (at most {MAX_EXPLICIT_ATOMS} atoms for "
+                         "delta)")
+    array = v.as_array("delta", delta)
+    num_labels = 1 << num_atoms
+    if array.ndim != 2 or array.shape[1] != num_labels or array.shape[0] == 0:
+        raise InputError(f"delta must have shape (Q, 2 ** {num_atoms} = {num_labels}) with "
+                         f"Q >= 1, got {array.shape}")
+    return v.index_array("delta", array, upper=array.shape[0], what="state")
+
+
+def _check_cube_rows(cubes) -> list[list[tuple[int, int, int]]]:
+    """Per state, a sequence of `(mask, value, target)` integer triples (ranges are checked
+    by `_guards.check_cubes`)."""
+    def integer(x):
+        return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
+
+    if isinstance(cubes, str | bytes) or not isinstance(cubes, Iterable):
+        raise InputError(f"cubes must be a sequence (one entry per state) of sequences of "
+                         f"(mask, value, target) cubes, got {type(cubes).__name__}")
+    rows = []
+    for q, row in enumerate(cubes):
+        if isinstance(row, str | bytes) or not isinstance(row, Iterable):
+            raise InputError(f"state {q}: its cubes must be a sequence of (mask, value, "
+                             f"target) triples, got {row!r:.60}")
+        out = []
+        for i, cube in enumerate(row):
+            if isinstance(cube, str | bytes) or not isinstance(cube, Iterable) or len(
+                    cube := tuple(cube)) != 3 or not all(integer(x) for x in cube):
+                raise InputError(f"state {q}: cube {i} must be a (mask, value, target) triple "
+                                 f"of integers, got {cube!r:.60}")
+            out.append(tuple(int(x) for x in cube))
+        rows.append(out)
+    return rows
+
+
+def _check_accepting(accepting, q: int) -> np.ndarray:
+    """`(Q,)` booleans (or 0 / 1), as a bool array."""
+    if accepting is None:
+        raise InputError(f"accepting must be given: ({q},) booleans, one per state")
+    array = v.as_array("accepting", accepting)
+    if array.shape != (q,):
+        raise InputError(f"accepting must have shape ({q},), one per state, got {array.shape}")
+    if v.kind(array) not in "biuf":
+        raise InputError(f"accepting must hold booleans, got {v.describe_dtype(array)}")
+    off = (array != 0) & (array != 1)
+    if off.any():
+        idx = v.first_index(off)
+        raise InputError(f"accepting must hold booleans (or 0 / 1), got {array[idx]} at "
+                         f"index {idx[0]}")
+    return array.astype(bool)
+
+
+def _check_atoms(atoms: Iterable[str]) -> tuple[str, ...]:
+    names = sorted(set(_check_atom_names(atoms)))
     if len(names) > MAX_ATOMS:
         raise InputError(f"{len(names)} atoms: labels are 64-bit integers, so at most "
                          f"{MAX_ATOMS} atoms are supported")
