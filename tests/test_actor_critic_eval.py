@@ -1,8 +1,8 @@
 """Tests for inference/actor_critic_eval.py: greedy scores equal to an exact evaluation of the
-returned actor. The configuration is bench_office's quick one, so the smoke test in the same
-group reuses the compiled program (a comparison with make_train's metrics would compile a
-second program, about 12 s; the kernels themselves are tested against make_train in
-tests/test_actor_critic.py)."""
+returned actor, and the same training as make_train. The first test's configuration is
+bench_office's quick one, so the smoke test in the same group reuses the compiled program;
+the comparison with make_train has a small configuration of its own (two programs, about
+10-20 s)."""
 
 import jax
 import jax.numpy as jnp
@@ -41,3 +41,21 @@ def test_scores_the_greedy_actor_exactly():
     with pytest.raises(InputError, match="prior"):
         train_evaluated(key, task.params, task.prior[:5], config=config, env=task.env,
                         evaluate=evaluate, eval_every=8)
+
+
+def test_trains_exactly_as_make_train():
+    """Same key and configuration: the same updates as `make_train` (the evaluations only
+    read the actor), so the same final parameters and training metrics."""
+    task = O.office_task("coffee")
+    config = ac.ActorCriticConfig(num_seeds=2, num_updates=12, discount=0.9, **AC_CONFIG)
+    key = jax.random.key(11)
+    reference = ac.make_train(config, task.env, task.params)(key, value_prior=task.prior)
+    out = train_evaluated(key, task.params, task.prior, config=config, env=task.env,
+                          evaluate=ltl_rm.GreedyReturn(0.9, EVAL_HORIZON), eval_every=4)
+    for got, want in ((out.agent, reference.agent), (out.metrics, reference.metrics)):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    assert out.metrics.env_steps.shape == (2, 12)
+    # not trivially equal: training moved the actor away from its start
+    assert float(jnp.abs(out.agent.actor).max()) > 0
