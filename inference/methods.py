@@ -102,28 +102,11 @@ def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1
                     allow_impossible=allow_impossible)
 
 
-#: weights beyond this are a diverged importance-sampled fit: the features are O(1-100), so
-#: the reward would be a hard maximum, far outside any demonstrator's temperature of 1
-_MAX_WEIGHT = 1e6
-
-
-def _diverging(weight_history, window: int = 5, growth: float = 1.5,
-               floor: float = 100.0) -> bool:
-    """Whether the weights were still growing geometrically when the fit stopped: the norm
-    rose by more than `growth` over the last `window` steps and exceeds `floor`. Where the
-    likelihood has its supremum at infinity the gradient shrinks like 1 / |w|, so the
-    optimiser's gradient tolerance reports convergence part of the way there."""
-    history = np.asarray(weight_history, float)
-    if history.ndim != 2 or len(history) <= window:
-        return False
-    end, before = np.linalg.norm(history[-1]), np.linalg.norm(history[-1 - window])
-    return bool(end > floor and end > growth * before)
-
-
 def _check_not_diverged(result, partition: str, num_samples: int) -> None:
-    largest = float(np.max(np.abs(result.weights)))
-    if largest <= _MAX_WEIGHT and not _diverging(result.extras["weight_history"]):
+    # the fits themselves test it (`status` "diverged"); the command line refuses it
+    if result.extras["status"] != "diverged":
         return
+    largest = float(np.max(np.abs(result.weights)))
     if partition == "importance":
         raise InputError(
             f"the importance-sampled fit diverged (largest |weight| {largest:.3g}, median "

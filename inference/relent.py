@@ -38,6 +38,7 @@ from bcirl.models import InputError
 from bcirl.models import _validation as v
 from bcirl.models.trajectory import Scene, TrajectoryModel, trajectory_features
 
+from ._trajectory_checks import diverged
 from .base import Algorithm, run, static_partial
 from .results import IRLResult
 from .trajectory_maxent import TrajectoryProblem, make_trajectory_problem
@@ -210,7 +211,13 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
     Returns:
         `IRLResult` (method `"relent"`): `weights (1, D)`, per-demonstration log-likelihood
         with the importance-sampled log Z, `history` = the dual per step, extras
-        `weight_history`, `ess (N,)` at the final weights, `iterations`.
+        `weight_history`, `ess (N,)` at the final weights, `iterations`, `status`:
+        `"converged"`, `"max_iterations"` or `"diverged"` (`converged` True for the first
+        only). `"diverged"`, as `fit_trajectory_maxent` reports it: the sampled likelihood
+        has no maximum (e.g. every perturbation is worse than its demonstration in some
+        feature) and the weights ran off (a weight beyond 1e6, or the norm still growing
+        over 1.5x in the last 5 steps, above 100), which the dual's tolerance alone calls
+        converged.
 
     Raises:
         InputError: bad inputs or hyperparameters.
@@ -240,6 +247,11 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
     log_z, ess = (np.asarray(x)[:n] for x in _diagnostics(final.weights, final.features,
                                                           final.log_q))
     demo = np.asarray(problem.expansion.features)[:n]
+    weight_history = np.asarray(out.info.weights)[:steps]
+    status = "converged" if bool(final.converged) else "max_iterations"
+    if diverged(final.weights, weight_history):
+        # the dual's relative change is tiny far out, so its tolerance stops part of the way
+        status = "diverged"
     return IRLResult(
         method="relent",
         weights=np.asarray(final.weights)[None, :],
@@ -248,10 +260,10 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
         per_demo_log_likelihood=demo @ np.asarray(final.weights) - log_z,
         feature_names=model.features,
         history=np.asarray(out.info.objective)[:steps],
-        converged=bool(final.converged),
+        converged=status == "converged",
         runtime_s=time.perf_counter() - start,
-        extras={"iterations": steps, "ess": ess.tolist(),
-                "weight_history": np.asarray(out.info.weights)[:steps].tolist(),
+        extras={"iterations": steps, "ess": ess.tolist(), "status": status,
+                "weight_history": weight_history.tolist(),
                 "num_samples": config.num_samples, "scale": config.scale,
                 "optimizer": optimizer, "l1": l1, "l2": l2},
     )

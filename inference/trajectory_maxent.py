@@ -39,6 +39,7 @@ from bcirl.models.trajectory import (
 )
 from bcirl.models.trajectory_likelihood import Expansion, expand, laplace_log_likelihood
 
+from ._trajectory_checks import diverged
 from .base import Algorithm, bucket_size, run, static_partial
 from .results import IRLResult
 
@@ -252,10 +253,14 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         `IRLResult` (method `"trajectory_maxent"`, K = 1): `weights (1, D)`, the Laplace
         per-demonstration log-likelihood, `history` = the objective (mean NLL) per step, and
         `extras["weight_history"]` `(steps, D)`, `iterations`, `grad_norm`, `features`,
-        `status`. `converged` is False, and the fit stops after one step with `status`
-        `"improper"`, where the objective is infinite: `-H` is not positive definite at some
+        `status`: `"converged"`, `"max_iterations"`, `"improper"` or `"diverged"`;
+        `converged` is True for the first only. `"improper"`: the fit stops after one step
+        where the objective is infinite: `-H` is not positive definite at some
         demonstration for any start tried, i.e. `exp(w . Phi)` has no finite integral along
         some control direction (e.g. a control channel no feature penalises).
+        `"diverged"`: the likelihood has no maximum and the weights ran off (a weight
+        beyond 1e6, or the weight norm still growing over 1.5x in the last 5 steps, above
+        100), however small the last gradient was.
 
     Raises:
         InputError: bad inputs or hyperparameters.
@@ -281,8 +286,11 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
     n = int(np.asarray(scenes.start).shape[0])
     ll = np.asarray(_log_likelihoods(final.weights, problem.expansion))[:n]
     objective = float(final.objective)
+    weight_history = np.asarray(out.info.weights)[:steps]
     status = "converged" if bool(final.converged) else (
         "improper" if not np.isfinite(objective) else "max_iterations")
+    if np.isfinite(objective) and diverged(final.weights, weight_history):
+        status = "diverged"  # L-BFGS's tolerance stops part of the way to infinity
     return IRLResult(
         method="trajectory_maxent",
         weights=np.asarray(final.weights)[None, :],
@@ -291,10 +299,10 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         per_demo_log_likelihood=ll,
         feature_names=model.features,
         history=np.asarray(out.info.objective)[:steps],
-        converged=bool(final.converged) and bool(np.isfinite(objective)),
+        converged=status == "converged",
         runtime_s=time.perf_counter() - start,
         extras={"iterations": steps, "grad_norm": float(final.grad_norm),
-                "weight_history": np.asarray(out.info.weights)[:steps].tolist(),
+                "weight_history": weight_history.tolist(),
                 "features": list(model.features), "dynamics": model.dynamics,
                 "partition": "laplace_at_demonstration", "l2": l2, "status": status},
     )

@@ -49,7 +49,8 @@ class StudyRow(NamedTuple):
         weights: `(D,)` learned weights.
         final_nll: mean NLL per demonstration at the end (inf where improper).
         converged: whether L-BFGS met its tolerance.
-        status: `"converged"`, `"improper"` (no finite likelihood) or `"max_iterations"`.
+        status: `"converged"`, `"improper"` (no finite likelihood), `"diverged"` (the weights
+            ran off: no maximum) or `"max_iterations"`.
         iterations: L-BFGS steps.
         history: `(steps,)` NLL per step; weight_history: `(steps, D)`.
         runtime_s: wall time of the fit.
