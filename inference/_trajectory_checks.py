@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MAX_WEIGHT", "diverged"]
+from bcirl.models import InputError
+
+__all__ = ["MAX_WEIGHT", "PROPOSAL_FLOOR", "diverged", "check_proposal_scale",
+           "check_samples_move"]
 
 #: weights beyond this are a fit that ran off: the features are O(1-100), so the reward would
 #: be a hard maximum, far outside any demonstrator's temperature of 1
@@ -32,3 +35,54 @@ def diverged(weights, weight_history) -> bool:
     norm still growing geometrically (over 1.5x in the last 5 steps, above 100)."""
     largest = float(np.max(np.abs(np.asarray(weights, float))))
     return not largest <= MAX_WEIGHT or _growing(weight_history)
+
+
+#: the smallest proposal sd, relative to the demonstrations' control scale (their RMS in the
+#: larger channel), that the importance-sampled partition function accepts
+PROPOSAL_FLOOR = 1e-2
+
+
+def check_proposal_scale(name: str, scale: float, controls) -> None:
+    """Refuse a proposal sd negligible against the demonstrations' controls.
+
+    The demonstrations are draws from the MaxEnt distribution, so their controls' size is
+    the scale its mass lives on. Perturbations far smaller than that never leave the
+    demonstration: the samples' rewards are all the demonstration's, the importance estimate
+    of Z is the proposal's own normaliser (`log Z` falls by `2 T log 10` per tenfold smaller
+    sd, so the log-likelihood rises by `N 2 T log 10` whatever the weights: +1105 nats per
+    decade on 12 scenes of 20 steps) and the gradient carries no information. The effective
+    sample size does not show it: there the weights vary only through the proposal density
+    `exp(|eps|^2 / 2)`, as unevenly in 40 dimensions as for a useful proposal (median ESS 2.5
+    of 1000 at every sd from 1 down to 1e-30 on that data).
+
+    Raises:
+        InputError: `scale < PROPOSAL_FLOOR * RMS` (RMS of the controls, larger channel).
+    """
+    c = np.asarray(controls, float).reshape(-1, np.shape(controls)[-1])
+    size = float(np.max(np.sqrt(np.mean(c**2, axis=0))))
+    if scale < PROPOSAL_FLOOR * size:
+        raise InputError(
+            f"{name} {scale:g} is negligible against the demonstrations' controls (RMS "
+            f"{size:.3g} in the larger channel): perturbations that small never leave the "
+            f"demonstration, so the importance estimate of the partition function is the "
+            f"proposal's own normaliser and the fit means nothing (its effective sample size "
+            f"does not show it); use a sd of at least {PROPOSAL_FLOOR * size:.3g} "
+            f"({PROPOSAL_FLOOR:.0%} of that RMS), about the controls' size, or the Laplace "
+            f"partition")
+
+
+def check_samples_move(name: str, scale: float, sample_features, demo_features) -> None:
+    """Refuse samples whose features are all exactly the demonstrations' (perturbations lost
+    to float32 rounding, e.g. sd 1e-30 around zero controls): the dual is then constant in
+    the weights, and the start would be reported as the answer.
+
+    Raises:
+        InputError: every sampled feature equals its demonstration's.
+    """
+    if np.array_equal(np.asarray(sample_features),
+                      np.broadcast_to(np.asarray(demo_features)[:, None],
+                                      np.shape(sample_features))):
+        raise InputError(
+            f"the perturbations of {name} {scale:g} change no feature of any demonstration "
+            f"(lost to float32 rounding), so the importance-sampled likelihood does not depend "
+            f"on the weights; use a sd about the size of the controls")

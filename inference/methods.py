@@ -20,6 +20,7 @@ import numpy as np
 from bcirl.models import InputError
 from bcirl.models.trajectory_io import TrajectoryData
 
+from ._trajectory_checks import check_proposal_scale
 from .em import fit_em
 from .margin import fit_margin
 from .maxent import fit_maxent
@@ -137,7 +138,8 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
     Raises:
         InputError: an unknown partition; data no weights give a finite Laplace
             likelihood (the MaxEnt distribution is improper for these features, checked
-            for both partitions); or a fit that diverged (weights beyond 1e6, or still
+            for both partitions); a proposal sd below 1% of the controls' RMS (see
+            `fit_relent`); or a fit that diverged (weights beyond 1e6, or still
             growing geometrically when the optimiser stopped).
     """
     if partition not in ("laplace", "importance"):
@@ -145,6 +147,9 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
     if partition == "laplace" and proposal_scale is not None:
         raise InputError("proposal_scale (--proposal-scale) is the importance sampler's: "
                          "it applies to partition 'importance' only")
+    if partition == "importance":  # before any fit: a negligible proposal means nothing
+        check_proposal_scale("proposal_scale (--proposal-scale)",
+                             1.0 if proposal_scale is None else proposal_scale, data.controls)
     # The Laplace fit also tells whether the MaxEnt distribution is proper at all; an
     # importance-sampled estimate is finite even where it is not, so it is checked first.
     laplace = fit_trajectory_maxent(data.model, data.scenes, data.controls, l2=l2,

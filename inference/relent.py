@@ -38,7 +38,7 @@ from bcirl.models import InputError
 from bcirl.models import _validation as v
 from bcirl.models.trajectory import Scene, TrajectoryModel, trajectory_features
 
-from ._trajectory_checks import diverged
+from ._trajectory_checks import check_proposal_scale, check_samples_move, diverged
 from .base import Algorithm, run, static_partial
 from .results import IRLResult
 from .trajectory_maxent import TrajectoryProblem, make_trajectory_problem
@@ -220,7 +220,11 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
         converged.
 
     Raises:
-        InputError: bad inputs or hyperparameters.
+        InputError: bad inputs or hyperparameters; a `scale` below 1% of the demonstrations'
+            control RMS (larger channel), or one whose perturbations change no feature:
+            such samples never leave the demonstrations, the estimate of log Z is the
+            proposal's own normaliser and the fit is meaningless, while the ESS looks as it
+            does for a useful proposal (see `_trajectory_checks.check_proposal_scale`).
     """
     start = time.perf_counter()
     if optimizer not in ("lbfgs", "subgradient"):
@@ -238,15 +242,17 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
         l1=l1, l2=l2, gtol=float(gtol), ftol=float(ftol))
     # Model-free: only the demonstrations' features, no derivatives of the dynamics.
     problem = make_trajectory_problem(model, scenes, controls, derivatives=False)
+    n = int(np.asarray(scenes.start).shape[0])
+    check_proposal_scale("scale", config.scale, np.asarray(problem.controls)[:n])
     out = run(relent(config), key, problem,
               max_iterations=v.integer_in("max_iterations", max_iterations, 1),
               progress=progress, description="relent", metric=lambda i: float(i.objective))
     final = out.state
     steps = int(final.iteration)
-    n = int(np.asarray(scenes.start).shape[0])
+    demo = np.asarray(problem.expansion.features)[:n]
+    check_samples_move("scale", config.scale, np.asarray(final.features)[:n], demo)
     log_z, ess = (np.asarray(x)[:n] for x in _diagnostics(final.weights, final.features,
                                                           final.log_q))
-    demo = np.asarray(problem.expansion.features)[:n]
     weight_history = np.asarray(out.info.weights)[:steps]
     status = "converged" if bool(final.converged) else "max_iterations"
     if diverged(final.weights, weight_history):

@@ -4,8 +4,10 @@ clear `InputError` or an honest status, never a meaningless fit reported as conv
 
 import jax
 import numpy as np
+import pytest
 
 from bcirl.inference import fit_relent, fit_trajectory_maxent
+from bcirl.models import InputError, save_trajectories
 from bcirl.models.trajectory import Scene, TrajectoryModel
 
 LQ2 = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator")
@@ -37,3 +39,34 @@ def test_laplace_fit_reports_weights_still_doubling_as_diverged():
     model = TrajectoryModel(features=("effort",), dynamics="double_integrator")
     fit = fit_trajectory_maxent(model, scenes, controls)
     assert fit.extras["status"] == "diverged" and not fit.converged
+
+
+@pytest.mark.parametrize("scale", [1e-30, 1e-6, 5e-3])
+def test_relent_refuses_a_proposal_negligible_against_the_controls(scale):
+    # perturbations far below the controls' size never leave the demonstrations: log Z is
+    # the proposal's normaliser (on 12 crossing scenes of 20 steps sd 1e-30 gave weights
+    # (-0.04, 0.46, 1.00, 1.00), log-likelihood +32,344, "converged", median ESS 2.5 as at
+    # sd 1), so the sd must be at least 1% of the controls' RMS (here 1: at least 0.01)
+    scenes, _ = _still_scenes()
+    controls = np.ones((2, 3, 2))
+    with pytest.raises(InputError, match=rf"scale {scale:g} is negligible against the "
+                                         r"demonstrations' controls \(RMS 1 .* at least 0.01"):
+        fit_relent(jax.random.key(0), LQ2, scenes, controls, scale=scale)
+
+
+def test_relent_refuses_perturbations_lost_to_rounding():
+    # zero controls have no size to compare with; sd 1e-30 around them changes no feature
+    # in float32 (the squares underflow), so the dual is flat and its start was the answer
+    scenes, controls = _still_scenes()
+    with pytest.raises(InputError, match="change no feature of any demonstration"):
+        fit_relent(jax.random.key(0), LQ2, scenes, controls, scale=1e-30)
+
+
+def test_cli_refuses_a_negligible_proposal_scale_in_one_line(tmp_path, one_line_error):
+    scenes, _ = _still_scenes()
+    save_trajectories(tmp_path / "t.npz", LQ2, scenes, np.ones((2, 3, 2)))
+    line = one_line_error(["fit", "--trajectories", str(tmp_path / "t.npz"), "--method",
+                           "trajectory", "--partition", "importance", "--proposal-scale",
+                           "1e-30", "--out", str(tmp_path / "o")])
+    assert "proposal_scale (--proposal-scale) 1e-30 is negligible" in line
+    assert not (tmp_path / "o").exists()
