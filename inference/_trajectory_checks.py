@@ -4,12 +4,14 @@ optimiser stopped on its tolerance (internal)."""
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from bcirl.models import InputError
 
 __all__ = ["MAX_WEIGHT", "PROPOSAL_FLOOR", "diverged", "check_proposal_scale",
-           "check_samples_move"]
+           "check_samples_move", "check_laplace_informative", "check_samples_informative"]
 
 #: weights beyond this are a fit that ran off: the features are O(1-100), so the reward would
 #: be a hard maximum, far outside any demonstrator's temperature of 1
@@ -86,3 +88,42 @@ def check_samples_move(name: str, scale: float, sample_features, demo_features) 
             f"the perturbations of {name} {scale:g} change no feature of any demonstration "
             f"(lost to float32 rounding), so the importance-sampled likelihood does not depend "
             f"on the weights; use a sd about the size of the controls")
+
+
+def _refuse_uninformative(names, still, where: str) -> None:
+    if still.any():
+        dead = [n for n, x in zip(names, still, strict=True) if x]
+        raise InputError(
+            f"the feature(s) {dead} do not vary with the controls {where}, so the likelihood "
+            f"does not depend on their weights and the fit would report its start as learned "
+            f"(e.g. proximity with no other agent anywhere near); drop them from the model's "
+            f"features (feature_names)")
+
+
+@jax.jit
+def _laplace_varies(jacobian, hessians):
+    return jnp.any(jacobian != 0, axis=(0, 2)) | jnp.any(hessians != 0, axis=(0, 2, 3))
+
+
+def check_laplace_informative(names, expansion) -> None:
+    """Refuse features whose gradient and curvature are exactly zero at every demonstration:
+    the Laplace likelihood reads a feature only through them (its value cancels against the
+    partition function's), so their weights are not identified at all.
+
+    Raises:
+        InputError: naming those features.
+    """
+    still = ~np.asarray(_laplace_varies(expansion.jacobian, expansion.hessians))
+    _refuse_uninformative(names, still, "at any demonstration (zero gradient and curvature)")
+
+
+def check_samples_informative(names, sample_features, demo_features) -> None:
+    """Refuse features equal to their demonstration's in every sample of every scene: they
+    cancel from the importance-sampled likelihood, so their weights are not identified.
+
+    Raises:
+        InputError: naming those features.
+    """
+    same = np.asarray(sample_features) == np.asarray(demo_features)[:, None]
+    _refuse_uninformative(names, same.all(axis=(0, 1)),
+                          "in any of the sampled perturbations")

@@ -38,7 +38,12 @@ from bcirl.models import InputError
 from bcirl.models import _validation as v
 from bcirl.models.trajectory import Scene, TrajectoryModel, trajectory_features
 
-from ._trajectory_checks import check_proposal_scale, check_samples_move, diverged
+from ._trajectory_checks import (
+    check_proposal_scale,
+    check_samples_informative,
+    check_samples_move,
+    diverged,
+)
 from .base import Algorithm, run, static_partial
 from .results import IRLResult
 from .trajectory_maxent import TrajectoryProblem, make_trajectory_problem
@@ -224,7 +229,9 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
             control RMS (larger channel), or one whose perturbations change no feature:
             such samples never leave the demonstrations, the estimate of log Z is the
             proposal's own normaliser and the fit is meaningless, while the ESS looks as it
-            does for a useful proposal (see `_trajectory_checks.check_proposal_scale`).
+            does for a useful proposal (see `_trajectory_checks.check_proposal_scale`);
+            features equal to their demonstration's in every sample (they cancel, so their
+            weights are unidentified: drop them), named.
     """
     start = time.perf_counter()
     if optimizer not in ("lbfgs", "subgradient"):
@@ -251,6 +258,7 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
     steps = int(final.iteration)
     demo = np.asarray(problem.expansion.features)[:n]
     check_samples_move("scale", config.scale, np.asarray(final.features)[:n], demo)
+    check_samples_informative(model.features, np.asarray(final.features)[:n], demo)
     log_z, ess = (np.asarray(x)[:n] for x in _diagnostics(final.weights, final.features,
                                                           final.log_q))
     weight_history = np.asarray(out.info.weights)[:steps]

@@ -39,7 +39,7 @@ from bcirl.models.trajectory import (
 )
 from bcirl.models.trajectory_likelihood import Expansion, expand, laplace_log_likelihood
 
-from ._trajectory_checks import diverged
+from ._trajectory_checks import check_laplace_informative, diverged
 from .base import Algorithm, bucket_size, run, static_partial
 from .results import IRLResult
 
@@ -263,13 +263,18 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         100), however small the last gradient was.
 
     Raises:
-        InputError: bad inputs or hyperparameters.
+        InputError: bad inputs or hyperparameters, or features whose gradient and curvature
+            are exactly zero at every demonstration (e.g. proximity with no agent near):
+            the Laplace likelihood does not depend on their weights, so they are refused
+            (named) rather than reported at their start values; drop them.
     """
     start = time.perf_counter()
     l2 = v.real_scalar("l2", l2, low=0.0, open_interval=False,
                        expected="be a finite number >= 0 (the prior precision)")
     max_iterations = v.integer_in("max_iterations", max_iterations, 1)
     problem = make_trajectory_problem(model, scenes, controls)
+    # unidentified weights are refused, not returned at their start values
+    check_laplace_informative(model.features, problem.expansion)
     config = TrajectoryMaxEntConfig(l2=l2, gtol=float(gtol), ftol=float(ftol))
     state = None
     if init_weights is not None:

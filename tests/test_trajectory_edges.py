@@ -70,3 +70,43 @@ def test_cli_refuses_a_negligible_proposal_scale_in_one_line(tmp_path, one_line_
                            "1e-30", "--out", str(tmp_path / "o")])
     assert "proposal_scale (--proposal-scale) 1e-30 is negligible" in line
     assert not (tmp_path / "o").exists()
+
+
+def _lonely(n=3, steps=4):
+    """Scenes whose one other agent is padding (mask 0): proximity is exactly 0 everywhere."""
+    rng = np.random.default_rng(5)
+    zeros = np.zeros
+    scenes = Scene(zeros((n, 4)), np.ones((n, 2)), zeros((n, 1, steps + 1, 2)), zeros((n, 1)))
+    return scenes, rng.normal(size=(n, steps, 2))
+
+
+PROX = TrajectoryModel(features=("goal", "effort", "proximity", "predicted_proximity"),
+                       dynamics="double_integrator")
+
+
+def test_laplace_fit_refuses_features_that_never_vary():
+    # the proximity weights do not enter the likelihood: they stayed at their start (1.0)
+    # and were reported as learned, "converged"
+    scenes, controls = _lonely()
+    with pytest.raises(InputError, match=r"feature\(s\) \['proximity', 'predicted_proximity'\] "
+                                         r"do not vary with the controls at any demonstration"):
+        fit_trajectory_maxent(PROX, scenes, controls)
+    fit = fit_trajectory_maxent(LQ2, scenes, controls)  # without them: a proper fit
+    assert fit.converged
+
+
+def test_relent_refuses_features_that_never_vary():
+    scenes, controls = _lonely()
+    with pytest.raises(InputError, match=r"\['proximity', 'predicted_proximity'\] do not vary "
+                                         r"with the controls in any of the sampled"):
+        fit_relent(jax.random.key(0), PROX, scenes, controls)
+
+
+def test_cli_refuses_features_that_never_vary_in_one_line(tmp_path, one_line_error):
+    scenes, controls = _lonely()
+    save_trajectories(tmp_path / "t.npz", PROX, scenes, controls)
+    for partition in ("laplace", "importance"):
+        line = one_line_error(["fit", "--trajectories", str(tmp_path / "t.npz"), "--method",
+                               "trajectory", "--partition", partition, "--out",
+                               str(tmp_path / "o")])
+        assert "['proximity', 'predicted_proximity'] do not vary with the controls" in line
