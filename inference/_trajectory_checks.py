@@ -11,7 +11,8 @@ import numpy as np
 from bcirl.models import InputError
 
 __all__ = ["MAX_WEIGHT", "PROPOSAL_FLOOR", "diverged", "check_proposal_scale",
-           "check_samples_move", "check_laplace_informative", "check_samples_informative"]
+           "check_samples_move", "check_laplace_informative", "check_samples_informative",
+           "check_expansion"]
 
 #: weights beyond this are a fit that ran off: the features are O(1-100), so the reward would
 #: be a hard maximum, far outside any demonstrator's temperature of 1
@@ -127,3 +128,47 @@ def check_samples_informative(names, sample_features, demo_features) -> None:
     same = np.asarray(sample_features) == np.asarray(demo_features)[:, None]
     _refuse_uninformative(names, same.all(axis=(0, 1)),
                           "in any of the sampled perturbations")
+
+
+@jax.jit
+def _expansion_summary(features, jacobian, hessians):
+    finite = (jnp.all(jnp.isfinite(features), axis=1) & jnp.all(jnp.isfinite(jacobian),
+                                                                 axis=(1, 2))
+              & jnp.all(jnp.isfinite(hessians), axis=(1, 2, 3)))
+    return finite, features
+
+
+def check_expansion(model, scenes, controls, expansion, n: int) -> None:
+    """Refuse data whose features leave float32's useful range at some demonstration: a
+    feature, gradient or curvature that overflows (which the Laplace fit would report as
+    "improper", and the importance fit as NaN weights), or a feature beyond
+    `MAX_FEATURE_MAGNITUDE` (1e6; there the float32 reward is known only to about 0.1 nat and
+    the fit stops where it starts). The cause is a scale: `dt`, `radius`, the scenes'
+    coordinates or the controls, all named with their sizes.
+
+    Raises:
+        InputError: naming the demonstration, the feature and the scales.
+    """
+    from bcirl.models._validation import MAX_FEATURE_MAGNITUDE
+
+    finite, phi = (np.asarray(x)[:n] for x in _expansion_summary(*expansion))
+    big = ~np.isfinite(phi) | (np.abs(np.nan_to_num(phi, nan=np.inf)) > MAX_FEATURE_MAGNITUDE)
+    bad = ~finite | big.any(axis=1)
+    if not bad.any():
+        return
+    i = int(np.argmax(bad))
+    if big[i].any():
+        j = int(np.argmax(big[i]))
+        what = (f"its feature {model.features[j]!r} is {phi[i, j]:.3g} (beyond "
+                f"{MAX_FEATURE_MAGNITUDE:.0e}, the float32 likelihood knows the reward only "
+                f"to about 0.1 nat)" if np.isfinite(phi[i, j]) else
+                f"its feature {model.features[j]!r} overflows float32 ({phi[i, j]})")
+    else:
+        what = "the gradient or curvature of its features overflows float32"
+    coords = max(float(np.max(np.abs(np.asarray(x)[:n]))) for x in
+                 (scenes.start, scenes.goal, scenes.others))
+    raise InputError(
+        f"demonstration {i}: {what}; the scales are dt {model.dt:g} s, radius "
+        f"{model.radius:g} m, coordinates up to {coords:.3g}, controls up to "
+        f"{float(np.max(np.abs(np.asarray(controls)[:n]))):.3g}: rescale the one that is "
+        f"out of proportion (e.g. kilometres for metres, or a shorter dt)")

@@ -39,7 +39,7 @@ from bcirl.models.trajectory import (
 )
 from bcirl.models.trajectory_likelihood import Expansion, expand, laplace_log_likelihood
 
-from ._trajectory_checks import check_laplace_informative, diverged
+from ._trajectory_checks import check_expansion, check_laplace_informative, diverged
 from .base import Algorithm, bucket_size, run, static_partial
 from .results import IRLResult
 
@@ -95,7 +95,9 @@ def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
         `TrajectoryProblem`.
 
     Raises:
-        InputError: bad scenes or controls (shape, NaN, no scene).
+        InputError: bad scenes or controls (shape, NaN, no scene, values beyond float32), or
+            scales (`dt`, `radius`, coordinates, controls) that make a feature, its gradient
+            or curvature overflow float32 or a feature exceed 1e6 at some demonstration.
     """
     if not isinstance(model, TrajectoryModel):
         raise InputError(f"model must be a TrajectoryModel, got {type(model).__name__}")
@@ -112,6 +114,7 @@ def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
 
         scenes, controls = jax.tree.map(pad, scenes), pad(controls)
     expansion = _expand_all(scenes, controls, model=model, derivatives=bool(derivatives))
+    check_expansion(model, scenes, controls, expansion, n)  # float32 overflow, named
     return TrajectoryProblem(scenes, controls, expansion,
                              jax.device_put(mask.astype(jnp.result_type(float))))
 

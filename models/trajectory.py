@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import _validation as v
 from .errors import InputError
@@ -43,6 +44,8 @@ FEATURES = ("goal", "effort", "effort_velocity", "effort_heading", "proximity",
             "predicted_proximity")
 #: The dynamics a `TrajectoryModel` may name.
 DYNAMICS = ("unicycle", "double_integrator")
+#: the range of `dt` (s) and `radius` (m) a `TrajectoryModel` accepts
+MIN_SCALE, MAX_SCALE = 1e-6, 1e6
 STATE_DIM = 4
 CONTROL_DIM = 2
 
@@ -76,8 +79,12 @@ class TrajectoryModel:
     Attributes:
         features: names from `FEATURES`, in the order of the weight vector.
         dynamics: `"unicycle"` or `"double_integrator"`.
-        dt: seconds per step.
-        radius: length scale r (m) of the proximity features.
+        dt: seconds per step, in [1e-6, 1e6].
+        radius: length scale r (m) of the proximity features, in [1e-6, 1e6].
+
+    Raises:
+        InputError: an unknown or repeated feature, an unknown dynamics, or `dt` / `radius`
+            not a number in [1e-6, 1e6].
     """
 
     features: tuple[str, ...] = ("goal", "effort", "proximity", "predicted_proximity")
@@ -101,10 +108,16 @@ class TrajectoryModel:
         object.__setattr__(self, "features", tuple(names))
         if self.dynamics not in DYNAMICS:
             raise InputError(f"dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
-        object.__setattr__(self, "dt", v.real_scalar("dt", self.dt, low=0.0,
-                                                     expected="be a positive number of seconds"))
-        object.__setattr__(self, "radius", v.real_scalar("radius", self.radius, low=0.0,
-                                                         expected="be a positive length"))
+        # The features use dt^2 and 1 / radius^2 in float32: outside [1e-6, 1e6] these leave
+        # its range (or its resolution) before any data is seen; other units belong there.
+        object.__setattr__(self, "dt", v.real_scalar(
+            "dt", self.dt, low=MIN_SCALE, high=MAX_SCALE, open_interval=False,
+            expected=f"be a positive number of seconds in [{MIN_SCALE:g}, {MAX_SCALE:g}] (the "
+                     "features use dt^2 in float32)"))
+        object.__setattr__(self, "radius", v.real_scalar(
+            "radius", self.radius, low=MIN_SCALE, high=MAX_SCALE, open_interval=False,
+            expected=f"be a positive length in [{MIN_SCALE:g}, {MAX_SCALE:g}] (the proximity "
+                     "features use 1 / radius^2 in float32)"))
 
     @property
     def num_features(self) -> int:
@@ -241,9 +254,22 @@ def check_scenes(scenes: Scene, *, batched: bool = True, prefix: str = "scenes."
     if off.any():
         raise InputError(f"{prefix}others_mask must hold 0 or 1, got {mask[off][0]} at index "
                          f"{v.first_index(off)}")
-    # `device_put` of NumPy, not `jnp.asarray`, which compiles a small program per new shape.
+    names = [f"{prefix}{k}" for k in ("start", "goal", "others", "others_mask")]
+    return Scene(*(_as_float(k, a) for k, a in zip(names, (start, goal, others, mask),
+                                                   strict=True)))
+
+
+def _as_float(name: str, array: np.ndarray) -> jax.Array:
+    """`array` (finite float64) on the device in the default float dtype, refusing values
+    that the cast would turn into infinities (beyond float32's 3.4e38)."""
     dtype = jnp.result_type(float)
-    return Scene(*(jax.device_put(a.astype(dtype)) for a in (start, goal, others, mask)))
+    big = np.abs(array) > np.finfo(dtype).max
+    if big.any():
+        idx = v.first_index(big)
+        raise InputError(f"{name} has {array[idx]:.3g} at index {idx}, beyond the {dtype} range "
+                         f"({np.finfo(dtype).max:.3g}); rescale the coordinates")
+    # `device_put` of NumPy, not `jnp.asarray`, which compiles a small program per new shape.
+    return jax.device_put(array.astype(dtype))
 
 
 def check_controls(name: str, controls, num_scenes: int, horizon: int) -> jax.Array:
@@ -257,4 +283,4 @@ def check_controls(name: str, controls, num_scenes: int, horizon: int) -> jax.Ar
     if array.shape != shape:
         raise InputError(f"{name} must have shape (N, T, 2) = {shape} for {num_scenes} "
                          f"scenes of {horizon} steps, got {array.shape}")
-    return jax.device_put(array.astype(jnp.result_type(float)))
+    return _as_float(name, array)

@@ -110,3 +110,62 @@ def test_cli_refuses_features_that_never_vary_in_one_line(tmp_path, one_line_err
                                "trajectory", "--partition", partition, "--out",
                                str(tmp_path / "o")])
         assert "['proximity', 'predicted_proximity'] do not vary with the controls" in line
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(dt=1e20), r"dt must be a positive number of seconds in \[1e-06, 1e\+06\]"),
+    (dict(dt=1e-30), r"dt must be a positive number of seconds in \[1e-06, 1e\+06\]"),
+    (dict(radius=1e20), r"radius must be a positive length in \[1e-06, 1e\+06\]"),
+    (dict(radius=1e-20), r"radius must be a positive length in \[1e-06, 1e\+06\]"),
+])
+def test_model_scales_outside_float32s_reach_are_refused(kwargs, match):
+    # dt^2 and 1 / radius^2 overflowed float32, and the fits called the data "improper"
+    with pytest.raises(InputError, match=match):
+        TrajectoryModel(**kwargs)
+
+
+def _scaled(coordinates=1.0, controls=1.0, n=2, steps=3):
+    rng = np.random.default_rng(2)
+    scenes = Scene(rng.normal(size=(n, 4)) * coordinates, rng.normal(size=(n, 2)) * coordinates,
+                   rng.normal(size=(n, 1, steps + 1, 2)) * coordinates, np.ones((n, 1)))
+    return scenes, rng.normal(size=(n, steps, 2)) * controls
+
+
+@pytest.mark.parametrize("dynamics", ["double_integrator", "unicycle"])
+@pytest.mark.parametrize("coordinates, controls, match", [
+    (1e20, 1.0, r"its feature 'goal' overflows float32 .* coordinates up to [0-9.]+e\+20"),
+    (1e15, 1.0, r"its feature 'goal' is -[0-9.]+e\+2[89] \(beyond 1e\+06"),  # sat at the start
+    (1.0, 1e20, r"its feature 'goal' is .*beyond 1e\+06.* controls up to [0-9.]+e\+20"),
+])
+def test_features_beyond_float32s_range_name_the_scales_not_improperness(
+        dynamics, coordinates, controls, match):
+    scenes, u = _scaled(coordinates, controls)
+    model = TrajectoryModel(features=("goal", "effort", "proximity"), dynamics=dynamics)
+    for fit in (lambda: fit_trajectory_maxent(model, scenes, u),
+                lambda: fit_relent(jax.random.key(0), model, scenes, u)):
+        with pytest.raises(InputError, match="demonstration 0: " + match) as err:
+            fit()
+        assert "improper" not in str(err.value)
+
+
+def test_scene_values_beyond_float32_are_refused_before_the_cast():
+    scenes, u = _scaled()
+    scenes = scenes._replace(goal=np.full((2, 2), 1e40))  # finite in float64, inf in float32
+    with pytest.raises(InputError, match=r"scenes.goal has 1e\+40 at index \(0, 0\), beyond the "
+                                         r"float32 range"):
+        fit_trajectory_maxent(LQ2, scenes, u)
+
+
+def test_cli_names_the_scale_in_one_line(tmp_path, one_line_error):
+    scenes, u = _scaled(coordinates=1e20)
+    save_trajectories(tmp_path / "far.npz", LQ2, scenes, u)
+    line = one_line_error(["fit", "--trajectories", str(tmp_path / "far.npz"), "--method",
+                           "trajectory", "--out", str(tmp_path / "o")])
+    assert "overflows float32" in line and "coordinates up to" in line
+    assert "improper" not in line
+    with np.load(tmp_path / "far.npz") as f:
+        arrays = dict(f)
+    np.savez(tmp_path / "slow.npz", **(arrays | {"dt": np.array(1e20)}))
+    line = one_line_error(["fit", "--trajectories", str(tmp_path / "slow.npz"), "--method",
+                           "trajectory", "--out", str(tmp_path / "o")])
+    assert "dt must be a positive number of seconds in [1e-06, 1e+06]" in line
