@@ -27,7 +27,7 @@ from bcirl.models.trajectory import Scene, TrajectoryModel, check_scenes
 from bcirl.models.trajectory_likelihood import sample_laplace
 
 __all__ = ["CrossingTask", "crossing_scene", "crossing_scenes", "demonstrate", "crossing_task",
-           "TRUE_WEIGHTS"]
+           "chunk_size", "CHUNK_BYTES", "TRUE_WEIGHTS"]
 
 #: The weights of the default crossing demonstrator, for the default model's features
 #: (goal, effort, proximity, predicted_proximity).
@@ -126,10 +126,23 @@ def crossing_scenes(key: jax.Array, num_scenes: int, *, num_agents: int = 2,
                    horizon=horizon, dt=dt, half_width=half_width, dynamics=dynamics)
 
 
+#: XLA scratch memory of demonstrating one scene is about this many bytes times T^2: the
+#: Newton search holds (2T, 2T) Hessians and their eigendecompositions (measured with
+#: `memory_analysis()`: 22.7 MiB at T = 200, 0.55 GiB at T = 1000; 22 GiB for 1000 scenes at
+#: T = 200 in one program)
+_BYTES_PER_SQUARED_STEP = 640
+#: `demonstrate` maps scenes in chunks whose scratch memory stays about under this
+CHUNK_BYTES = 1 << 30
+
+
+def chunk_size(horizon: int) -> int:
+    """Scenes per `demonstrate` chunk at T = `horizon` (at least 1; 41 at T = 200)."""
+    return max(1, CHUNK_BYTES // (_BYTES_PER_SQUARED_STEP * int(horizon) ** 2))
+
+
 @functools.partial(jax.jit, static_argnames=("model", "iterations"))
-def _demonstrate(key, scenes, weights, *, model, iterations):
-    n, t = scenes.start.shape[0], scenes.others.shape[-2] - 1
-    keys = jax.random.split(key, n)
+def _demonstrate(keys, scenes, weights, *, model, iterations):
+    t = scenes.others.shape[-2] - 1
     init = jnp.zeros((t, 2), weights.dtype)
 
     def one(k, scene):
@@ -152,7 +165,7 @@ def check_weights(weights, model: TrajectoryModel) -> jax.Array:
 
 
 def demonstrate(key: jax.Array, model: TrajectoryModel, scenes: Scene, weights, *,
-                iterations: int = 30) -> jax.Array:
+                iterations: int = 30, chunk: int | None = None) -> jax.Array:
     """One soft-optimal demonstration per scene: a draw from the Laplace approximation of
     `p(u) ∝ exp(w . Phi(u))` around the locally optimal controls (approximate unless the
     reward is quadratic in the controls).
@@ -163,6 +176,10 @@ def demonstrate(key: jax.Array, model: TrajectoryModel, scenes: Scene, weights, 
         scenes: `Scene` batch, leading axis N.
         weights: `(D,)` the demonstrator's weights.
         iterations: Newton steps of the search for the optimal controls.
+        chunk: scenes demonstrated side by side (`vmap`); default `chunk_size(T)`, which keeps
+            the scratch memory near 1 GiB (all N at once took 22 GiB at N = 1000, T = 200).
+            Scene i always uses the i-th key of `split(key, N)`, so the data do not depend
+            on the chunking.
 
     Returns:
         `(N, T, 2)` controls.
@@ -173,8 +190,19 @@ def demonstrate(key: jax.Array, model: TrajectoryModel, scenes: Scene, weights, 
     """
     scenes = check_scenes(scenes)
     w = check_weights(weights, model)
-    controls = _demonstrate(key, scenes, w, model=model,
-                            iterations=v.integer_in("iterations", iterations, 1))
+    iterations = v.integer_in("iterations", iterations, 1)
+    n = int(scenes.start.shape[0])
+    size = min(n, chunk_size(scenes.horizon) if chunk is None else
+               v.integer_in("chunk", chunk, 1))
+    keys = jax.random.split(key, n)
+    parts = []
+    for lo in range(0, n, size):  # chunks bound the memory; one program serves them all
+        # the last chunk repeats the final scene up to the chunk's size (same shapes)
+        idx = np.minimum(np.arange(lo, lo + size), n - 1)
+        part = _demonstrate(keys[idx], jax.tree.map(lambda x, i=idx: x[i], scenes), w,
+                            model=model, iterations=iterations)
+        parts.append(np.asarray(part)[:n - lo])
+    controls = jax.device_put(np.concatenate(parts))
     bad = ~np.isfinite(np.asarray(controls)).all(axis=(1, 2))
     if bad.any():
         raise InputError(f"the reward with weights {np.asarray(w).tolist()} has no finite "
