@@ -20,6 +20,7 @@ import numpy as np
 from bcirl.models import InputError
 from bcirl.models.trajectory_io import TrajectoryData
 
+from ._trajectory_checks import check_proposal_scale
 from .em import fit_em
 from .margin import fit_margin
 from .maxent import fit_maxent
@@ -102,28 +103,11 @@ def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1
                     allow_impossible=allow_impossible)
 
 
-#: weights beyond this are a diverged importance-sampled fit: the features are O(1-100), so
-#: the reward would be a hard maximum, far outside any demonstrator's temperature of 1
-_MAX_WEIGHT = 1e6
-
-
-def _diverging(weight_history, window: int = 5, growth: float = 1.5,
-               floor: float = 100.0) -> bool:
-    """Whether the weights were still growing geometrically when the fit stopped: the norm
-    rose by more than `growth` over the last `window` steps and exceeds `floor`. Where the
-    likelihood has its supremum at infinity the gradient shrinks like 1 / |w|, so the
-    optimiser's gradient tolerance reports convergence part of the way there."""
-    history = np.asarray(weight_history, float)
-    if history.ndim != 2 or len(history) <= window:
-        return False
-    end, before = np.linalg.norm(history[-1]), np.linalg.norm(history[-1 - window])
-    return bool(end > floor and end > growth * before)
-
-
 def _check_not_diverged(result, partition: str, num_samples: int) -> None:
-    largest = float(np.max(np.abs(result.weights)))
-    if largest <= _MAX_WEIGHT and not _diverging(result.extras["weight_history"]):
+    # the fits themselves test it (`status` "diverged"); the command line refuses it
+    if result.extras["status"] != "diverged":
         return
+    largest = float(np.max(np.abs(result.weights)))
     if partition == "importance":
         raise InputError(
             f"the importance-sampled fit diverged (largest |weight| {largest:.3g}, median "
@@ -154,7 +138,8 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
     Raises:
         InputError: an unknown partition; data no weights give a finite Laplace
             likelihood (the MaxEnt distribution is improper for these features, checked
-            for both partitions); or a fit that diverged (weights beyond 1e6, or still
+            for both partitions); a proposal sd below 1% of the controls' RMS (see
+            `fit_relent`); or a fit that diverged (weights beyond 1e6, or still
             growing geometrically when the optimiser stopped).
     """
     if partition not in ("laplace", "importance"):
@@ -162,6 +147,9 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
     if partition == "laplace" and proposal_scale is not None:
         raise InputError("proposal_scale (--proposal-scale) is the importance sampler's: "
                          "it applies to partition 'importance' only")
+    if partition == "importance":  # before any fit: a negligible proposal means nothing
+        check_proposal_scale("proposal_scale (--proposal-scale)",
+                             1.0 if proposal_scale is None else proposal_scale, data.controls)
     # The Laplace fit also tells whether the MaxEnt distribution is proper at all; an
     # importance-sampled estimate is finite even where it is not, so it is checked first.
     laplace = fit_trajectory_maxent(data.model, data.scenes, data.controls, l2=l2,

@@ -38,6 +38,12 @@ from bcirl.models import InputError
 from bcirl.models import _validation as v
 from bcirl.models.trajectory import Scene, TrajectoryModel, trajectory_features
 
+from ._trajectory_checks import (
+    check_proposal_scale,
+    check_samples_informative,
+    check_samples_move,
+    diverged,
+)
 from .base import Algorithm, run, static_partial
 from .results import IRLResult
 from .trajectory_maxent import TrajectoryProblem, make_trajectory_problem
@@ -210,10 +216,22 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
     Returns:
         `IRLResult` (method `"relent"`): `weights (1, D)`, per-demonstration log-likelihood
         with the importance-sampled log Z, `history` = the dual per step, extras
-        `weight_history`, `ess (N,)` at the final weights, `iterations`.
+        `weight_history`, `ess (N,)` at the final weights, `iterations`, `status`:
+        `"converged"`, `"max_iterations"` or `"diverged"` (`converged` True for the first
+        only). `"diverged"`, as `fit_trajectory_maxent` reports it: the sampled likelihood
+        has no maximum (e.g. every perturbation is worse than its demonstration in some
+        feature) and the weights ran off (a weight beyond 1e6, or the norm still growing
+        over 1.5x in the last 5 steps, above 100), which the dual's tolerance alone calls
+        converged.
 
     Raises:
-        InputError: bad inputs or hyperparameters.
+        InputError: bad inputs or hyperparameters; a `scale` below 1% of the demonstrations'
+            control RMS (larger channel), or one whose perturbations change no feature:
+            such samples never leave the demonstrations, the estimate of log Z is the
+            proposal's own normaliser and the fit is meaningless, while the ESS looks as it
+            does for a useful proposal (see `_trajectory_checks.check_proposal_scale`);
+            features equal to their demonstration's in every sample (they cancel, so their
+            weights are unidentified: drop them), named.
     """
     start = time.perf_counter()
     if optimizer not in ("lbfgs", "subgradient"):
@@ -231,15 +249,23 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
         l1=l1, l2=l2, gtol=float(gtol), ftol=float(ftol))
     # Model-free: only the demonstrations' features, no derivatives of the dynamics.
     problem = make_trajectory_problem(model, scenes, controls, derivatives=False)
+    n = int(np.asarray(scenes.start).shape[0])
+    check_proposal_scale("scale", config.scale, np.asarray(problem.controls)[:n])
     out = run(relent(config), key, problem,
               max_iterations=v.integer_in("max_iterations", max_iterations, 1),
               progress=progress, description="relent", metric=lambda i: float(i.objective))
     final = out.state
     steps = int(final.iteration)
-    n = int(np.asarray(scenes.start).shape[0])
+    demo = np.asarray(problem.expansion.features)[:n]
+    check_samples_move("scale", config.scale, np.asarray(final.features)[:n], demo)
+    check_samples_informative(model.features, np.asarray(final.features)[:n], demo)
     log_z, ess = (np.asarray(x)[:n] for x in _diagnostics(final.weights, final.features,
                                                           final.log_q))
-    demo = np.asarray(problem.expansion.features)[:n]
+    weight_history = np.asarray(out.info.weights)[:steps]
+    status = "converged" if bool(final.converged) else "max_iterations"
+    if diverged(final.weights, weight_history):
+        # the dual's relative change is tiny far out, so its tolerance stops part of the way
+        status = "diverged"
     return IRLResult(
         method="relent",
         weights=np.asarray(final.weights)[None, :],
@@ -248,10 +274,10 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
         per_demo_log_likelihood=demo @ np.asarray(final.weights) - log_z,
         feature_names=model.features,
         history=np.asarray(out.info.objective)[:steps],
-        converged=bool(final.converged),
+        converged=status == "converged",
         runtime_s=time.perf_counter() - start,
-        extras={"iterations": steps, "ess": ess.tolist(),
-                "weight_history": np.asarray(out.info.weights)[:steps].tolist(),
+        extras={"iterations": steps, "ess": ess.tolist(), "status": status,
+                "weight_history": weight_history.tolist(),
                 "num_samples": config.num_samples, "scale": config.scale,
                 "optimizer": optimizer, "l1": l1, "l2": l2},
     )

@@ -39,6 +39,7 @@ from bcirl.models.trajectory import (
 )
 from bcirl.models.trajectory_likelihood import Expansion, expand, laplace_log_likelihood
 
+from ._trajectory_checks import check_expansion, check_laplace_informative, diverged
 from .base import Algorithm, bucket_size, run, static_partial
 from .results import IRLResult
 
@@ -94,7 +95,9 @@ def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
         `TrajectoryProblem`.
 
     Raises:
-        InputError: bad scenes or controls (shape, NaN, no scene).
+        InputError: bad scenes or controls (shape, NaN, no scene, values beyond float32), or
+            scales (`dt`, `radius`, coordinates, controls) that make a feature, its gradient
+            or curvature overflow float32 or a feature exceed 1e6 at some demonstration.
     """
     if not isinstance(model, TrajectoryModel):
         raise InputError(f"model must be a TrajectoryModel, got {type(model).__name__}")
@@ -111,6 +114,7 @@ def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
 
         scenes, controls = jax.tree.map(pad, scenes), pad(controls)
     expansion = _expand_all(scenes, controls, model=model, derivatives=bool(derivatives))
+    check_expansion(model, scenes, controls, expansion, n)  # float32 overflow, named
     return TrajectoryProblem(scenes, controls, expansion,
                              jax.device_put(mask.astype(jnp.result_type(float))))
 
@@ -252,19 +256,28 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         `IRLResult` (method `"trajectory_maxent"`, K = 1): `weights (1, D)`, the Laplace
         per-demonstration log-likelihood, `history` = the objective (mean NLL) per step, and
         `extras["weight_history"]` `(steps, D)`, `iterations`, `grad_norm`, `features`,
-        `status`. `converged` is False, and the fit stops after one step with `status`
-        `"improper"`, where the objective is infinite: `-H` is not positive definite at some
+        `status`: `"converged"`, `"max_iterations"`, `"improper"` or `"diverged"`;
+        `converged` is True for the first only. `"improper"`: the fit stops after one step
+        where the objective is infinite: `-H` is not positive definite at some
         demonstration for any start tried, i.e. `exp(w . Phi)` has no finite integral along
         some control direction (e.g. a control channel no feature penalises).
+        `"diverged"`: the likelihood has no maximum and the weights ran off (a weight
+        beyond 1e6, or the weight norm still growing over 1.5x in the last 5 steps, above
+        100), however small the last gradient was.
 
     Raises:
-        InputError: bad inputs or hyperparameters.
+        InputError: bad inputs or hyperparameters, or features whose gradient and curvature
+            are exactly zero at every demonstration (e.g. proximity with no agent near):
+            the Laplace likelihood does not depend on their weights, so they are refused
+            (named) rather than reported at their start values; drop them.
     """
     start = time.perf_counter()
     l2 = v.real_scalar("l2", l2, low=0.0, open_interval=False,
                        expected="be a finite number >= 0 (the prior precision)")
     max_iterations = v.integer_in("max_iterations", max_iterations, 1)
     problem = make_trajectory_problem(model, scenes, controls)
+    # unidentified weights are refused, not returned at their start values
+    check_laplace_informative(model.features, problem.expansion)
     config = TrajectoryMaxEntConfig(l2=l2, gtol=float(gtol), ftol=float(ftol))
     state = None
     if init_weights is not None:
@@ -281,8 +294,11 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
     n = int(np.asarray(scenes.start).shape[0])
     ll = np.asarray(_log_likelihoods(final.weights, problem.expansion))[:n]
     objective = float(final.objective)
+    weight_history = np.asarray(out.info.weights)[:steps]
     status = "converged" if bool(final.converged) else (
         "improper" if not np.isfinite(objective) else "max_iterations")
+    if np.isfinite(objective) and diverged(final.weights, weight_history):
+        status = "diverged"  # L-BFGS's tolerance stops part of the way to infinity
     return IRLResult(
         method="trajectory_maxent",
         weights=np.asarray(final.weights)[None, :],
@@ -291,10 +307,10 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         per_demo_log_likelihood=ll,
         feature_names=model.features,
         history=np.asarray(out.info.objective)[:steps],
-        converged=bool(final.converged) and bool(np.isfinite(objective)),
+        converged=status == "converged",
         runtime_s=time.perf_counter() - start,
         extras={"iterations": steps, "grad_norm": float(final.grad_norm),
-                "weight_history": np.asarray(out.info.weights)[:steps].tolist(),
+                "weight_history": weight_history.tolist(),
                 "features": list(model.features), "dynamics": model.dynamics,
                 "partition": "laplace_at_demonstration", "l2": l2, "status": status},
     )
