@@ -272,6 +272,29 @@ def bench_size(side: int, *, horizon: int, num_demos: int, sampler: dict,
     return row
 
 
+def _size_row(side, horizon, num_demos, sampler, rows):
+    # At S = 2500 a dense backup is 31M multiply-adds: fewer draws, and NumPyro once.
+    large = side * side > 1000
+    row = bench_size(side, horizon=horizon, num_demos=num_demos,
+                     sampler=dict(num_chains=2, num_warmup=100, num_samples=100)
+                     if large else sampler, dense_twice=not large)
+    rows.append(row)
+    ours, theirs = row["bcirl"], row["numpyro_dense"]
+    print(f"S={row['states']:5d}: bcirl {ours['seconds']:.1f}s (first "
+          f"{ours['first_call_s']:.1f}s) ESS {ours['ess_bulk_min']:.0f} = "
+          f"{ours['ess_per_s']:.1f}/s, {ours['gradient_evaluations_per_s']:.0f} grad/s | "
+          f"NumPyro dense {theirs['seconds']:.1f}s (first {theirs['first_call_s']:.1f}s) "
+          f"ESS {theirs['ess_bulk_min']:.0f} = {theirs['ess_per_s']:.1f}/s, "
+          f"{theirs['gradient_evaluations_per_s']:.0f} grad/s | ESS/s ratio "
+          f"{row['ratio_ess_per_s']:.1f}x", flush=True)
+    if "numpyro_dense_warm" in row:
+        warm = row["numpyro_dense_warm"]
+        print(f"    NumPyro dense, one MCMC object with jit_model_args (compiled once): "
+              f"{warm['seconds']:.1f}s ESS {warm['ess_bulk_min']:.0f} = "
+              f"{warm['ess_per_s']:.1f}/s, {warm['gradient_evaluations_per_s']:.0f} grad/s"
+              f" | ESS/s ratio {row['ratio_ess_per_s_warm']:.1f}x", flush=True)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
@@ -285,43 +308,33 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         sizes, horizon, num_demos = [10, 50], args.horizon, args.demos
         sampler = dict(num_chains=4, num_warmup=300, num_samples=300)
-    rows = []
-    for side in sizes:
-        # At S = 2500 a dense backup is 31M multiply-adds: fewer draws, and NumPyro once.
-        large = side * side > 1000
-        row = bench_size(side, horizon=horizon, num_demos=num_demos,
-                         sampler=dict(num_chains=2, num_warmup=100, num_samples=100)
-                         if large else sampler, dense_twice=not large)
-        rows.append(row)
-        ours, theirs = row["bcirl"], row["numpyro_dense"]
-        print(f"S={row['states']:5d}: bcirl {ours['seconds']:.1f}s (first "
-              f"{ours['first_call_s']:.1f}s) ESS {ours['ess_bulk_min']:.0f} = "
-              f"{ours['ess_per_s']:.1f}/s, {ours['gradient_evaluations_per_s']:.0f} grad/s | "
-              f"NumPyro dense {theirs['seconds']:.1f}s (first {theirs['first_call_s']:.1f}s) "
-              f"ESS {theirs['ess_bulk_min']:.0f} = {theirs['ess_per_s']:.1f}/s, "
-              f"{theirs['gradient_evaluations_per_s']:.0f} grad/s | ESS/s ratio "
-              f"{row['ratio_ess_per_s']:.1f}x", flush=True)
-        if "numpyro_dense_warm" in row:
-            warm = row["numpyro_dense_warm"]
-            print(f"    NumPyro dense, one MCMC object with jit_model_args (compiled once): "
-                  f"{warm['seconds']:.1f}s ESS {warm['ess_bulk_min']:.0f} = "
-                  f"{warm['ess_per_s']:.1f}/s, {warm['gradient_evaluations_per_s']:.0f} grad/s"
-                  f" | ESS/s ratio {row['ratio_ess_per_s_warm']:.1f}x", flush=True)
+    out = {"quick": args.quick, "rows": [], "mixture": None,
+           "command": " ".join(["python", "benchmarks/bench_nuts.py", *(argv or [])]),
+           "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                       "jax": jax.__version__, "numpyro": numpyro.__version__,
+                       "devices": [str(d) for d in jax.devices()]}}
+
+    def save():  # after every row, so a long run keeps what it has
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(out, indent=1))
+
+    # The small world, then the mixture, then the large world (the slow dense runs last).
+    for side in sizes[:1]:
+        _size_row(side, horizon, num_demos, sampler, out["rows"])
+        save()
     mixture = bench_mixture(sampler=sampler, **(dict(size=4, per_expert=4, horizon=6)
                                                 if args.quick else {}))
+    out["mixture"] = mixture
+    save()
     ours, theirs = mixture["bcirl"], mixture["numpyro_dense"]
     print(f"mixture S={mixture['states']} K=3: bcirl {ours['seconds']:.1f}s ESS "
           f"{ours['ess_bulk_min']:.0f} = {ours['ess_per_s']:.1f}/s ({ours['kept_clusters']} "
           f"kept) | NumPyro dense {theirs['seconds']:.1f}s ESS {theirs['ess_bulk_min']:.0f} = "
           f"{theirs['ess_per_s']:.1f}/s ({theirs['kept_clusters']} kept) | ESS/s ratio "
           f"{mixture['ratio_ess_per_s']:.1f}x", flush=True)
-    out = {"quick": args.quick, "rows": rows, "mixture": mixture,
-           "command": " ".join(["python", "benchmarks/bench_nuts.py", *(argv or [])]),
-           "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
-                       "jax": jax.__version__, "numpyro": numpyro.__version__,
-                       "devices": [str(d) for d in jax.devices()]}}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    for side in sizes[1:]:
+        _size_row(side, horizon, num_demos, sampler, out["rows"])
+        save()
     return out
 
 
