@@ -67,10 +67,11 @@ def overlap_components(task, demos, labels) -> dict:
     """How much the data can tell apart at all: the connected components of the graph that
     links two demonstrations when they visit a common feature (block).
 
-    The likelihood of a clustering does not change when the cluster labels of one component
-    are permuted independently of the others (nothing ties their rewards together, only the
-    CRP prior on cluster sizes), so with several components the oracle ARI of the true
-    rewards, which are known everywhere, is out of reach of any fit from these demonstrations.
+    Demonstrations of different components visit no common block; their rewards are tied only
+    through the values of blocks they could have reached (the soft-Bellman likelihood of a
+    step depends on those), a weak tie, so with several components the oracle ARI of the true
+    rewards, which are known everywhere, is hard to reach for a fit from these
+    demonstrations. State-only features are assumed (action 0's features are read).
     Also reported: the components of each expert's own demonstrations (links within an
     expert only), which a fit must join through the conflicts with the other experts.
     """

@@ -327,15 +327,23 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
 
 
 def cross_fit(loglik, resp, mass) -> jax.Array:
-    """`(K, K)` symmetric: the mean per-demonstration log-likelihood lost if clusters k and j
-    swapped rewards, `(sum_n r_nj (l_nk - l_nj) + r_nk (l_nj - l_nk)) / (m_k + m_j)` (<= 0
-    when each cluster's reward fits its own demonstrations best).
+    """`(K, K)` symmetric: the change in mean per-demonstration log-likelihood if clusters k
+    and j swapped rewards, `(sum_n r_nj (l_nk - l_nj) + r_nk (l_nj - l_nk)) / (m_k + m_j)`.
 
-    It ranks merges from the `(N, K)` matrices at hand: near 0 where one reward explains both
-    clusters' demonstrations (the same behaviour), large and negative where they conflict,
-    in between where the clusters' demonstrations share no features (nothing to agree on).
+    Args:
+        loglik, resp: `(N, K)`; mass: `(K,)` (`resp.sum(0)`).
+
+    With hard assignments and each reward fitting its own cluster best it is <= 0 (soft
+    responsibilities can make it positive). It ranks merges from the matrices at hand: near 0
+    where one reward explains both clusters' demonstrations (the same behaviour), large and
+    negative where they conflict, in between where the clusters' demonstrations share little
+    (nothing to agree on). Demonstrations impossible under every cluster (log-likelihood
+    -inf throughout) carry no ranking information and are left out; elsewhere -inf is
+    clamped to a large finite penalty.
     """
-    loglik = jnp.maximum(loglik, -1e20)           # impossible moves: finite, 0 * l = 0
+    informative = jnp.any(jnp.isfinite(loglik), axis=1, keepdims=True)
+    resp = jnp.where(informative, resp, 0.0)
+    loglik = jnp.where(informative, jnp.maximum(loglik, -1e20), 0.0)
     own = jnp.sum(resp * loglik, axis=0)          # (K,) sum_n r_nk l_nk
     other = resp.T @ loglik                       # (K, K): [j, k] = sum_n r_nj l_nk
     loss = other - own[:, None]                   # [j, k]: j's demonstrations under w_k
@@ -343,19 +351,29 @@ def cross_fit(loglik, resp, mass) -> jax.Array:
     return (loss + loss.T) / total
 
 
-def merge_pairs(key, loglik, resp, mass, active, num):
-    """`num` distinct pairs `(k, j)` of active clusters to try merging: drawn without
+def merge_pairs(key, loglik, resp, mass, active, num: int):
+    """`num` (static) distinct pairs `(k, j)` of active clusters to try merging: drawn without
     replacement (Gumbel top-k) with log-weights `cross_fit`, so pairs whose rewards explain
-    each other's demonstrations come first. Returns `(k (num,), j (num,))`; with fewer pairs
-    than `num` the draws repeat the best one (skipped by `first_occurrences`)."""
+    each other's demonstrations come first.
+
+    Args:
+        key: PRNG key; loglik, resp: `(N, K)`; mass: `(K,)`; active: `(K,)` bool.
+
+    Returns `(k (num,), j (num,))`, k the smaller cluster of each pair (the one that goes).
+    With fewer valid pairs than `num` the extra draws repeat the first one (skipped by
+    `first_occurrences`); with none (one active cluster) every draw is the pair `(0, 0)`,
+    which `accept` refuses. The ranking is per demonstration, so unlike the blind draw it
+    replaced (k proportional to 1 / mass) it does not favour merging small clusters.
+    """
     num_slots = loglik.shape[1]
     slots = jnp.arange(num_slots)
     valid = active[:, None] & active[None, :] & (slots[:, None] < slots[None, :])
     logits = jnp.where(valid, cross_fit(loglik, resp, mass), -jnp.inf).reshape(-1)
     noisy = logits + jax.random.gumbel(key, logits.shape)
-    _, flat = jax.lax.top_k(noisy, num)
+    # top_k needs k <= K * K (K = 1 has one entry); the extra draws repeat the first.
+    _, flat = jax.lax.top_k(noisy, min(num, num_slots * num_slots))
+    flat = jnp.concatenate([flat, jnp.full(num - flat.shape[0], flat[0])])
     flat = jnp.where(jnp.isfinite(logits[flat]), flat, flat[0])
-    # k is the smaller cluster: it is the one that goes (its slot becomes free).
     a, b = flat // num_slots, flat % num_slots
     small = mass[a] <= mass[b]
     return jnp.where(small, a, b), jnp.where(small, b, a)
@@ -381,13 +399,13 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
         whether a merge was accepted.
     """
     weights, mass, alive, loglik, resp = clustering[:5]
-    k_first, k_second = jax.random.split(key)
     slots = jnp.arange(weights.shape[0])
-    num = config.merge_candidates
     grads = demo_gradients(problem, weights, config.temperature, alive)
     score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
                             problem.demo_mask)
-    first, second = merge_pairs(k_first, loglik, resp, mass, alive, num)
+    # The first key of split(key) (the stream the held-out results were measured with).
+    first, second = merge_pairs(jax.random.split(key)[0], loglik, resp, mass, alive,
+                                config.merge_candidates)
 
     ll_of = demo_log_likelihood(problem, config.temperature)
 

@@ -269,6 +269,8 @@ def sample(key, centre, spread, problem, token, *, config: NUTSConfig,
     if mesh is not None:
         chains = jax.shard_map(chains, mesh=mesh,
                                in_specs=(P(CHAIN_AXIS), P(CHAIN_AXIS), P(), P()),
+                               # NumPyro's kernel is not written for shard_map's varying-
+                               # axis checks; every input here is per chain or replicated.
                                out_specs=P(None, CHAIN_AXIS), check_vma=False)
     trace = chains(keys, start, problem, token)
     warm_diverging = trace.diverging[:config.num_warmup]

@@ -149,7 +149,7 @@ def padded_leaves(demos: Demonstrations, num_demos: int, length: int) -> list[np
 
 def make_problem(mdp: TabularMDP, features: Features, demos: Demonstrations, *,
                  bucket: bool = True, allow_impossible: bool = False,
-                 mesh=None) -> IRLProblem:
+                 mesh: jax.sharding.Mesh | None = None) -> IRLProblem:
     """Validate the data and pad the demonstrations to bucketed shapes.
 
     Args:

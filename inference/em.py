@@ -133,7 +133,7 @@ def fit_em(
     parallel_restarts: bool = False,
     progress: bool | None = None,
     allow_impossible: bool = False,
-    mesh=None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> IRLResult:
     """Fit a mixture of rewards by EM (non-parametric CRP by default).
 
@@ -175,7 +175,8 @@ def fit_em(
             (refused by default; see `Demonstrations.check_mdp`).
         mesh: a `jax.sharding.Mesh` with a `"demos"` axis (`sharding.demo_mesh()`) to split
             the demonstrations across its devices (`sharding.shard_problem`); the numbers
-            are those of one device up to rounding.
+            are those of one device up to rounding (which can flip one of EM's discrete
+            accept decisions; tested equal on a small problem only).
 
     Returns:
         `IRLResult` (method `"em"`) with the learned clusters only, sorted by mass: `weights

@@ -203,7 +203,7 @@ def fit_maxent(
     init_weights=None,
     progress: bool | None = None,
     allow_impossible: bool = False,
-    mesh=None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> IRLResult:
     """Fit maximum (causal) entropy IRL.
 

@@ -150,8 +150,9 @@ def fit_nuts(
         chain_method: `"vectorized"` (the chains side by side under `vmap` on one device)
             or `"parallel"` (split evenly over as many of `jax.devices()` as divide
             `num_chains`, each device running its share vectorized; with one such device it
-            warns and runs vectorized, as NumPyro does). The keys and starts do not depend
-            on it, so the draws agree up to rounding (bit for bit without warmup; NUTS
+            warns and runs vectorized, where NumPyro would fall back to sequential
+            chains). The keys and starts do not depend on it, so the draws agree up to
+            rounding (to 1e-6 without warmup; NUTS
             trajectories amplify rounding, so after a long warmup the draws differ while
             following the same distribution). `extras["chain_devices"]` says how many
             devices ran.
@@ -219,11 +220,14 @@ def fit_nuts(
     mesh = None
     if chain_method == "parallel":
         mesh = chain_mesh(config.num_chains)
-        if mesh.size == 1:
-            warnings.warn(f"chain_method='parallel': no more than one of the "
-                          f"{len(jax.devices())} device(s) divides num_chains="
-                          f"{config.num_chains} evenly; the chains run vectorized",
+        if 1 < mesh.size < len(jax.devices()):
+            warnings.warn(f"chain_method='parallel': {config.num_chains} chains split evenly "
+                          f"over {mesh.size} of the {len(jax.devices())} devices",
                           stacklevel=2)
+        if mesh.size == 1:
+            warnings.warn(f"chain_method='parallel': the {config.num_chains} chains cannot be "
+                          f"split evenly over more than one of the {len(jax.devices())} "
+                          f"device(s); the chains run vectorized on one", stacklevel=2)
             mesh = None
     token = open_progress(config) if config.progress else -1
     try:

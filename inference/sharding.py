@@ -46,6 +46,9 @@ def shard_problem(problem: IRLProblem, mesh: Mesh | None = None) -> IRLProblem:
         InputError: a mesh without the `DEMO_AXIS` axis.
     """
     mesh = demo_mesh() if mesh is None else mesh
+    if not isinstance(mesh, Mesh):
+        raise InputError(f"mesh must be a jax.sharding.Mesh with an axis named {DEMO_AXIS!r} "
+                         f"(e.g. demo_mesh()), got {type(mesh).__name__}")
     if DEMO_AXIS not in mesh.axis_names:
         raise InputError(f"the mesh must have an axis named {DEMO_AXIS!r}, got "
                          f"{mesh.axis_names}")

@@ -326,3 +326,30 @@ def test_cross_fit_equals_a_loop_and_ranks_agreeing_clusters_first():
                                 two, 3)
     assert {tuple(sorted(p)) for p in zip(np.asarray(first).tolist(),
                                           np.asarray(second).tolist(), strict=True)} == {(0, 2)}
+
+
+def test_merge_pairs_with_one_or_two_slots_and_impossible_demonstrations():
+    from bcirl.inference._em_moves import cross_fit, merge_pairs
+
+    # One slot: no pair to try, and no crash (top_k over a single entry).
+    first, second = merge_pairs(jax.random.key(0), jnp.zeros((3, 1)), jnp.ones((3, 1)),
+                                jnp.array([3.0]), jnp.array([True]), 4)
+    assert first.shape == second.shape == (4,)
+    # Two slots and four draws: the one pair, repeated.
+    first, second = merge_pairs(jax.random.key(0), jnp.zeros((3, 2)),
+                                jnp.array([[1.0, 0], [1, 0], [0, 1]]), jnp.array([2.0, 1.0]),
+                                jnp.array([True, True]), 4)
+    assert np.asarray(first).tolist() == [1] * 4 and np.asarray(second).tolist() == [0] * 4
+    # A demonstration impossible under every cluster does not flatten the ranking.
+    ll = jnp.array([[-1.0, -9.0], [-9.0, -1.0], [-jnp.inf, -jnp.inf]])
+    resp = jnp.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])
+    with_row = cross_fit(ll, resp, resp.sum(axis=0))
+    without = cross_fit(ll[:2], resp[:2], resp.sum(axis=0))
+    assert np.allclose(with_row, without) and float(with_row[0, 1]) < -1.0
+    # fit_em with one slot still fits (the merge test has nothing to try).
+    task = block_gridworld(jax.random.key(0), 1, size=4, block=2, reward_scale=3.0, horizon=8)
+    demos = task.demonstrations(jax.random.key(1), 6, expert=0)
+    fit = fit_em(jax.random.key(0), task.mdp, task.features, demos, max_clusters=1,
+                 prior_scale=3.0, restarts=1, max_iterations=10, min_iterations=10,
+                 settle_iterations=5)
+    assert fit.num_clusters == 1

@@ -149,3 +149,13 @@ def test_parallel_chains_on_one_device_warn_and_run_vectorized():
         fit = fit_nuts(jax.random.key(1), task.mdp, task.features, demos, model="bayes",
                        num_chains=2, num_warmup=10, num_samples=10, chain_method="parallel")
     assert fit.extras["chain_devices"] == 1
+
+
+def test_a_mesh_that_is_not_a_mesh_is_refused_by_name():
+    from bcirl.inference import fit_maxent
+
+    task = colour_gridworld(4, 4, horizon=6)
+    demos = task.demonstrations(jax.random.key(0), 5)
+    for bad in ("demos", jax.devices()):
+        with pytest.raises(InputError, match="mesh must be a jax.sharding.Mesh"):
+            fit_maxent(task.mdp, task.features, demos, mesh=bad)
