@@ -33,7 +33,7 @@ from .trajectory import Scene, TrajectoryModel, trajectory_features
 __all__ = ["Expansion", "LaplaceResult", "ISEstimate", "expand", "laplace_log_partition",
            "laplace_log_likelihood", "reward_hessian", "optimal_controls",
            "laplace_at_optimum", "sample_laplace", "importance_log_partition",
-           "importance_estimate", "trajectory_bayes"]
+           "importance_estimate", "trajectory_bayes", "SCENES_AXIS"]
 
 
 class Expansion(NamedTuple):
@@ -85,8 +85,15 @@ def expand(model: TrajectoryModel, scene: Scene, controls: jax.Array) -> Expansi
     def phi(flat):
         return trajectory_features(model, scene, flat.reshape(shape))
 
-    flat = controls.reshape(-1)
-    return Expansion(phi(flat), jax.jacrev(phi)(flat), jax.hessian(phi)(flat))
+    def jacobian(flat):
+        value, pullback = jax.vjp(phi, flat)
+        (jac,) = jax.vmap(pullback)(jnp.eye(value.shape[0], dtype=value.dtype))
+        return jac, (value, jac)
+
+    # One forward-over-reverse pass gives all three (`jax.hessian` is the same jacfwd of the
+    # jacrev); separate calls traced and compiled the Jacobian twice and the features thrice.
+    hessians, (value, jac) = jax.jacfwd(jacobian, has_aux=True)(controls.reshape(-1))
+    return Expansion(value, jac, hessians)
 
 
 def reward_hessian(weights: jax.Array, expansion: Expansion) -> jax.Array:
@@ -130,14 +137,41 @@ def laplace_log_likelihood(weights: jax.Array, expansion: Expansion) -> jax.Arra
                                                                         expansion).log_z
 
 
+#: The `vmap` axis name of scenes mapped through `optimal_controls` (and `sample_laplace`):
+#: under it, the mapped calls share one un-batched decision per Newton step of whether any of
+#: them needs an eigendecomposition (`tasks.crossing.demonstrate` maps its scenes so).
+SCENES_AXIS = "scenes"
+
+
+def _any_mapped(predicate: jax.Array) -> jax.Array:
+    """Whether `predicate` holds in any call mapped under `SCENES_AXIS`, un-batched (so that
+    `lax.cond` on it stays a branch under `vmap`); outside such a map, `predicate`."""
+    try:
+        return jax.lax.psum(jnp.asarray(predicate, jnp.int32), SCENES_AXIS) > 0
+    except NameError:  # not inside a vmap over SCENES_AXIS
+        return predicate
+
+
+def _flat_reward(model: TrajectoryModel, scene: Scene, weights: jax.Array, shape):
+    """`w . Phi` as a function of the flattened `(T * 2,)` controls."""
+
+    def reward(flat):
+        return jnp.dot(weights, trajectory_features(model, scene, flat.reshape(shape)))
+
+    return reward
+
+
 def optimal_controls(model: TrajectoryModel, scene: Scene, weights: jax.Array,
                      init: jax.Array, *, iterations: int = 30,
                      min_curvature: float = 0.05) -> jax.Array:
     """A locally optimal control sequence `argmax_u w . Phi(u)` by damped Newton ascent.
 
     Each step solves with `-H` made positive definite (saddle-free Newton: eigenvalues
-    replaced by their absolute values, clipped below at `min_curvature`) and keeps the best of
-    the step sizes 1, 1/2, ..., 1/2048 (or no move), so the reward never decreases.
+    replaced by their absolute values, clipped below at `min_curvature`; where all of them
+    exceed it already, that is the Newton step, solved by Cholesky) and keeps the best of the
+    step sizes 1, 1/2, ..., 1/2048 (or no move), so the reward never decreases. Mapped with
+    `jax.vmap(..., axis_name=SCENES_AXIS)`, a step skips the eigendecomposition unless some
+    mapped call needs it.
 
     Args:
         model, scene: the features and one scene.
@@ -150,17 +184,29 @@ def optimal_controls(model: TrajectoryModel, scene: Scene, weights: jax.Array,
         `(T, 2)` controls.
     """
     shape = init.shape
-
-    def reward(flat):
-        return jnp.dot(weights, trajectory_features(model, scene, flat.reshape(shape)))
-
+    reward = _flat_reward(model, scene, weights, shape)
     steps = 0.5 ** jnp.arange(12.0)
 
     def body(flat, _):
         g = jax.grad(reward)(flat)
         neg_h = -jax.hessian(reward)(flat)
-        vals, vecs = jnp.linalg.eigh(0.5 * (neg_h + neg_h.T))
-        direction = vecs @ ((vecs.T @ g) / jnp.maximum(jnp.abs(vals), min_curvature))
+        neg_h = 0.5 * (neg_h + neg_h.T)
+        eye = jnp.eye(neg_h.shape[0], dtype=neg_h.dtype)
+        # Where every eigenvalue of -H exceeds min_curvature (near the optimum: all but the
+        # first few steps) the saddle-free step is the plain Newton step, solved by Cholesky;
+        # the eigendecomposition, most of a step's run time, runs only in the steps where some
+        # call needs it (any of those mapped under `SCENES_AXIS`; the Newton step is then
+        # taken where it is the saddle-free one, so no call's result depends on the others).
+        convex = jnp.all(jnp.isfinite(jnp.linalg.cholesky(neg_h - min_curvature * eye)))
+        chol = jnp.linalg.cholesky(jnp.where(convex, neg_h, eye))
+        newton = jax.scipy.linalg.cho_solve((chol, True), g)
+
+        def saddle_free():
+            vals, vecs = jnp.linalg.eigh(neg_h)
+            clipped = vecs @ ((vecs.T @ g) / jnp.maximum(jnp.abs(vals), min_curvature))
+            return jnp.where(convex, newton, clipped)
+
+        direction = jax.lax.cond(_any_mapped(~convex), saddle_free, lambda: newton)
         candidates = flat[None] + steps[:, None] * direction[None]
         values = jax.vmap(reward)(candidates)
         values = jnp.where(jnp.isfinite(values), values, -jnp.inf)
@@ -198,7 +244,8 @@ def sample_laplace(key: jax.Array, model: TrajectoryModel, scene: Scene, weights
         `(K, T, 2)` control sequences (NaN if `-H(u*)` is not positive definite).
     """
     u_star = optimal_controls(model, scene, weights, init, iterations=iterations)
-    neg_h = -reward_hessian(weights, expand(model, scene, u_star))
+    # The Hessian of w . Phi itself: the per-feature Hessians of `expand` cost D times more.
+    neg_h = -jax.hessian(_flat_reward(model, scene, weights, u_star.shape))(u_star.reshape(-1))
     chol = jnp.linalg.cholesky(0.5 * (neg_h + neg_h.T))
     eps = jax.random.normal(key, (num_samples, u_star.size), u_star.dtype)
     # x = L^-T eps has covariance (L L^T)^-1 = (-H)^-1.

@@ -24,7 +24,7 @@ import numpy as np
 from bcirl.models import InputError
 from bcirl.models import _validation as v
 from bcirl.models.trajectory import Scene, TrajectoryModel, check_scenes
-from bcirl.models.trajectory_likelihood import sample_laplace
+from bcirl.models.trajectory_likelihood import SCENES_AXIS, sample_laplace
 
 __all__ = ["CrossingTask", "crossing_scene", "crossing_scenes", "demonstrate", "crossing_task",
            "TRUE_WEIGHTS"]
@@ -135,7 +135,7 @@ def _demonstrate(key, scenes, weights, *, model, iterations):
     def one(k, scene):
         return sample_laplace(k, model, scene, weights, init, 1, iterations=iterations)[0]
 
-    return jax.vmap(one)(keys, scenes)
+    return jax.vmap(one, axis_name=SCENES_AXIS)(keys, scenes)
 
 
 def check_weights(weights, model: TrajectoryModel) -> jax.Array:
