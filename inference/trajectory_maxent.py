@@ -44,7 +44,8 @@ from .results import IRLResult
 
 __all__ = ["TrajectoryProblem", "make_trajectory_problem", "TrajectoryMaxEntConfig",
            "TrajectoryMaxEntState", "TrajectoryMaxEntInfo", "trajectory_objective", "init",
-           "step", "trajectory_maxent", "fit_trajectory_maxent", "per_demo_log_likelihood"]
+           "step", "trajectory_maxent", "fit_trajectory_maxent", "per_demo_log_likelihood",
+           "select_features"]
 
 
 class TrajectoryProblem(NamedTuple):
@@ -261,11 +262,40 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         InputError: bad inputs or hyperparameters.
     """
     start = time.perf_counter()
+    config, max_iterations = _config(l2, max_iterations, gtol, ftol)
+    problem = make_trajectory_problem(model, scenes, controls)
+    return _fit(model, problem, int(np.asarray(scenes.start).shape[0]), start, config,
+                max_iterations=max_iterations, init_weights=init_weights, progress=progress)
+
+
+def _config(l2, max_iterations, gtol, ftol) -> tuple[TrajectoryMaxEntConfig, int]:
     l2 = v.real_scalar("l2", l2, low=0.0, open_interval=False,
                        expected="be a finite number >= 0 (the prior precision)")
     max_iterations = v.integer_in("max_iterations", max_iterations, 1)
-    problem = make_trajectory_problem(model, scenes, controls)
-    config = TrajectoryMaxEntConfig(l2=l2, gtol=float(gtol), ftol=float(ftol))
+    return TrajectoryMaxEntConfig(l2=l2, gtol=float(gtol), ftol=float(ftol)), max_iterations
+
+
+def select_features(problem: TrajectoryProblem, full: TrajectoryModel,
+                    model: TrajectoryModel) -> TrajectoryProblem:
+    """The problem of `model` from that of `full` (same dynamics, dt and radius, features a
+    superset): the expansion's rows of `model.features`. Each feature and its derivatives are
+    computed on their own, so this is the problem `make_trajectory_problem(model, ...)` builds,
+    without compiling and running another expansion."""
+    if (full.dynamics, full.dt, full.radius) != (model.dynamics, model.dt, model.radius):
+        raise InputError(f"select_features: {model} and {full} differ in more than features")
+    missing = [f for f in model.features if f not in full.features]
+    if missing:
+        raise InputError(f"select_features: {full.features} lacks {missing}")
+    rows = np.array([full.features.index(f) for f in model.features])
+    # Sliced in NumPy: indexing a jax array eagerly compiles a gather per shape.
+    return problem._replace(expansion=jax.tree.map(
+        lambda x: jax.device_put(np.asarray(x)[:, rows]), problem.expansion))
+
+
+def _fit(model: TrajectoryModel, problem: TrajectoryProblem, n: int, start: float,
+         config: TrajectoryMaxEntConfig, *, max_iterations: int, init_weights,
+         progress) -> IRLResult:
+    """`fit_trajectory_maxent` on a built problem of `n` scenes (`start`: its perf_counter)."""
     state = None
     if init_weights is not None:
         w0 = v.real_array("init_weights", init_weights)
@@ -278,7 +308,6 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
               description="trajectory maxent", metric=lambda i: float(i.objective))
     final = out.state
     steps = int(final.iteration)
-    n = int(np.asarray(scenes.start).shape[0])
     ll = np.asarray(_log_likelihoods(final.weights, problem.expansion))[:n]
     objective = float(final.objective)
     status = "converged" if bool(final.converged) else (
@@ -296,5 +325,6 @@ def fit_trajectory_maxent(model: TrajectoryModel, scenes: Scene, controls, *,
         extras={"iterations": steps, "grad_norm": float(final.grad_norm),
                 "weight_history": np.asarray(out.info.weights)[:steps].tolist(),
                 "features": list(model.features), "dynamics": model.dynamics,
-                "partition": "laplace_at_demonstration", "l2": l2, "status": status},
+                "partition": "laplace_at_demonstration", "l2": config.l2,
+                "status": status},
     )

@@ -20,13 +20,14 @@ and their difference poorly (the fit splits the sum about evenly, as the paper's
 
 from __future__ import annotations
 
+import time
 from typing import NamedTuple
 
 import numpy as np
 
-from bcirl.models.trajectory import Scene, TrajectoryModel
+from bcirl.models.trajectory import FEATURES, Scene, TrajectoryModel
 
-from .trajectory_maxent import fit_trajectory_maxent
+from .trajectory_maxent import _config, _fit, make_trajectory_problem, select_features
 
 __all__ = ["STUDY_SUBSETS", "StudyRow", "feature_set_study", "study_table"]
 
@@ -52,7 +53,8 @@ class StudyRow(NamedTuple):
         status: `"converged"`, `"improper"` (no finite likelihood) or `"max_iterations"`.
         iterations: L-BFGS steps.
         history: `(steps,)` NLL per step; weight_history: `(steps, D)`.
-        runtime_s: wall time of the fit.
+        runtime_s: wall time of the fit (the first row's includes the expansion of every
+            feature, which the fits share).
     """
 
     name: str
@@ -86,11 +88,25 @@ def feature_set_study(scenes: Scene, controls, *, base: TrajectoryModel | None =
         InputError: bad scenes, controls or feature names.
     """
     base = TrajectoryModel() if base is None else base
+    models = {name: TrajectoryModel(features=tuple(features), dynamics=base.dynamics,
+                                    dt=base.dt, radius=base.radius)
+              for name, features in (STUDY_SUBSETS if subsets is None else subsets).items()}
+    config, max_iterations = _config(0.0, max_iterations, 1e-5, 1e-9)
+    if not models:
+        return []
+    # One expansion of the features of all the subsets serves each (it takes its rows):
+    # expanding per subset compiled and ran a program per feature set for the same derivatives.
+    union = tuple(f for f in FEATURES if any(f in m.features for m in models.values()))
+    full = TrajectoryModel(features=union, dynamics=base.dynamics, dt=base.dt,
+                           radius=base.radius)
+    start = time.perf_counter()
+    problem = make_trajectory_problem(full, scenes, controls)
+    n = int(np.asarray(scenes.start).shape[0])
     rows = []
-    for name, features in (STUDY_SUBSETS if subsets is None else subsets).items():
-        model = TrajectoryModel(features=tuple(features), dynamics=base.dynamics, dt=base.dt,
-                                radius=base.radius)
-        fit = fit_trajectory_maxent(model, scenes, controls, max_iterations=max_iterations)
+    for name, model in models.items():
+        fit = _fit(model, select_features(problem, full, model), n,
+                   start if not rows else time.perf_counter(), config,
+                   max_iterations=max_iterations, init_weights=None, progress=None)
         history = np.asarray(fit.history, float)
         rows.append(StudyRow(
             name=name, features=model.features, weights=np.asarray(fit.weights[0], float),

@@ -11,10 +11,11 @@ import pytest
 from bcirl.inference.trajectory_maxent import (
     fit_trajectory_maxent,
     make_trajectory_problem,
+    select_features,
     trajectory_objective,
 )
 from bcirl.models import InputError
-from bcirl.models.trajectory import TrajectoryModel
+from bcirl.models.trajectory import FEATURES, TrajectoryModel
 from bcirl.profiling import CompileCounter
 from bcirl.tasks.crossing import crossing_task
 
@@ -99,3 +100,20 @@ def test_problem_without_derivatives_keeps_the_features():
     np.testing.assert_array_equal(bare.expansion.features, full.expansion.features)
     assert bare.expansion.jacobian.shape == (2, 4, 0)
     assert full.expansion.hessians.shape == (2, 4, 20, 20)
+
+
+def test_selected_features_are_the_problem_of_the_smaller_model():
+    """`select_features` (the feature-set study's shared expansion) gives the problem that
+    `make_trajectory_problem` builds for the subset model itself, in the subset's order."""
+    task = crossing_task(jax.random.key(0), 2, num_agents=2, horizon=10)
+    full = TrajectoryModel(features=FEATURES)
+    sub = TrajectoryModel(features=("predicted_proximity", "goal", "effort_heading"))
+    got = select_features(make_trajectory_problem(full, task.scenes, task.controls), full, sub)
+    want = make_trajectory_problem(sub, task.scenes, task.controls)
+    for a, b in zip(got.expansion, want.expansion, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    with pytest.raises(InputError, match="lacks"):
+        select_features(want, sub, full)
+    with pytest.raises(InputError, match="more than features"):
+        select_features(got, full, TrajectoryModel(features=sub.features, dt=0.2))
