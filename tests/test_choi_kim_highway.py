@@ -10,6 +10,10 @@ from bcirl.models import InputError
 from bcirl.tasks import choi_kim_mdp, choi_kim_task
 from bcirl.tasks.choi_kim_highway import highway_state
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("choi_kim_highway")
+
 HORIZON, PER_DRIVER = 30, 8
 
 

@@ -15,6 +15,10 @@ from bcirl import cli
 from bcirl.inference.methods import METHODS, Method
 from bcirl.inference.results import IRLResult
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("cli_errors")
+
 DATA = resources.files("bcirl.data")
 MDP, DEMOS = str(DATA / "colour_gridworld_mdp.npz"), str(DATA / "colour_gridworld_demos.npz")
 FIT = ["fit", "--mdp", MDP, "--demos", DEMOS, "--method", "maxent", "--max-iterations", "2"]

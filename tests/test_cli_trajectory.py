@@ -10,6 +10,10 @@ from bcirl import cli
 from bcirl.models import TrajectoryModel, save_trajectories
 from bcirl.models.trajectory import Scene
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("cli_trajectory")
+
 # 12 scenes of 2 agents and 20 steps: the smallest set on which the proximity terms matter
 # (at 10 steps the agents rarely meet and the fit cannot see their weight)
 GENERATE = ["tasks", "crossing", "generate", "--scenes", "12", "--agents", "2", "--horizon",

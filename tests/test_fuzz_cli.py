@@ -28,6 +28,10 @@ from hypothesis import strategies as st
 from bcirl import cli, outputs
 from bcirl.models.jsonio import NonFiniteError, find_non_finite, write_json
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("fuzz_cli")
+
 DATA = resources.files("bcirl.data")
 MDP, DEMOS = str(DATA / "colour_gridworld_mdp.npz"), str(DATA / "colour_gridworld_demos.npz")
 FIT = ["fit", "--mdp", MDP, "--demos", DEMOS, "--method", "maxent"]

@@ -17,6 +17,10 @@ from bcirl.tasks.highway import (
 )
 from bcirl.tasks.highway.simulator import VIEW_FIELDS
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("highway")
+
 SHORT = SimulatorConfig(duration=4)
 # five episodes on two workers: two slots finish together when one episode is left
 DRIVERS = ("aggressive", "evasive", "neither", "evasive", EXPLORER)

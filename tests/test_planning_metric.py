@@ -11,6 +11,10 @@ from bcirl.inference.planning_metric import plan, score_predictions
 from bcirl.models import InputError
 from bcirl.models.trajectory import Scene, TrajectoryModel, rollout, trajectory_features
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("planning_metric")
+
 MODEL = TrajectoryModel()
 #: A reward that avoids the others clearly (the proximity terms matter at 1 m).
 W = (1.0, 2.0, 40.0, 40.0)

@@ -14,6 +14,10 @@ from bcirl.models import InputError
 from bcirl.models.trajectory import TrajectoryModel
 from bcirl.tasks.crossing import crossing_task
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("relent")
+
 LQ = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator", dt=0.5)
 
 

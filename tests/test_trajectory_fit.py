@@ -19,6 +19,10 @@ from bcirl.models.trajectory import FEATURES, TrajectoryModel
 from bcirl.profiling import CompileCounter
 from bcirl.tasks.crossing import crossing_task
 
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = pytest.mark.xdist_group("trajectory_fit")
+
 
 def _cosine(a, b):
     a, b = np.asarray(a, float), np.asarray(b, float)

@@ -12,7 +12,9 @@ from bcirl.inference.trajectory_study import STUDY_SUBSETS, feature_set_study, s
 from bcirl.models.trajectory import FEATURES, TrajectoryModel
 from bcirl.tasks.crossing import crossing_task
 
-pytestmark = pytest.mark.slow
+# One worker runs the module: its module fixtures are built, and their programs
+# compiled, once rather than on each worker.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("trajectory_study")]
 
 
 @pytest.fixture(scope="module")
