@@ -46,6 +46,19 @@ def _backup(mdp: TabularMDP, reward: jax.Array, values: jax.Array):
     return q, q.max(axis=-1)
 
 
+# Jitted at module level: an eager `lax.scan` over a closure traces and compiles a new program
+# at every call (evaluating a fit's EVD compiled one per cluster).
+@jax.jit
+def _finite_horizon(mdp: TabularMDP, reward: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def step(v_next, _):
+        q, v = _backup(mdp, reward, v_next)
+        return v, (q, v)
+
+    _, (q, v) = jax.lax.scan(step, jnp.zeros(mdp.num_states, reward.dtype), None,
+                             length=mdp.horizon, reverse=True)
+    return q, v
+
+
 def value_iteration(mdp: TabularMDP, reward: jax.Array, *, tol: float = 1e-6) -> OptimalSolution:
     """Bellman-optimal values for `reward (S,)` or `(S, A)` (finite horizon or discounted).
 
@@ -55,12 +68,7 @@ def value_iteration(mdp: TabularMDP, reward: jax.Array, *, tol: float = 1e-6) ->
     checks.real_scalar("tol", tol, low=0.0, expected="be a finite number > 0")
     reward = as_state_action_reward(mdp, reward)
     if mdp.horizon is not None:
-        def step(v_next, _):
-            q, v = _backup(mdp, reward, v_next)
-            return v, (q, v)
-
-        _, (q, v) = jax.lax.scan(step, jnp.zeros(mdp.num_states, reward.dtype), None,
-                                 length=mdp.horizon, reverse=True)
+        q, v = _finite_horizon(mdp, reward)
     else:
         v_next = solve_fixed_point(lambda x: _backup(mdp, reward, x)[1],
                                    jnp.zeros(mdp.num_states, reward.dtype), tol=tol,

@@ -25,6 +25,21 @@ def _push_forward(mdp: TabularMDP, occupancy: jax.Array) -> jax.Array:
     )
 
 
+# Jitted at module level: an eager `lax.scan` over a closure traces and compiles a new program
+# at every call (an expected return per evaluated policy).
+@jax.jit
+def _finite_horizon_visits(mdp: TabularMDP, policy: jax.Array, d0: jax.Array) -> jax.Array:
+    if policy.ndim == 2:
+        policy = jnp.broadcast_to(policy, (mdp.horizon, *policy.shape))
+
+    def step(d, pi_t):
+        occupancy = d[:, None] * pi_t
+        return _push_forward(mdp, occupancy), occupancy
+
+    _, occupancies = jax.lax.scan(step, d0, policy)
+    return occupancies.sum(axis=0)
+
+
 def state_action_visitation(
     mdp: TabularMDP,
     policy: jax.Array,
@@ -55,15 +70,7 @@ def state_action_visitation(
     v.real_scalar("tol", tol, low=0.0, expected="be a finite number > 0")
     d0 = mdp.initial if initial is None else jnp.asarray(initial)
     if mdp.horizon is not None:
-        if policy.ndim == 2:
-            policy = jnp.broadcast_to(policy, (mdp.horizon, *policy.shape))
-
-        def step(d, pi_t):
-            occupancy = d[:, None] * pi_t
-            return _push_forward(mdp, occupancy), occupancy
-
-        _, occupancies = jax.lax.scan(step, d0, policy)
-        return occupancies.sum(axis=0)
+        return _finite_horizon_visits(mdp, policy, d0)
 
     def operator(d):
         return d0 + mdp.discount * _push_forward(mdp, d[:, None] * policy)
