@@ -45,6 +45,16 @@ TWO_DEVICES = textwrap.dedent("""
 """)
 
 
+def run_on_two_devices(script: str) -> None:
+    """Run `script` in a Python subprocess that sees two CPU devices (XLA reads the flag at
+    start-up) and check that it printed "ok"."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
+
+
 FITS_TWO_DEVICES = textwrap.dedent("""
     import jax, numpy as np
     from bcirl.inference import fit_em, fit_maxent
@@ -78,19 +88,11 @@ FITS_TWO_DEVICES = textwrap.dedent("""
 
 
 def test_fits_with_a_mesh_give_the_numbers_of_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", FITS_TWO_DEVICES], capture_output=True,
-                          text=True, env=env, timeout=600)
-    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
+    run_on_two_devices(FITS_TWO_DEVICES)
 
 
 def test_two_devices_give_the_numbers_of_one():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", TWO_DEVICES], capture_output=True, text=True,
-                          env=env, timeout=300)
-    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-2000:]
+    run_on_two_devices(TWO_DEVICES)
 
 
 def test_one_device_and_bad_mesh():
@@ -133,11 +135,7 @@ NUTS_TWO_DEVICES = textwrap.dedent("""
 
 
 def test_nuts_chains_split_across_two_devices_give_the_draws_of_one():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", NUTS_TWO_DEVICES], capture_output=True,
-                          text=True, env=env, timeout=600)
-    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
+    run_on_two_devices(NUTS_TWO_DEVICES)
 
 
 def test_parallel_chains_on_one_device_warn_and_run_vectorized():
