@@ -322,7 +322,10 @@ def build_parser() -> argparse.ArgumentParser:
 def _command_name(args: argparse.Namespace) -> str:
     """`bcirl tasks crossing generate`: the sub-commands as typed, as argparse's own usage
     errors name them (not just `bcirl tasks`)."""
-    parts = [args.command, getattr(args, "task", None), getattr(args, "action", None)]
+    parts = [args.command]
+    if args.command == "tasks":  # the one command with sub-commands (`demo`'s task is an
+        # argument, defaulted when not typed)
+        parts += [getattr(args, "task", None), getattr(args, "action", None)]
     return " ".join(["bcirl", *(p for p in parts if p)])
 
 
