@@ -32,7 +32,8 @@ the dense backups cost 31M multiply-adds each, so both samplers run 2 chains x 1
     python benchmarks/bench_nuts.py            # S = 100 and S = 2500
     python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test)
 
-Writes `benchmarks/results/nuts.json` (or `--out`) and prints a table.
+Writes `benchmarks/results/nuts.json` (`--quick`: `benchmarks/results/nuts_quick.json`, so a
+smoke run never overwrites the measured results; or `--out`) and prints a table.
 """
 
 from __future__ import annotations
@@ -300,8 +301,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     parser.add_argument("--horizon", type=int, default=20)
     parser.add_argument("--demos", type=int, default=20)
-    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "nuts.json"))
+    parser.add_argument("--out", help="results file (default results/nuts.json; with --quick "
+                        "results/nuts_quick.json, never the measured results)")
     args = parser.parse_args(argv)
+    if args.out is None:
+        args.out = str(Path(__file__).parent / "results"
+                       / ("nuts_quick.json" if args.quick else "nuts.json"))
     if args.quick:
         sizes, horizon, num_demos = [4], 6, 5
         sampler = dict(num_chains=2, num_warmup=20, num_samples=20)
