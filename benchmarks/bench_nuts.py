@@ -2,32 +2,49 @@
 dense-transition version of the same model (issue 11).
 
 Data: colour gridworlds of S = 100 (10 x 10) and S = 2500 (50 x 50) states, 4 colour regions
-(D = 4 indicator features) with known weights, horizon `--horizon`, N demonstrations sampled
+(D = 4 one-hot features) with known weights, horizon `--horizon`, N demonstrations sampled
 from the soft-optimal policy. The model is `bayesian_irl`: `weights ~ N(0, 3^2 I)`, the
-finite-horizon soft-Bellman likelihood.
+finite-horizon soft-Bellman likelihood. Also the 3-behaviour block world (8 x 8, D = 16,
+N = 60, horizon 30) under `mixture_irl` with K = 3 (`mixing ~ Dirichlet(1)`).
 
-- **bcirl**: `fit_nuts(model="bayes")`, its sparse successor lists (K = 1 here), one
-  module-level compiled program (a first call, compilation included, then a second call
-  with another key: nothing compiles).
-- The 3-behaviour block world (8 x 8, D = 16, N = 60, horizon 30) under `mixture_irl`
-  with K = 3, by both samplers; both samplers' draws relabelled the same way
-  (`relabel_draws` by responsibilities, as `fit_nuts` does) before the ESS.
-- **NumPyro, dense**: the same model written as a user would with a dense `(S, A, S)`
-  transition tensor (backups by `P @ v`), run by `numpyro.infer.MCMC(NUTS(model))` with the
-  same chains, warmup and draws, NumPyro's vectorized chains and `init_to_uniform` (the same
-  start rule as `fit_nuts`). `MCMC.run` compiles a new program for every `MCMC` object, as a
-  second fit by a user does; its first and second runs are both timed. Separately, at
-  S = 100, NumPyro's sampling alone: one `MCMC` object with `jit_model_args=True`, its
-  second run (nothing compiles), `numpyro_dense_warm`.
+Every sampler runs the same chains, warmup and draws, and is called with `jax.random.key(seed)`
+(`--seed`: its first call, compilation included) then `seed + 1` (the timed call):
+
+- **bcirl**: `fit_nuts(model="bayes")` (`"mixture"`, `max_clusters=3`), its sparse successor
+  lists (K = 1 here), one module-level compiled program: the second call compiles nothing.
+- **numpyro_dense**: the same model written as a user would with a dense `(S, A, S)`
+  transition tensor (backups by `P @ v`), run by `numpyro.infer.MCMC(NUTS(model))`, NumPyro's
+  vectorized chains and `init_to_uniform` (the same start rule as `fit_nuts`), a new `MCMC`
+  object per call, as a second fit by a user: `MCMC.run` compiles a new program for each.
+- **numpyro_dense_warm**: NumPyro's sampling alone: one `MCMC` object (`jit_model_args=True`)
+  whose `run` is traced inside one `jax.jit`, compiled by the first call; the second compiles
+  nothing. (`run` alone, even with `jit_model_args`, compiles its sampling loop again on every
+  call in NumPyro 0.22 without a progress bar: at S = 16, 2 x 20 + 20 draws, 5.4 s of XLA
+  compilation in a repeated run of 5.5 s.)
+- **numpyro_bcirl_model** (one reward): NumPyro's sampler, warm as above, on bcirl's own
+  `bayesian_irl` program (the library's sparse soft-Bellman likelihood) on the bucketed
+  problem `fit_nuts` samples, the padding masked out as `fit_nuts` does. Against bcirl it
+  isolates the sampler (one likelihood), against numpyro_dense_warm the likelihood.
+
+Mixture draws of every sampler are relabelled the same way (`relabel_draws` by
+responsibilities, clusters of 5% of N kept, as `fit_nuts` does) before the ESS.
 
 Before timing, the dense log-likelihood is checked against `bcirl.models.log_likelihood` at
-random weights (float32, relative 1e-5), so both samplers target the same posterior. For each:
-wall time, the minimum bulk ESS over the weights (ArviZ, after the run), ESS per second of
-wall time, and leapfrog steps (gradient evaluations) per second: the kept draws' steps over
-the whole run's time (warmup steps are not returned by either sampler, so this is a lower
-bound for both). Ratios bcirl / NumPyro are of the second calls, in one process. At S = 2500
-the dense backups cost 31M multiply-adds each, so both samplers run 2 chains x 100 warmup x
-100 draws there and NumPyro runs once (its first run is the timed one).
+random weights (float32, relative 1e-5), so all samplers target the same posterior. For each:
+the wall time of both calls (`first_call_s`, `seconds`), the minimum bulk ESS over the weights
+(ArviZ, after the run), ESS per second of the timed call, leapfrog steps (gradient
+evaluations) per second: the kept draws' steps over the whole call's time (warmup steps are
+not returned by either sampler, so this is a lower bound for both), and the draws' posterior
+mean and sd. bcirl's time includes its post-processing (per-draw responsibilities and
+log-likelihoods, relabelling, the ArviZ tree); NumPyro's ends at its draws (its mixture draws
+are relabelled after the clock stops), which favours NumPyro. Ratios bcirl / baseline are of
+the timed calls, in one process. At S = 2500 the dense backups cost 31M multiply-adds each, so
+every sampler runs 2 chains x 100 warmup x 100 draws there and numpyro_dense runs once (its
+first call is the timed one; `second_call` false) and numpyro_dense_warm not at all.
+
+The results record the seed of every key: the data's (`seeds`) and each sampler's (`keys`).
+Run without a persistent JAX compilation cache (recorded under `machine`): with one, NumPyro's
+recompilations would be cache loads.
 
     python benchmarks/bench_nuts.py            # S = 100 and S = 2500
     python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test)
@@ -39,6 +56,7 @@ smoke run never overwrites the measured results; or `--out`) and prints a table.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import sys
@@ -54,9 +72,11 @@ import numpyro.distributions as dist
 from jax.scipy.special import logsumexp
 from numpyro.infer import MCMC, NUTS
 
+from bcirl.inference._clustering import default_min_mass
+from bcirl.inference.base import make_problem
 from bcirl.inference.nuts import fit_nuts
 from bcirl.inference.relabel import relabel_draws
-from bcirl.models import log_likelihood
+from bcirl.models import bayesian_irl, log_likelihood
 from bcirl.models.mixture import cluster_log_likelihoods, cluster_responsibilities
 from bcirl.tasks import block_gridworld, colour_gridworld
 
@@ -125,199 +145,232 @@ def dense_mixture_model(P, phi, states, actions, lengths, num_clusters):
     numpyro.factor("demonstrations", jnp.sum(logsumexp(jnp.log(mixing) + loglik, axis=1)))
 
 
-def _ess(draws: np.ndarray) -> float:
-    """Minimum bulk ESS over the weights of `(C, S, D)` draws."""
-    return float(np.min(np.asarray(arviz.ess(draws))))
-
-
-def _row(seconds: float, draws: np.ndarray, leapfrog_steps: int) -> dict:
-    ess = _ess(draws)
-    return {"seconds": seconds, "ess_bulk_min": ess, "ess_per_s": ess / seconds,
-            "leapfrog_steps": int(leapfrog_steps),
-            "gradient_evaluations_per_s": leapfrog_steps / seconds,
-            "posterior_mean": draws.reshape(-1, draws.shape[-1]).mean(axis=0).tolist()}
-
-
-def run_bcirl(task, demos, key, sampler: dict) -> tuple[float, dict]:
-    start = time.perf_counter()
-    fit = fit_nuts(key, task.mdp, task.features, demos, model="bayes",
-                   prior_scale=PRIOR_SCALE, **sampler)
-    seconds = time.perf_counter() - start
-    post = fit.posterior
-    draws = np.asarray(post["posterior"]["weights"].values)[:, :, 0, :]  # (C, S, D)
-    steps = int(np.asarray(post["sample_stats"]["n_steps"].values).sum())
-    return seconds, _row(seconds, draws, steps)
-
-
-def run_numpyro(dense, demos, key, sampler: dict, mcmc: MCMC | None = None
-                ) -> tuple[float, dict]:
-    """One `MCMC.run` of the dense model (a new `MCMC` object unless `mcmc` is given)."""
-    P, phi = dense
-    args = (P, phi, jnp.asarray(demos.states), jnp.asarray(demos.actions),
+def dense_args(task, demos) -> tuple:
+    """`(P, phi, states, actions, lengths)`: the arguments of `dense_model`."""
+    return (*dense_tensors(task), jnp.asarray(demos.states), jnp.asarray(demos.actions),
             jnp.asarray(demos.lengths))
-    if mcmc is None:
-        mcmc = MCMC(NUTS(dense_model), num_warmup=sampler["num_warmup"],
-                    num_samples=sampler["num_samples"], num_chains=sampler["num_chains"],
-                    chain_method="vectorized", progress_bar=False)
-    start = time.perf_counter()
-    mcmc.run(key, *args, extra_fields=("num_steps",))
-    draws = np.asarray(mcmc.get_samples(group_by_chain=True)["weights"])
-    seconds = time.perf_counter() - start
-    steps = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
-    return seconds, _row(seconds, draws, steps)
 
 
-def run_numpyro_warm(dense, demos, sampler: dict) -> dict:
-    """NumPyro's sampling alone: one `MCMC` object with `jit_model_args=True` (the data are
-    arguments of its compiled program), run once to compile, then timed on a second key."""
-    mcmc = MCMC(NUTS(dense_model), num_warmup=sampler["num_warmup"],
-                num_samples=sampler["num_samples"], num_chains=sampler["num_chains"],
-                chain_method="vectorized", progress_bar=False, jit_model_args=True)
-    run_numpyro(dense, demos, jax.random.key(0), sampler, mcmc)
-    return run_numpyro(dense, demos, jax.random.key(1), sampler, mcmc)[1]
+def bcirl_model(problem):
+    """bcirl's own `bayesian_irl` program on a bucketed `IRLProblem`, as `fit_nuts` builds its
+    potential: the same prior scale, the padding's factor terms zeroed by the mask."""
+    return bayesian_irl(problem.mdp, problem.features, problem.demos, prior_scale=PRIOR_SCALE,
+                        likelihood_scale=problem.demo_mask)
 
 
-def _relabelled_ess(task, demos, weights, mixing) -> tuple[float, int]:
-    """Minimum bulk ESS over the kept clusters' weights after relabelling `(C, S, K, D)` draws
-    (`relabel_draws` by responsibilities, as `fit_nuts` does); also the clusters kept."""
+def _fit_draws(fit) -> np.ndarray:
+    """`(C, S, K' D)` weight draws of a `fit_nuts` result (its kept clusters, relabelled)."""
+    weights = np.asarray(fit.posterior["posterior"]["weights"].values)  # (C, S, K', D)
+    return weights.reshape(weights.shape[:2] + (-1,))
+
+
+def _site_draws(samples: dict) -> np.ndarray:
+    """`(C, S, D)` draws of a one-reward NumPyro program's `weights` site."""
+    return np.asarray(samples["weights"])
+
+
+def _relabelled_draws(task, demos, samples: dict) -> np.ndarray:
+    """`(C, S, K' D)` draws of a NumPyro mixture's kept clusters after relabelling its
+    `(C, S, K, D)` weights the way `fit_nuts` does (`relabel_draws` by responsibilities, the
+    kept clusters of at least `default_min_mass`)."""
+    weights, mixing = samples["weights"], samples["mixing"]
     ll = jax.vmap(jax.vmap(lambda w: cluster_log_likelihoods(task.mdp, task.features, demos,
                                                              w)))(jnp.asarray(weights))
     resp = jax.vmap(jax.vmap(cluster_responsibilities))(jnp.log(jnp.asarray(mixing)), ll)
     out = relabel_draws(np.asarray(weights, float), np.asarray(mixing, float),
-                        np.asarray(resp, float), min_mass=0.05 * demos.num_demos)
-    return _ess(out.weights.reshape(out.weights.shape[:2] + (-1,))), int(out.weights.shape[2])
+                        np.asarray(resp, float),
+                        min_mass=default_min_mass(demos.num_demos, None))
+    return out.weights.reshape(out.weights.shape[:2] + (-1,))
 
 
-def bench_mixture(*, sampler: dict, size: int = 8, per_expert: int = 20,
-                  horizon: int = 30) -> dict:
-    """NUTS on the 3-behaviour block world (`mixture_irl`, K = 3), both samplers; ESS after
-    relabelling both samplers' draws the same way."""
-    task = block_gridworld(jax.random.key(0), 3, size=size, block=2, reward_scale=3.0,
-                           horizon=horizon)
-    demos, _ = task.labelled_demonstrations(jax.random.key(1000), per_expert)
-    P, phi = dense_tensors(task)
-    args = (P, phi, jnp.asarray(demos.states), jnp.asarray(demos.actions),
-            jnp.asarray(demos.lengths), 3)
-    row = {"states": task.mdp.num_states, "features": task.features.num_features,
-           "demos": demos.num_demos, "horizon": horizon, "clusters": 3, **sampler}
-    for name in ("bcirl", "numpyro_dense"):
-        times = []
-        for key in (0, 1):
-            start = time.perf_counter()
-            if name == "bcirl":
-                fit = fit_nuts(jax.random.key(key), task.mdp, task.features, demos,
-                               model="mixture", max_clusters=3, prior_scale=PRIOR_SCALE,
-                               **sampler)
-                times.append(time.perf_counter() - start)
-                post = fit.posterior
-                ess = _ess(np.asarray(post["posterior"]["weights"].values).reshape(
-                    post["posterior"]["weights"].shape[:2] + (-1,)))
-                kept = int(post["posterior"]["weights"].shape[2])
-                steps = int(np.asarray(post["sample_stats"]["n_steps"].values).sum())
-            else:
-                mcmc = MCMC(NUTS(dense_mixture_model), num_warmup=sampler["num_warmup"],
-                            num_samples=sampler["num_samples"],
-                            num_chains=sampler["num_chains"], chain_method="vectorized",
-                            progress_bar=False)
-                mcmc.run(jax.random.key(key), *args, extra_fields=("num_steps",))
-                samples = mcmc.get_samples(group_by_chain=True)
-                jax.block_until_ready(samples)
-                times.append(time.perf_counter() - start)
-                ess, kept = _relabelled_ess(task, demos, samples["weights"], samples["mixing"])
-                steps = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
-        seconds = times[1]
-        row[name] = {"first_call_s": times[0], "seconds": seconds, "ess_bulk_min": ess,
-                     "ess_per_s": ess / seconds, "kept_clusters": kept,
-                     "leapfrog_steps": steps, "gradient_evaluations_per_s": steps / seconds}
-    row["ratio_ess_per_s"] = row["bcirl"]["ess_per_s"] / row["numpyro_dense"]["ess_per_s"]
-    row["ratio_gradient_evaluations_per_s"] = (
-        row["bcirl"]["gradient_evaluations_per_s"]
-        / row["numpyro_dense"]["gradient_evaluations_per_s"])
+def _row(times: list[float], keys: tuple[int, ...], draws: np.ndarray, leapfrog_steps: int,
+         num_features: int | None = None) -> dict:
+    """One sampler's entry: `times` of its calls with `jax.random.key(k)` for k in `keys` (the
+    first compiles; the last is the timed one), the timed call's ESS-ready `(C, S, D')` draws
+    and leapfrog steps. `num_features`: a mixture's D, with `D' = K' D` (K' kept clusters)."""
+    seconds = times[-1]
+    ess = float(np.min(np.asarray(arviz.ess(draws))))
+    flat = draws.reshape(-1, draws.shape[-1])
+    row = {"keys": list(keys), "first_call_s": times[0], "second_call": len(times) > 1,
+           "seconds": seconds, "ess_bulk_min": ess, "ess_per_s": ess / seconds,
+           "leapfrog_steps": int(leapfrog_steps),
+           "gradient_evaluations_per_s": leapfrog_steps / seconds,
+           "posterior_mean": flat.mean(axis=0).tolist(),
+           "posterior_sd": flat.std(axis=0, ddof=1).tolist()}
+    if num_features is not None:
+        row["kept_clusters"] = draws.shape[-1] // num_features
     return row
+
+
+def run_bcirl(task, demos, sampler: dict, keys: tuple[int, ...], *, model: str = "bayes",
+              draws=_fit_draws, num_features: int | None = None, **model_kw) -> dict:
+    """`fit_nuts(model=model, **model_kw)` once per key; `draws(fit)` is ESS-ready `(C, S, D')`.
+    One module-level compiled program: a second call of the same shapes compiles nothing."""
+    times = []
+    for seed in keys:
+        start = time.perf_counter()
+        fit = fit_nuts(jax.random.key(seed), task.mdp, task.features, demos, model=model,
+                       prior_scale=PRIOR_SCALE, **model_kw, **sampler)
+        times.append(time.perf_counter() - start)
+    steps = int(np.asarray(fit.posterior["sample_stats"]["n_steps"].values).sum())
+    return _row(times, keys, draws(fit), steps, num_features)
+
+
+def run_numpyro(model, args: tuple, sampler: dict, keys: tuple[int, ...], *,
+                draws=_site_draws, warm: bool = False, num_features: int | None = None) -> dict:
+    """`MCMC(NUTS(model)).run(key, *args)` once per key; `draws(samples)` turns the samples by
+    chain into ESS-ready `(C, S, D')`. Cold: a new `MCMC` object per call (each compiles).
+    Warm: one `MCMC` object with `jit_model_args=True`, its `run` traced inside one `jax.jit`
+    (`run` alone compiles its sampling loop again every call): only the first call compiles."""
+
+    def new_mcmc():
+        return MCMC(NUTS(model), num_warmup=sampler["num_warmup"],
+                    num_samples=sampler["num_samples"], num_chains=sampler["num_chains"],
+                    chain_method="vectorized", progress_bar=False, jit_model_args=warm)
+
+    def run(mcmc, key, *args):
+        mcmc.run(key, *args, extra_fields=("num_steps",))
+        return mcmc.get_samples(group_by_chain=True), mcmc.get_extra_fields()["num_steps"]
+
+    compiled = jax.jit(functools.partial(run, new_mcmc())) if warm else None
+    times = []
+    for seed in keys:
+        start = time.perf_counter()
+        call = compiled or functools.partial(run, new_mcmc())
+        samples, steps = jax.block_until_ready(call(jax.random.key(seed), *args))
+        times.append(time.perf_counter() - start)
+    return _row(times, keys, draws(samples), int(np.asarray(steps).sum()), num_features)
+
+
+#: the baselines, and the suffix of bcirl's ratios to each
+BASELINES = {"numpyro_dense": "", "numpyro_dense_warm": "_warm",
+             "numpyro_bcirl_model": "_bcirl_model"}
+
+
+def _ratios(row: dict) -> dict:
+    """bcirl over every baseline in `row`, of the timed calls (ESS and gradient evaluations
+    per second), and the baseline's first call over bcirl's."""
+    ours, out = row["bcirl"], {}
+    for name, suffix in BASELINES.items():
+        if name in row:
+            theirs = row[name]
+            out[f"ratio_ess_per_s{suffix}"] = ours["ess_per_s"] / theirs["ess_per_s"]
+            out[f"ratio_gradient_evaluations_per_s{suffix}"] = (
+                ours["gradient_evaluations_per_s"] / theirs["gradient_evaluations_per_s"])
+            out[f"ratio_first_call{suffix}"] = theirs["first_call_s"] / ours["first_call_s"]
+    return out
+
+
+def bench_mixture(*, sampler: dict, keys: tuple[int, ...], size: int = 8, per_expert: int = 20,
+                  horizon: int = 30) -> dict:
+    """NUTS on the 3-behaviour block world (`mixture_irl`, K = 3): bcirl, NumPyro dense cold
+    and warm; every sampler's draws relabelled the same way before the ESS."""
+    seeds = {"task": 0, "demonstrations": 1000}
+    task = block_gridworld(jax.random.key(seeds["task"]), 3, size=size, block=2,
+                           reward_scale=3.0, horizon=horizon)
+    demos, _ = task.labelled_demonstrations(jax.random.key(seeds["demonstrations"]),
+                                            per_expert)
+    d = task.features.num_features
+    row = {"states": task.mdp.num_states, "features": d, "demos": demos.num_demos,
+           "horizon": horizon, "clusters": 3, **sampler, "seeds": seeds}
+    row["bcirl"] = run_bcirl(task, demos, sampler, keys, model="mixture", max_clusters=3,
+                             num_features=d)
+    # A static number of clusters: the warm program traces the arguments.
+    model, args = functools.partial(dense_mixture_model, num_clusters=3), dense_args(task, demos)
+    relabelled = functools.partial(_relabelled_draws, task, demos)
+    for name, warm in (("numpyro_dense", False), ("numpyro_dense_warm", True)):
+        row[name] = run_numpyro(model, args, sampler, keys, draws=relabelled, warm=warm,
+                                num_features=d)
+    return row | _ratios(row)
 
 
 def bench_size(side: int, *, horizon: int, num_demos: int, sampler: dict,
-               dense_twice: bool = True) -> dict:
+               keys: tuple[int, ...], dense_twice: bool = True) -> dict:
+    """Bayesian IRL on the `side x side` colour world: bcirl, NumPyro dense (cold, and warm
+    when `dense_twice`) and NumPyro on bcirl's program (warm)."""
+    seeds = {"demonstrations": side, "likelihood_check": [100, 101, 102]}
     task = task_of(side, horizon)
-    demos = task.demonstrations(jax.random.key(side), num_demos)
-    dense = dense_tensors(task)
+    demos = task.demonstrations(jax.random.key(seeds["demonstrations"]), num_demos)
+    args = dense_args(task, demos)
     # The same target: the dense likelihood equals the library's at random weights.
-    for i in range(3):
-        w = jax.random.normal(jax.random.key(100 + i), (task.features.num_features,))
+    for seed in seeds["likelihood_check"]:
+        w = jax.random.normal(jax.random.key(seed), (task.features.num_features,))
         ours = float(jnp.sum(log_likelihood(task.mdp, task.features.reward(w), demos)))
-        theirs = float(dense_log_likelihood(*dense, w, jnp.asarray(demos.states),
-                                            jnp.asarray(demos.actions),
-                                            jnp.asarray(demos.lengths)))
+        theirs = float(dense_log_likelihood(args[0], args[1], w, *args[2:]))
         if not np.isclose(ours, theirs, rtol=1e-5, atol=1e-3):
             raise AssertionError(f"dense likelihood {theirs} != bcirl's {ours} at S={side**2}")
     row = {"states": side * side, "features": task.features.num_features,
-           "demos": num_demos, "horizon": horizon, **sampler,
+           "demos": num_demos, "horizon": horizon, **sampler, "seeds": seeds,
            "true_weights": [WEIGHTS[n] for n in task.features.names]}
-    for name, fn, data in (("bcirl", run_bcirl, task), ("numpyro_dense", run_numpyro, dense)):
-        first, timed = fn(data, demos, jax.random.key(0), sampler)
-        if name == "bcirl" or dense_twice:
-            _, timed = fn(data, demos, jax.random.key(1), sampler)
-        # Without a second dense run its first run is the timed one (a new `MCMC` object
-        # compiles again, so a second run costs about as much).
-        row[name] = {"first_call_s": first, "second_call": name == "bcirl" or dense_twice,
-                     **timed}
+    row["bcirl"] = run_bcirl(task, demos, sampler, keys)
+    # Without a second dense run its first run is the timed one (a new `MCMC` object
+    # compiles again, so a second run costs about as much).
+    row["numpyro_dense"] = run_numpyro(dense_model, args, sampler,
+                                       keys if dense_twice else keys[:1])
     if dense_twice:
-        row["numpyro_dense_warm"] = run_numpyro_warm(dense, demos, sampler)
-        row["ratio_ess_per_s_warm"] = (row["bcirl"]["ess_per_s"]
-                                       / row["numpyro_dense_warm"]["ess_per_s"])
-    ours, theirs = row["bcirl"], row["numpyro_dense"]
-    row["ratio_ess_per_s"] = ours["ess_per_s"] / theirs["ess_per_s"]
-    row["ratio_gradient_evaluations_per_s"] = (ours["gradient_evaluations_per_s"]
-                                               / theirs["gradient_evaluations_per_s"])
-    row["ratio_first_call"] = theirs["first_call_s"] / ours["first_call_s"]
-    return row
+        row["numpyro_dense_warm"] = run_numpyro(dense_model, args, sampler, keys, warm=True)
+    row["numpyro_bcirl_model"] = run_numpyro(
+        bcirl_model, (make_problem(task.mdp, task.features, demos),), sampler, keys, warm=True)
+    return row | _ratios(row)
 
 
-def _size_row(side, horizon, num_demos, sampler, rows):
+def _print_row(title: str, row: dict) -> None:
+    print(title, flush=True)
+    for name in ("bcirl", *BASELINES):
+        if name in row:
+            r = row[name]
+            kept = f", {r['kept_clusters']} kept" if "kept_clusters" in r else ""
+            ratio = "" if name == "bcirl" else \
+                f" | bcirl's ESS/s {row['ratio_ess_per_s' + BASELINES[name]]:.2f}x"
+            print(f"    {name:20s} {r['seconds']:7.2f}s (first {r['first_call_s']:6.1f}s) "
+                  f"ESS {r['ess_bulk_min']:5.0f} = {r['ess_per_s']:7.1f}/s, "
+                  f"{r['gradient_evaluations_per_s']:6.0f} grad/s{kept}{ratio}", flush=True)
+
+
+def _size_row(side, horizon, num_demos, sampler, keys, rows):
     # At S = 2500 a dense backup is 31M multiply-adds: fewer draws, and NumPyro once.
     large = side * side > 1000
-    row = bench_size(side, horizon=horizon, num_demos=num_demos,
+    row = bench_size(side, horizon=horizon, num_demos=num_demos, keys=keys,
                      sampler=dict(num_chains=2, num_warmup=100, num_samples=100)
                      if large else sampler, dense_twice=not large)
     rows.append(row)
-    ours, theirs = row["bcirl"], row["numpyro_dense"]
-    print(f"S={row['states']:5d}: bcirl {ours['seconds']:.1f}s (first "
-          f"{ours['first_call_s']:.1f}s) ESS {ours['ess_bulk_min']:.0f} = "
-          f"{ours['ess_per_s']:.1f}/s, {ours['gradient_evaluations_per_s']:.0f} grad/s | "
-          f"NumPyro dense {theirs['seconds']:.1f}s (first {theirs['first_call_s']:.1f}s) "
-          f"ESS {theirs['ess_bulk_min']:.0f} = {theirs['ess_per_s']:.1f}/s, "
-          f"{theirs['gradient_evaluations_per_s']:.0f} grad/s | ESS/s ratio "
-          f"{row['ratio_ess_per_s']:.1f}x", flush=True)
-    if "numpyro_dense_warm" in row:
-        warm = row["numpyro_dense_warm"]
-        print(f"    NumPyro dense, one MCMC object with jit_model_args (compiled once): "
-              f"{warm['seconds']:.1f}s ESS {warm['ess_bulk_min']:.0f} = "
-              f"{warm['ess_per_s']:.1f}/s, {warm['gradient_evaluations_per_s']:.0f} grad/s"
-              f" | ESS/s ratio {row['ratio_ess_per_s_warm']:.1f}x", flush=True)
+    _print_row(f"S={row['states']}, one reward:", row)
 
 
-def main(argv: list[str] | None = None) -> dict:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, with `out` resolved (quick's default is not the measured file)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     parser.add_argument("--horizon", type=int, default=20)
     parser.add_argument("--demos", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="every sampler's keys: SEED (first call), SEED + 1 (timed)")
     parser.add_argument("--out", help="results file (default results/nuts.json; with --quick "
                         "results/nuts_quick.json, never the measured results)")
     args = parser.parse_args(argv)
     if args.out is None:
         args.out = str(Path(__file__).parent / "results"
                        / ("nuts_quick.json" if args.quick else "nuts.json"))
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    # Quick: compilation, not sampling, is the time, so enough draws for its smoke test's
+    # comparison of posterior means cost little.
     if args.quick:
         sizes, horizon, num_demos = [4], 6, 5
-        sampler = dict(num_chains=2, num_warmup=20, num_samples=20)
+        sampler = dict(num_chains=2, num_warmup=100, num_samples=100)
     else:
         sizes, horizon, num_demos = [10, 50], args.horizon, args.demos
         sampler = dict(num_chains=4, num_warmup=300, num_samples=300)
-    out = {"quick": args.quick, "rows": [], "mixture": None,
+    keys = (args.seed, args.seed + 1)
+    out = {"quick": args.quick, "seed": args.seed, "rows": [], "mixture": None,
            "command": " ".join(["python", "benchmarks/bench_nuts.py", *(argv or [])]),
            "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                        "jax": jax.__version__, "numpyro": numpyro.__version__,
-                       "devices": [str(d) for d in jax.devices()]}}
+                       "devices": [str(d) for d in jax.devices()],
+                       "compilation_cache": jax.config.jax_compilation_cache_dir}}
 
     def save():  # after every row, so a long run keeps what it has
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -325,20 +378,15 @@ def main(argv: list[str] | None = None) -> dict:
 
     # The small world, then the mixture, then the large world (the slow dense runs last).
     for side in sizes[:1]:
-        _size_row(side, horizon, num_demos, sampler, out["rows"])
+        _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
         save()
-    mixture = bench_mixture(sampler=sampler, **(dict(size=4, per_expert=4, horizon=6)
-                                                if args.quick else {}))
-    out["mixture"] = mixture
+    out["mixture"] = bench_mixture(sampler=sampler, keys=keys,
+                                   **(dict(size=4, per_expert=4, horizon=6)
+                                      if args.quick else {}))
     save()
-    ours, theirs = mixture["bcirl"], mixture["numpyro_dense"]
-    print(f"mixture S={mixture['states']} K=3: bcirl {ours['seconds']:.1f}s ESS "
-          f"{ours['ess_bulk_min']:.0f} = {ours['ess_per_s']:.1f}/s ({ours['kept_clusters']} "
-          f"kept) | NumPyro dense {theirs['seconds']:.1f}s ESS {theirs['ess_bulk_min']:.0f} = "
-          f"{theirs['ess_per_s']:.1f}/s ({theirs['kept_clusters']} kept) | ESS/s ratio "
-          f"{mixture['ratio_ess_per_s']:.1f}x", flush=True)
+    _print_row(f"mixture S={out['mixture']['states']} K=3:", out["mixture"])
     for side in sizes[1:]:
-        _size_row(side, horizon, num_demos, sampler, out["rows"])
+        _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
         save()
     return out
 
