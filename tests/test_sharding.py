@@ -115,21 +115,22 @@ NUTS_TWO_DEVICES = textwrap.dedent("""
                             weights={"red": 1.0, "yellow": -0.5}, horizon=8)
     demos = task.demonstrations(jax.random.key(0), 12)
     args = (jax.random.key(1), task.mdp, task.features, demos)
-    for model, kw in (("bayes", {}), ("dp", dict(max_clusters=2))):
-        # Without warmup the draws are the same to the bit (same keys, starts and kernel);
-        # after a few warmup iterations they differ by rounding only. (NUTS trajectories
-        # amplify rounding: after 60 warmup iterations the two runs' draws differ by O(1)
-        # while following the same distribution.)
-        for warmup, tol in ((0, 1e-6), (5, 1e-3)):
-            common = dict(model=model, num_chains=4, num_warmup=warmup, num_samples=10, **kw)
-            one = fit_nuts(*args, chain_method="vectorized", **common)
-            two = fit_nuts(*args, chain_method="parallel", **common)
-            assert one.extras["chain_devices"] == 1 and two.extras["chain_devices"] == 2
-            a = one.posterior["posterior"]["weights"].values
-            b = two.posterior["posterior"]["weights"].values
-            assert a.shape == b.shape == (4, 10) + a.shape[2:], (a.shape, b.shape)
-            np.testing.assert_allclose(a, b, rtol=0, atol=tol)
-            assert not np.allclose(a[0], a[1])  # the chains are not copies of each other
+    # Without warmup the draws are the same to rounding (same keys, starts and kernel); after
+    # a few warmup iterations (step-size and mass adaptation run per chain on each device)
+    # they differ by rounding only. (NUTS trajectories amplify rounding: after 60 warmup
+    # iterations the two runs' draws differ by O(1) while following the same distribution.)
+    # Each case compiles its own programs, so each model is checked in one case.
+    for model, kw, warmup, tol in (("bayes", {}, 0, 1e-6),
+                                   ("dp", dict(max_clusters=2), 5, 1e-3)):
+        common = dict(model=model, num_chains=4, num_warmup=warmup, num_samples=10, **kw)
+        one = fit_nuts(*args, chain_method="vectorized", **common)
+        two = fit_nuts(*args, chain_method="parallel", **common)
+        assert one.extras["chain_devices"] == 1 and two.extras["chain_devices"] == 2
+        a = one.posterior["posterior"]["weights"].values
+        b = two.posterior["posterior"]["weights"].values
+        assert a.shape == b.shape == (4, 10) + a.shape[2:], (a.shape, b.shape)
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol)
+        assert not np.allclose(a[0], a[1])  # the chains are not copies of each other
     print("ok")
 """)
 

@@ -61,17 +61,20 @@ def svi_fits(block_world):
     return get
 
 
+# Three of the five seeds of tests/test_em.py, whose EM fits are checked on all five (3000 SVI
+# steps cost ~16 s a seed in the suite).
 @block_world_group
 @pytest.mark.slow
-def test_svi_finds_the_three_behaviours(svi_fits, block_world, block_seed):
-    labels, task, demos, result = svi_fits(block_seed)
+@pytest.mark.parametrize("seed", (0, 1, 2))
+def test_svi_finds_the_three_behaviours(svi_fits, block_world, seed):
+    labels, task, demos, result = svi_fits(seed)
     assert result.num_clusters == 3
     assert np.sum(np.asarray(result.extras["expected_mass"]) >= result.extras["min_mass"]) == 3
     assert adjusted_rand_index(labels, result.assignments) >= 0.9
     candidates = result.extras["candidates"]
     assert [c["init"] for c in candidates] == ["anneal", "em"]  # a start is named by its method
     assert result.extras["init"] == max(candidates, key=lambda c: c["elbo"])["init"]
-    if block_seed == 0:  # (tests/test_em.py compares with MaxEnt on every seed)
+    if seed == 0:  # (tests/test_em.py compares with MaxEnt on every seed)
         single = fit_maxent(task.mdp, task.features, demos, l2=1.0 / block_world.scale**2)
         assert result.log_likelihood > single.log_likelihood
 
