@@ -46,7 +46,8 @@ The results record the seed of every key: the data's (`seeds`) and each sampler'
 Run without a persistent JAX compilation cache (recorded under `machine`): with one, NumPyro's
 recompilations would be cache loads.
 
-    python benchmarks/bench_nuts.py            # S = 100 and S = 2500
+    python benchmarks/bench_nuts.py            # S = 100, the mixture, S = 2500
+    python benchmarks/bench_nuts.py --rows small   # only S = 100 (also: mixture, large)
     python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test)
 
 Writes `benchmarks/results/nuts.json` (`--quick`: `benchmarks/results/nuts_quick.json`, so a
@@ -337,6 +338,10 @@ def _size_row(side, horizon, num_demos, sampler, keys, rows):
     _print_row(f"S={row['states']}, one reward:", row)
 
 
+#: the rows, in the order they run (the slow dense runs of the large world last)
+ROWS = ("small", "mixture", "large")
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line, with `out` resolved (quick's default is not the measured file)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -345,6 +350,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--demos", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0,
                         help="every sampler's keys: SEED (first call), SEED + 1 (timed)")
+    parser.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS),
+                        help="which rows to run (default all; they run in this order)")
     parser.add_argument("--out", help="results file (default results/nuts.json; with --quick "
                         "results/nuts_quick.json, never the measured results)")
     args = parser.parse_args(argv)
@@ -366,6 +373,7 @@ def main(argv: list[str] | None = None) -> dict:
         sampler = dict(num_chains=4, num_warmup=300, num_samples=300)
     keys = (args.seed, args.seed + 1)
     out = {"quick": args.quick, "seed": args.seed, "rows": [], "mixture": None,
+           "rows_run": args.rows,
            "command": " ".join(["python", "benchmarks/bench_nuts.py", *(argv or [])]),
            "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                        "jax": jax.__version__, "numpyro": numpyro.__version__,
@@ -376,18 +384,20 @@ def main(argv: list[str] | None = None) -> dict:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(out, indent=1))
 
-    # The small world, then the mixture, then the large world (the slow dense runs last).
-    for side in sizes[:1]:
-        _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
+    if "small" in args.rows:
+        for side in sizes[:1]:
+            _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
+            save()
+    if "mixture" in args.rows:
+        out["mixture"] = bench_mixture(sampler=sampler, keys=keys,
+                                       **(dict(size=4, per_expert=4, horizon=6)
+                                          if args.quick else {}))
         save()
-    out["mixture"] = bench_mixture(sampler=sampler, keys=keys,
-                                   **(dict(size=4, per_expert=4, horizon=6)
-                                      if args.quick else {}))
-    save()
-    _print_row(f"mixture S={out['mixture']['states']} K=3:", out["mixture"])
-    for side in sizes[1:]:
-        _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
-        save()
+        _print_row(f"mixture S={out['mixture']['states']} K=3:", out["mixture"])
+    if "large" in args.rows:
+        for side in sizes[1:]:
+            _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
+            save()
     return out
 
 

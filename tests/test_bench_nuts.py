@@ -75,6 +75,8 @@ def test_quick_never_writes_the_measured_results(load_benchmark):
     assert Path(bench.parse_args(["--quick"]).out).name == "nuts_quick.json"
     assert Path(bench.parse_args([]).out).name == "nuts.json"
     assert bench.parse_args(["--quick", "--out", "x.json"]).out == "x.json"
+    assert bench.parse_args([]).rows == ["small", "mixture", "large"]
+    assert bench.parse_args(["--rows", "small"]).rows == ["small"]
 
 
 def test_the_dense_likelihood_is_the_library_one(load_benchmark):
