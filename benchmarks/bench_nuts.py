@@ -2,16 +2,19 @@
 dense-transition version of the same model (issue 11).
 
 Data: colour gridworlds of S = 100 (10 x 10) and S = 2500 (50 x 50) states, 4 colour regions
-(D = 4 one-hot features) with known weights, horizon `--horizon`, N demonstrations sampled
-from the soft-optimal policy. The model is `bayesian_irl`: `weights ~ N(0, 3^2 I)`, the
-finite-horizon soft-Bellman likelihood. Also the 3-behaviour block world (8 x 8, D = 16,
-N = 60, horizon 30) under `mixture_irl` with K = 3 (`mixing ~ Dirichlet(1)`).
+(D = 4 indicator features; at S = 100 and 2500 a few cells have none) with known weights,
+horizon `--horizon`, N demonstrations sampled from the soft-optimal policy. The model is
+`bayesian_irl`: `weights ~ N(0, 3^2 I)`, the finite-horizon soft-Bellman likelihood. Also
+the 3-behaviour block world (8 x 8, D = 16, N = 60, horizon 30) under `mixture_irl` with
+K = 3 (`mixing ~ Dirichlet(1)`).
 
 Every sampler runs the same chains, warmup and draws, and is called with `jax.random.key(seed)`
 (`--seed`: its first call, compilation included) then `seed + 1` (the timed call):
 
 - **bcirl**: `fit_nuts(model="bayes")` (`"mixture"`, `max_clusters=3`), its sparse successor
-  lists (K = 1 here), one module-level compiled program: the second call compiles nothing.
+  lists (one successor per state and action here), one module-level compiled program: the
+  second call compiles nothing. Its entry also records `sampling_s`, the sampler's own time
+  (`fit_nuts`'s `extras`), and ESS per second of it (`sampling_ess_per_s`).
 - **numpyro_dense**: the same model written as a user would with a dense `(S, A, S)`
   transition tensor (backups by `P @ v`), run by `numpyro.infer.MCMC(NUTS(model))`, NumPyro's
   vectorized chains and `init_to_uniform` (the same start rule as `fit_nuts`), a new `MCMC`
@@ -23,24 +26,28 @@ Every sampler runs the same chains, warmup and draws, and is called with `jax.ra
   compilation in a repeated run of 5.5 s.)
 - **numpyro_bcirl_model** (one reward): NumPyro's sampler, warm as above, on bcirl's own
   `bayesian_irl` program (the library's sparse soft-Bellman likelihood) on the bucketed
-  problem `fit_nuts` samples, the padding masked out as `fit_nuts` does. Against bcirl it
-  isolates the sampler (one likelihood), against numpyro_dense_warm the likelihood.
+  problem `fit_nuts` samples, the padding masked out as `fit_nuts` does. Against bcirl's
+  `sampling_s` it compares the two samplers on one likelihood; against numpyro_dense_warm,
+  the two likelihoods under one sampler.
 
 Mixture draws of every sampler are relabelled the same way (`relabel_draws` by
 responsibilities, clusters of 5% of N kept, as `fit_nuts` does) before the ESS.
 
-Before timing, the dense log-likelihood is checked against `bcirl.models.log_likelihood` at
-random weights (float32, relative 1e-5), so all samplers target the same posterior. For each:
+Before timing, the dense log-likelihoods are checked against the library's at random weights
+(`log_likelihood` for one reward, `cluster_log_likelihoods` for the mixture's `(K, D)`;
+float32, relative 1e-5), so all samplers target the same posterior. For each:
 the wall time of both calls (`first_call_s`, `seconds`), the minimum bulk ESS over the weights
 (ArviZ, after the run), ESS per second of the timed call, leapfrog steps (gradient
 evaluations) per second: the kept draws' steps over the whole call's time (warmup steps are
 not returned by either sampler, so this is a lower bound for both), and the draws' posterior
 mean and sd. bcirl's time includes its post-processing (per-draw responsibilities and
-log-likelihoods, relabelling, the ArviZ tree); NumPyro's ends at its draws (its mixture draws
-are relabelled after the clock stops), which favours NumPyro. Ratios bcirl / baseline are of
-the timed calls, in one process. At S = 2500 the dense backups cost 31M multiply-adds each, so
+log-likelihoods, relabelling, r_hat and ESS, the ArviZ tree); NumPyro's ends at its draws
+(its mixture draws are relabelled after the clock stops), which favours NumPyro; the
+`ratio_sampling_*` ratios use bcirl's `sampling_s` instead. Ratios bcirl / baseline are of the
+timed calls, in one process. At S = 2500 the dense backups cost 31M multiply-adds each, so
 every sampler runs 2 chains x 100 warmup x 100 draws there and numpyro_dense runs once (its
-first call is the timed one; `second_call` false) and numpyro_dense_warm not at all.
+first call, with key `seed`, is the timed one; `second_call` false) and numpyro_dense_warm
+not at all.
 
 The results record the seed of every key: the data's (`seeds`) and each sampler's (`keys`).
 Run without a persistent JAX compilation cache (recorded under `machine`): with one, NumPyro's
@@ -127,6 +134,8 @@ def dense_log_likelihood(P, phi, w, states, actions, lengths):
 
 
 def dense_model(P, phi, states, actions, lengths):
+    """One reward, `weights ~ N(0, 3^2 I)` (D,), on dense backups; `P (S, A, S)`,
+    `phi (S, A, D)`, `states, actions (N, T)`, `lengths (N,)`."""
     weights = numpyro.sample("weights", dist.Normal(0.0, PRIOR_SCALE).expand([phi.shape[-1]])
                              .to_event(1))
     numpyro.factor("demonstrations", dense_log_likelihood(P, phi, weights, states, actions,
@@ -214,7 +223,10 @@ def run_bcirl(task, demos, sampler: dict, keys: tuple[int, ...], *, model: str =
                        prior_scale=PRIOR_SCALE, **model_kw, **sampler)
         times.append(time.perf_counter() - start)
     steps = int(np.asarray(fit.posterior["sample_stats"]["n_steps"].values).sum())
-    return _row(times, keys, draws(fit), steps, num_features)
+    row = _row(times, keys, draws(fit), steps, num_features)
+    row["sampling_s"] = fit.extras["sampling_s"]  # the timed call's sampler alone
+    row["sampling_ess_per_s"] = row["ess_bulk_min"] / row["sampling_s"]
+    return row
 
 
 def run_numpyro(model, args: tuple, sampler: dict, keys: tuple[int, ...], *,
@@ -250,7 +262,8 @@ BASELINES = {"numpyro_dense": "", "numpyro_dense_warm": "_warm",
 
 def _ratios(row: dict) -> dict:
     """bcirl over every baseline in `row`, of the timed calls (ESS and gradient evaluations
-    per second), and the baseline's first call over bcirl's."""
+    per second; ESS per second of bcirl's sampler alone), and the baseline's first call over
+    bcirl's."""
     ours, out = row["bcirl"], {}
     for name, suffix in BASELINES.items():
         if name in row:
@@ -259,25 +272,42 @@ def _ratios(row: dict) -> dict:
             out[f"ratio_gradient_evaluations_per_s{suffix}"] = (
                 ours["gradient_evaluations_per_s"] / theirs["gradient_evaluations_per_s"])
             out[f"ratio_first_call{suffix}"] = theirs["first_call_s"] / ours["first_call_s"]
+            out[f"ratio_sampling_ess_per_s{suffix}"] = (ours["sampling_ess_per_s"]
+                                                        / theirs["ess_per_s"])
     return out
+
+
+def check_mixture_target(task, demos, args: tuple, seeds: tuple[int, ...]) -> None:
+    """The dense `(N, K)` per-cluster log-likelihoods equal `cluster_log_likelihoods` at
+    random `(3, D)` weights (one key per seed), so the mixture's samplers share a target."""
+    for seed in seeds:
+        w = 2.0 * jax.random.normal(jax.random.key(seed), (3, task.features.num_features))
+        ours = np.asarray(cluster_log_likelihoods(task.mdp, task.features, demos, w))
+        theirs = np.asarray(jax.vmap(lambda v: dense_demo_log_likelihoods(
+            args[0], args[1], v, *args[2:]), out_axes=1)(w))
+        if not np.allclose(ours, theirs, rtol=1e-5, atol=1e-3):
+            raise AssertionError(f"dense mixture log-likelihoods differ from bcirl's by "
+                                 f"{np.abs(ours - theirs).max()}")
 
 
 def bench_mixture(*, sampler: dict, keys: tuple[int, ...], size: int = 8, per_expert: int = 20,
                   horizon: int = 30) -> dict:
     """NUTS on the 3-behaviour block world (`mixture_irl`, K = 3): bcirl, NumPyro dense cold
     and warm; every sampler's draws relabelled the same way before the ESS."""
-    seeds = {"task": 0, "demonstrations": 1000}
+    seeds = {"task": 0, "demonstrations": 1000, "likelihood_check": [200, 201]}
     task = block_gridworld(jax.random.key(seeds["task"]), 3, size=size, block=2,
                            reward_scale=3.0, horizon=horizon)
     demos, _ = task.labelled_demonstrations(jax.random.key(seeds["demonstrations"]),
                                             per_expert)
     d = task.features.num_features
+    args = dense_args(task, demos)
+    check_mixture_target(task, demos, args, seeds["likelihood_check"])
     row = {"states": task.mdp.num_states, "features": d, "demos": demos.num_demos,
            "horizon": horizon, "clusters": 3, **sampler, "seeds": seeds}
     row["bcirl"] = run_bcirl(task, demos, sampler, keys, model="mixture", max_clusters=3,
                              num_features=d)
     # A static number of clusters: the warm program traces the arguments.
-    model, args = functools.partial(dense_mixture_model, num_clusters=3), dense_args(task, demos)
+    model = functools.partial(dense_mixture_model, num_clusters=3)
     relabelled = functools.partial(_relabelled_draws, task, demos)
     for name, warm in (("numpyro_dense", False), ("numpyro_dense_warm", True)):
         row[name] = run_numpyro(model, args, sampler, keys, draws=relabelled, warm=warm,
@@ -316,6 +346,7 @@ def bench_size(side: int, *, horizon: int, num_demos: int, sampler: dict,
 
 
 def _print_row(title: str, row: dict) -> None:
+    """One line per sampler of `row`: times, ESS, gradient rate, bcirl's ratio to it."""
     print(title, flush=True)
     for name in ("bcirl", *BASELINES):
         if name in row:
@@ -328,14 +359,16 @@ def _print_row(title: str, row: dict) -> None:
                   f"{r['gradient_evaluations_per_s']:6.0f} grad/s{kept}{ratio}", flush=True)
 
 
-def _size_row(side, horizon, num_demos, sampler, keys, rows):
-    # At S = 2500 a dense backup is 31M multiply-adds: fewer draws, and NumPyro once.
+def _size_row(side: int, horizon: int, num_demos: int, sampler: dict,
+              keys: tuple[int, ...]) -> dict:
+    """`bench_size`, printed; above S = 1000 fewer draws and NumPyro dense once (a dense
+    backup at S = 2500 is 31M multiply-adds)."""
     large = side * side > 1000
     row = bench_size(side, horizon=horizon, num_demos=num_demos, keys=keys,
                      sampler=dict(num_chains=2, num_warmup=100, num_samples=100)
                      if large else sampler, dense_twice=not large)
-    rows.append(row)
     _print_row(f"S={row['states']}, one reward:", row)
+    return row
 
 
 #: the rows, in the order they run (the slow dense runs of the large world last)
@@ -374,7 +407,8 @@ def main(argv: list[str] | None = None) -> dict:
     keys = (args.seed, args.seed + 1)
     out = {"quick": args.quick, "seed": args.seed, "rows": [], "mixture": None,
            "rows_run": args.rows,
-           "command": " ".join(["python", "benchmarks/bench_nuts.py", *(argv or [])]),
+           "command": " ".join(["python", "benchmarks/bench_nuts.py",
+                                 *(sys.argv[1:] if argv is None else argv)]),
            "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                        "jax": jax.__version__, "numpyro": numpyro.__version__,
                        "devices": [str(d) for d in jax.devices()],
@@ -386,7 +420,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     if "small" in args.rows:
         for side in sizes[:1]:
-            _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
+            out["rows"].append(_size_row(side, horizon, num_demos, sampler, keys))
             save()
     if "mixture" in args.rows:
         out["mixture"] = bench_mixture(sampler=sampler, keys=keys,
@@ -396,7 +430,7 @@ def main(argv: list[str] | None = None) -> dict:
         _print_row(f"mixture S={out['mixture']['states']} K=3:", out["mixture"])
     if "large" in args.rows:
         for side in sizes[1:]:
-            _size_row(side, horizon, num_demos, sampler, keys, out["rows"])
+            out["rows"].append(_size_row(side, horizon, num_demos, sampler, keys))
             save()
     return out
 

@@ -181,7 +181,8 @@ def fit_nuts(
         draw's total log-likelihood, `converged` = every kept weight has r_hat < 1.01;
         `posterior` the ArviZ DataTree (`posterior_tree`, `inference="mcmc"`); `extras` holds
         the settings, `divergences`, `warmup_divergences`, `r_hat_max`, `ess_bulk_min` (after
-        relabelling) and, for mixtures, `relabel` (`kept_labels` of the kept clusters in the
+        relabelling), `sampling_s` (the sampler's own time, compilation included, within
+        `runtime_s`, which adds the checks, relabelling and diagnostics) and, for mixtures, `relabel` (`kept_labels` of the kept clusters in the
         reference labelling, `dropped_slots`, `dropped_mass`, `permuted_draws` per chain,
         `iterations`, `r_hat_max_before`, `ess_bulk_min_before`). The per-draw slot of each
         kept cluster is `posterior["sample_stats"]["slot"]`.
@@ -230,12 +231,14 @@ def fit_nuts(
                           f"device(s); the chains run vectorized on one", stacklevel=2)
             mesh = None
     token = open_progress(config) if config.progress else -1
+    sampling_start = time.perf_counter()
     try:
         draws = jax.tree.map(np.asarray, sample(as_typed_key(key), centre, np.float32(spread),
                                                 problem, np.int32(token), config=config,
                                                 mesh=mesh))
     finally:
         close_progress(token)
+    sampling_s = time.perf_counter() - sampling_start
     n = demos.num_demos
     resp = draws.responsibilities[:, :, :n]
     pointwise = draws.log_likelihood[:, :, :n].astype(float)
@@ -247,6 +250,7 @@ def fit_nuts(
               "num_warmup": config.num_warmup, "num_samples": config.num_samples,
               "chain_method": chain_method,
               "chain_devices": 1 if mesh is None else int(mesh.size),
+              "sampling_s": sampling_s,
               "prior_mean": config.prior_mean,
               "prior_scale": config.prior_scale, "temperature": config.temperature,
               "likelihood_scale": config.likelihood_scale,

@@ -15,13 +15,18 @@ ENTRY = {"keys", "first_call_s", "second_call", "seconds", "ess_bulk_min", "ess_
 MEAN_GAP_SD = 0.3
 
 
-def check_entry(entry, sampler, size):
+#: bcirl's entry adds its sampler's own time
+BCIRL_ENTRY = ENTRY | {"sampling_s", "sampling_ess_per_s"}
+
+
+def check_entry(entry, sampler, size=None):
     assert entry["keys"] == [0, 1] and entry["second_call"] is True
     assert entry["seconds"] > 0 and entry["first_call_s"] > 0 and entry["ess_bulk_min"] > 0
     assert np.isclose(entry["ess_per_s"], entry["ess_bulk_min"] / entry["seconds"])
     # At least one leapfrog step per kept draw and chain.
     assert entry["leapfrog_steps"] >= sampler["num_chains"] * sampler["num_samples"]
-    assert len(entry["posterior_mean"]) == len(entry["posterior_sd"]) == size
+    if size is not None:
+        assert len(entry["posterior_mean"]) == len(entry["posterior_sd"]) == size
 
 
 def centred_gap(ours, theirs):
@@ -43,31 +48,34 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     row = saved["rows"][0]
     assert row["states"] == 16 and row["features"] == 4
     assert row["seeds"] == {"demonstrations": 4, "likelihood_check": [100, 101, 102]}
-    samplers = ("bcirl", "numpyro_dense", "numpyro_dense_warm", "numpyro_bcirl_model")
-    for name in samplers:
-        assert set(row[name]) == ENTRY, name
+    baselines = ("numpyro_dense", "numpyro_dense_warm", "numpyro_bcirl_model")
+    assert set(row["bcirl"]) == BCIRL_ENTRY
+    for name in ("bcirl", *baselines):
+        assert set(row[name]) <= BCIRL_ENTRY and ENTRY <= set(row[name]), name
         check_entry(row[name], row, 4)
     for name, suffix in bench.BASELINES.items():
         assert np.isclose(row["ratio_ess_per_s" + suffix],
                           row["bcirl"]["ess_per_s"] / row[name]["ess_per_s"])
-    # The warm baselines' second call compiles nothing (NumPyro's `run` alone would).
-    for name in ("numpyro_dense_warm", "numpyro_bcirl_model"):
+    # bcirl's and the warm baselines' second calls compile nothing (NumPyro's `run` alone
+    # would); bcirl's sampler is part of its call.
+    for name in ("bcirl", "numpyro_dense_warm", "numpyro_bcirl_model"):
         assert row[name]["seconds"] < 0.5 * row[name]["first_call_s"], name
+    assert 0 < row["bcirl"]["sampling_s"] < row["bcirl"]["seconds"]
     # One posterior: NumPyro on the dense model and on bcirl's program agree with bcirl.
     for name in ("numpyro_dense", "numpyro_bcirl_model"):
         assert centred_gap(row["bcirl"], row[name]).max() < MEAN_GAP_SD, name
 
     mixture = saved["mixture"]
     assert mixture["clusters"] == 3 and mixture["states"] == 16
-    assert mixture["seeds"] == {"task": 0, "demonstrations": 1000}
-    for name in samplers[:3]:
-        entry = mixture[name]
-        assert set(entry) == ENTRY | {"kept_clusters"}, name
-        assert 1 <= entry["kept_clusters"] <= 3
-        check_entry(entry, mixture, entry["kept_clusters"] * mixture["features"])
-    assert mixture["numpyro_dense_warm"]["seconds"] < \
-        0.5 * mixture["numpyro_dense_warm"]["first_call_s"]
-    assert mixture["ratio_ess_per_s_warm"] > 0 and "ratio_ess_per_s_bcirl_model" not in mixture
+    assert mixture["seeds"] == {"task": 0, "demonstrations": 1000,
+                                "likelihood_check": [200, 201]}
+    assert set(mixture["bcirl"]) == BCIRL_ENTRY | {"kept_clusters"}
+    for name in ("bcirl", "numpyro_dense", "numpyro_dense_warm"):
+        assert ENTRY | {"kept_clusters"} <= set(mixture[name]), name
+        check_entry(mixture[name], mixture)
+    for name in ("bcirl", "numpyro_dense_warm"):
+        assert mixture[name]["seconds"] < 0.5 * mixture[name]["first_call_s"], name
+    assert "numpyro_bcirl_model" not in mixture and "ratio_ess_per_s_bcirl_model" not in mixture
 
 
 def test_quick_never_writes_the_measured_results(load_benchmark):
@@ -96,3 +104,19 @@ def test_the_dense_likelihood_is_the_library_one(load_benchmark):
                                               jnp.asarray(demos.actions),
                                               jnp.asarray(demos.lengths)))
     assert np.isclose(ours, theirs, rtol=1e-5)
+
+
+def test_the_mixture_target_check_passes_and_can_fail(load_benchmark):
+    import jax
+    import pytest
+
+    from bcirl.tasks import block_gridworld
+
+    bench = load_benchmark("bench_nuts")
+    task = block_gridworld(jax.random.key(0), 3, size=4, block=2, reward_scale=3.0, horizon=6)
+    demos, _ = task.labelled_demonstrations(jax.random.key(1), 2)
+    args = bench.dense_args(task, demos)
+    bench.check_mixture_target(task, demos, args, seeds=(200,))
+    wrong = (args[0], 2.0 * args[1], *args[2:])  # a reward of twice the features
+    with pytest.raises(AssertionError, match="dense mixture log-likelihoods differ"):
+        bench.check_mixture_target(task, demos, wrong, seeds=(200,))

@@ -154,6 +154,8 @@ def test_the_fit_tree_has_the_named_layout(dp_fit, two_behaviours):
     n_steps, depth = stats["n_steps"].values, stats["tree_depth"].values
     assert np.all((2 ** (depth - 1) <= n_steps) & (n_steps < 2**depth))
     assert int(stats["diverging"].values.sum()) == dp_fit.extras["divergences"]
+    # The sampler's own time is part of the fit's (which adds relabelling and diagnostics).
+    assert 0 < dp_fit.extras["sampling_s"] < dp_fit.runtime_s
     np.testing.assert_array_equal(tree["observed_data"]["states"].values, demos.states)
     np.testing.assert_array_equal(tree["observed_data"]["lengths"].values, demos.lengths)
     assert np.isfinite(float(arviz.loo(tree).elpd))

@@ -119,9 +119,10 @@ NUTS_TWO_DEVICES = textwrap.dedent("""
     # a few warmup iterations (step-size and mass adaptation run per chain on each device)
     # they differ by rounding only. (NUTS trajectories amplify rounding: after 60 warmup
     # iterations the two runs' draws differ by O(1) while following the same distribution.)
-    # Each case compiles its own programs, so each model is checked in one case.
-    for model, kw, warmup, tol in (("bayes", {}, 0, 1e-6),
-                                   ("dp", dict(max_clusters=2), 5, 1e-3)):
+    # Each case compiles its own programs, so each model is checked in one case: the strict
+    # one on the DP's stick-breaking start, adaptation (shared code) on one reward.
+    for model, kw, warmup, tol in (("dp", dict(max_clusters=2), 0, 1e-6),
+                                   ("bayes", {}, 5, 1e-3)):
         common = dict(model=model, num_chains=4, num_warmup=warmup, num_samples=10, **kw)
         one = fit_nuts(*args, chain_method="vectorized", **common)
         two = fit_nuts(*args, chain_method="parallel", **common)
