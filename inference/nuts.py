@@ -182,9 +182,10 @@ def fit_nuts(
         `posterior` the ArviZ DataTree (`posterior_tree`, `inference="mcmc"`); `extras` holds
         the settings, `divergences`, `warmup_divergences`, `r_hat_max`, `ess_bulk_min` (after
         relabelling), `sampling_s` (the sampler's own time, compilation included, within
-        `runtime_s`, which adds the checks, relabelling and diagnostics) and, for mixtures, `relabel` (`kept_labels` of the kept clusters in the
-        reference labelling, `dropped_slots`, `dropped_mass`, `permuted_draws` per chain,
-        `iterations`, `r_hat_max_before`, `ess_bulk_min_before`). The per-draw slot of each
+        `runtime_s`, which adds the checks, relabelling and diagnostics) and, for mixtures,
+        `relabel` (`kept_labels` of the kept clusters in the reference labelling,
+        `dropped_slots`, `dropped_mass`, `permuted_draws` per chain, `iterations`,
+        `r_hat_max_before`, `ess_bulk_min_before`). The per-draw slot of each
         kept cluster is `posterior["sample_stats"]["slot"]`.
 
     Raises:
