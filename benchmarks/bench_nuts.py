@@ -55,7 +55,7 @@ recompilations would be cache loads.
 
     python benchmarks/bench_nuts.py            # S = 100, the mixture, S = 2500
     python benchmarks/bench_nuts.py --rows small   # only S = 100 (also: mixture, large)
-    python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test)
+    python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test; no cold NumPyro mixture)
 
 Writes `benchmarks/results/nuts.json` (`--quick`: `benchmarks/results/nuts_quick.json`, so a
 smoke run never overwrites the measured results; or `--out`) and prints a table.
@@ -291,9 +291,10 @@ def check_mixture_target(task, demos, args: tuple, seeds: tuple[int, ...]) -> No
 
 
 def bench_mixture(*, sampler: dict, keys: tuple[int, ...], size: int = 8, per_expert: int = 20,
-                  horizon: int = 30) -> dict:
+                  horizon: int = 30, cold: bool = True) -> dict:
     """NUTS on the 3-behaviour block world (`mixture_irl`, K = 3): bcirl, NumPyro dense cold
-    and warm; every sampler's draws relabelled the same way before the ESS."""
+    (unless `cold` is False: the quick run, whose size row covers the cold path) and warm;
+    every sampler's draws relabelled the same way before the ESS."""
     seeds = {"task": 0, "demonstrations": 1000, "likelihood_check": [200, 201]}
     task = block_gridworld(jax.random.key(seeds["task"]), 3, size=size, block=2,
                            reward_scale=3.0, horizon=horizon)
@@ -309,7 +310,7 @@ def bench_mixture(*, sampler: dict, keys: tuple[int, ...], size: int = 8, per_ex
     # A static number of clusters: the warm program traces the arguments.
     model = functools.partial(dense_mixture_model, num_clusters=3)
     relabelled = functools.partial(_relabelled_draws, task, demos)
-    for name, warm in (("numpyro_dense", False), ("numpyro_dense_warm", True)):
+    for name, warm in (("numpyro_dense", False), ("numpyro_dense_warm", True))[not cold:]:
         row[name] = run_numpyro(model, args, sampler, keys, draws=relabelled, warm=warm,
                                 num_features=d)
     return row | _ratios(row)
@@ -424,7 +425,7 @@ def main(argv: list[str] | None = None) -> dict:
             save()
     if "mixture" in args.rows:
         out["mixture"] = bench_mixture(sampler=sampler, keys=keys,
-                                       **(dict(size=4, per_expert=4, horizon=6)
+                                       **(dict(size=4, per_expert=4, horizon=6, cold=False)
                                           if args.quick else {}))
         save()
         _print_row(f"mixture S={out['mixture']['states']} K=3:", out["mixture"])

@@ -70,7 +70,10 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     assert mixture["seeds"] == {"task": 0, "demonstrations": 1000,
                                 "likelihood_check": [200, 201]}
     assert set(mixture["bcirl"]) == BCIRL_ENTRY | {"kept_clusters"}
-    for name in ("bcirl", "numpyro_dense", "numpyro_dense_warm"):
+    # The quick mixture row skips the cold NumPyro run (the size row covers that path).
+    assert "numpyro_dense" not in mixture and "ratio_ess_per_s" not in mixture
+    assert "ratio_ess_per_s_warm" in mixture
+    for name in ("bcirl", "numpyro_dense_warm"):
         assert ENTRY | {"kept_clusters"} <= set(mixture[name]), name
         check_entry(mixture[name], mixture)
     for name in ("bcirl", "numpyro_dense_warm"):

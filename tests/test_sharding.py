@@ -2,6 +2,7 @@
 
 Two CPU devices need XLA_FLAGS before JAX starts, so that check runs in a subprocess."""
 
+import json
 import os
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 from jax.sharding import Mesh
 
+from bcirl.inference import fit_em
 from bcirl.inference.base import make_problem
 from bcirl.inference.sharding import shard_problem
 from bcirl.models import InputError
@@ -45,17 +47,20 @@ TWO_DEVICES = textwrap.dedent("""
 """)
 
 
-def run_on_two_devices(script: str) -> None:
+def run_on_two_devices(script: str) -> list[str]:
     """Run `script` in a Python subprocess that sees two CPU devices (XLA reads the flag at
-    start-up) and check that it printed "ok"."""
+    start-up), check that it printed "ok" last, and return its lines of output."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                JAX_PLATFORMS="cpu")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           env=env, timeout=600)
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
+    return proc.stdout.strip().splitlines()
 
 
 FITS_TWO_DEVICES = textwrap.dedent("""
+    import json
+
     import jax, numpy as np
     from bcirl.inference import fit_em, fit_maxent
     from bcirl.inference.sharding import demo_mesh
@@ -71,24 +76,31 @@ FITS_TWO_DEVICES = textwrap.dedent("""
                                rtol=1e-5)
     assert two.per_demo_log_likelihood.shape == (5,)
     # The small EM problem of the quick tests (tests/conftest.py SmallEM), 11 demonstrations:
-    # padded to 12, 6 per device.
+    # padded to 12, 6 per device. Its one-device fit runs in the test's own process, on the
+    # program the small_em tests compiled; this prints the two-device fit for it.
     task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0, horizon=8)
     demos, labels = task.labelled_demonstrations(jax.random.key(1), 6)
     demos = demos.take(np.arange(11))
     kw = dict(max_clusters=4, prior_scale=3.0, restarts=2, max_iterations=10,
               min_iterations=10, settle_iterations=5)
-    one = fit_em(jax.random.key(0), task.mdp, task.features, demos, **kw)
     two = fit_em(jax.random.key(0), task.mdp, task.features, demos, mesh=demo_mesh(), **kw)
-    assert one.num_clusters == two.num_clusters
-    assert np.array_equal(one.assignments, two.assignments)
-    np.testing.assert_allclose(one.weights, two.weights, rtol=1e-3, atol=1e-3)
-    assert two.responsibilities.shape == (11, two.num_clusters)
+    print(json.dumps(dict(weights=np.asarray(two.weights).tolist(),
+                          assignments=np.asarray(two.assignments).tolist(),
+                          responsibilities=np.asarray(two.responsibilities).shape)))
     print("ok")
 """)
 
 
-def test_fits_with_a_mesh_give_the_numbers_of_one_device():
-    run_on_two_devices(FITS_TWO_DEVICES)
+@pytest.mark.xdist_group("small_em")
+def test_fits_with_a_mesh_give_the_numbers_of_one_device(small_em):
+    two = json.loads(run_on_two_devices(FITS_TWO_DEVICES)[-2])
+    task, demos, _ = small_em.data(1)
+    one = fit_em(jax.random.key(0), task.mdp, task.features, demos.take(np.arange(11)),
+                 **small_em.em_kw)
+    assert one.num_clusters == len(two["weights"])
+    assert np.array_equal(one.assignments, two["assignments"])
+    np.testing.assert_allclose(one.weights, two["weights"], rtol=1e-3, atol=1e-3)
+    assert two["responsibilities"] == [11, one.num_clusters]
 
 
 def test_two_devices_give_the_numbers_of_one():
