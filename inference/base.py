@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import numbers
 import sys
 from collections.abc import Callable
@@ -42,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models.buckets import bucket_size
 from bcirl.models.mixture import check_problem
 
 __all__ = [
@@ -124,15 +124,6 @@ def static_partial(fn: Callable, **keywords) -> Callable:
             raise InputError(f"hyperparameter {name!r} must be hashable (a number, string, "
                              f"tuple or frozen dataclass), got {type(value).__name__}") from None
     return _StaticPartial(fn, tuple(sorted(keywords.items())))
-
-
-def bucket_size(n: int) -> int:
-    """The smallest of 1, 2, 3, 4, 6, 8, 12, 16, 24, ... (2^k and 3 * 2^(k-1)) that is >= n;
-    padding wastes at most a third."""
-    if n <= 4:
-        return max(int(n), 1)
-    k = math.ceil(math.log2(n))
-    return 3 * 2 ** (k - 2) if 3 * 2 ** (k - 2) >= n else 2**k
 
 
 def padded_leaves(demos: Demonstrations, num_demos: int, length: int) -> list[np.ndarray]:

@@ -6,9 +6,11 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import _arguments as args
 from . import _validation as v
+from .buckets import bucket_size
 from .errors import InputError
 from .mdp import Demonstrations, TabularMDP
 
@@ -69,8 +71,15 @@ def sample_demonstrations(
         length = mdp.horizon
     num_demos = v.positive_int("num_demos", num_demos)
     length = v.positive_int("length", length, cap=v.MAX_HORIZON)
-    states, actions, lengths = _sample_arrays(key, mdp, log_policy, num_demos, length)
-    return Demonstrations(states, actions, lengths)
+    # Drawn for a bucketed N and cut to N: one compiled sampler serves similar N, and the
+    # draws are those of N (`jax.random.split(key, m)[:n] == split(key, n)` with JAX's
+    # partitionable threefry, the default; tests/test_sampling.py checks it).
+    bucket = bucket_size(num_demos)
+    arrays = _sample_arrays(key, mdp, log_policy, bucket, length)
+    if bucket > num_demos:  # eagerly, cut on the host (slicing a new shape would compile)
+        arrays = [x[:num_demos] if isinstance(x, jax.core.Tracer)
+                  else jax.device_put(np.asarray(x)[:num_demos]) for x in arrays]
+    return Demonstrations(*arrays)
 
 
 @partial(jax.jit, static_argnames=("num_demos", "length"))

@@ -52,6 +52,25 @@ def test_deterministic_per_key():
     assert not np.array_equal(a.states, c.states) and not np.array_equal(a.actions, c.actions)
 
 
+def test_fewer_demonstrations_are_the_first_of_more_and_share_one_sampler():
+    # The sampler draws a bucketed N and keeps the first N, so N demonstrations are the first
+    # N of any larger draw with the same key (5 and 6 share the bucket of 6; 8 is its own),
+    # and 5 and 6 demonstrations compile one sampler between them.
+    from bcirl.models.sampling import _sample_arrays
+
+    mdp, _, pi = problem()
+    logpi = jnp.log(jnp.asarray(pi, jnp.float32))
+    eight = sample_demonstrations(jax.random.key(7), mdp, logpi, 8)
+    before = _sample_arrays._cache_size()
+    five = sample_demonstrations(jax.random.key(7), mdp, logpi, 5)
+    six = sample_demonstrations(jax.random.key(7), mdp, logpi, 6)
+    assert _sample_arrays._cache_size() - before == 1
+    assert five.states.shape[0] == 5 and six.states.shape[0] == 6
+    for name in ("states", "actions", "lengths"):
+        np.testing.assert_array_equal(getattr(five, name), getattr(eight, name)[:5])
+        np.testing.assert_array_equal(getattr(six, name), getattr(eight, name)[:6])
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_demonstrations_are_valid_trajectories(seed):
     terminal = np.array([False, False, True, False])
