@@ -310,7 +310,8 @@ def bench_mixture(*, sampler: dict, keys: tuple[int, ...], size: int = 8, per_ex
     # A static number of clusters: the warm program traces the arguments.
     model = functools.partial(dense_mixture_model, num_clusters=3)
     relabelled = functools.partial(_relabelled_draws, task, demos)
-    for name, warm in (("numpyro_dense", False), ("numpyro_dense_warm", True))[not cold:]:
+    runs = ([("numpyro_dense", False)] if cold else []) + [("numpyro_dense_warm", True)]
+    for name, warm in runs:
         row[name] = run_numpyro(model, args, sampler, keys, draws=relabelled, warm=warm,
                                 num_features=d)
     return row | _ratios(row)

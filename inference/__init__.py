@@ -4,6 +4,7 @@ from .actor_critic import ActorCriticConfig, make_train
 from .base import Algorithm, IRLProblem, RunOutput, make_problem, run, static_partial
 from .comparison import KFold, compare, kfold
 from .em import EMConfig, EMInfo, EMState, em_algorithm, fit_em
+from .evidence import partition_evidence
 from .margin import MarginConfig, fit_margin, margin
 from .maxent import MaxEntConfig, fit_maxent, maxent
 from .methods import METHODS, Method
@@ -50,6 +51,7 @@ __all__: list[str] = [
     "EMConfig",
     "EMState",
     "EMInfo",
+    "partition_evidence",
     "fit_svi",
     "shard_problem",
     "demo_mesh",

@@ -47,6 +47,9 @@ def sample_demonstrations(
 ) -> Demonstrations:
     """Sample `num_demos` trajectories from `mdp.initial` following `log_policy`.
 
+    Up to a third more trajectories are drawn and dropped (N rounded up to `bucket_size(N)`,
+    so that similar N share one compiled sampler); the result is that of drawing N.
+
     Args:
         key: PRNG key; the result is a deterministic function of it.
         mdp: the MDP.
@@ -73,12 +76,13 @@ def sample_demonstrations(
     length = v.positive_int("length", length, cap=v.MAX_HORIZON)
     # Drawn for a bucketed N and cut to N: one compiled sampler serves similar N, and the
     # draws are those of N (`jax.random.split(key, m)[:n] == split(key, n)` with JAX's
-    # partitionable threefry, the default; tests/test_sampling.py checks it).
-    bucket = bucket_size(num_demos)
+    # partitionable threefry, the default; tests/test_sampling.py checks it). Without it the
+    # prefix differs, so N is drawn exactly.
+    bucket = bucket_size(num_demos) if jax.config.jax_threefry_partitionable else num_demos
     arrays = _sample_arrays(key, mdp, log_policy, bucket, length)
     if bucket > num_demos:  # eagerly, cut on the host (slicing a new shape would compile)
-        arrays = [x[:num_demos] if isinstance(x, jax.core.Tracer)
-                  else jax.device_put(np.asarray(x)[:num_demos]) for x in arrays]
+        arrays = [np.asarray(x)[:num_demos] if v.is_concrete(x) else x[:num_demos]
+                  for x in arrays]
     return Demonstrations(*arrays)
 
 

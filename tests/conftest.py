@@ -9,7 +9,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # CLI subprocesses alike), so no test writes to the user's cache folder.
 os.environ.setdefault("BCIRL_NO_CACHE", "1")
 # Instead the run shares one JAX compilation cache of its own, made fresh by the process that
-# loads this file first (the xdist controller) and removed when it exits: the two workers, the
+# loads this file first (the xdist controller) and removed when it exits: the workers, the
 # CLI subprocesses and the notebook kernels inherit it through the environment, so a program
 # compiled by one of them is loaded, not compiled again, by the others. Most of the suite's
 # time is compilation of the same fits in several processes. Set before JAX is imported,

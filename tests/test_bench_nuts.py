@@ -72,7 +72,8 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     assert set(mixture["bcirl"]) == BCIRL_ENTRY | {"kept_clusters"}
     # The quick mixture row skips the cold NumPyro run (the size row covers that path).
     assert "numpyro_dense" not in mixture and "ratio_ess_per_s" not in mixture
-    assert "ratio_ess_per_s_warm" in mixture
+    assert np.isclose(mixture["ratio_ess_per_s_warm"], mixture["bcirl"]["ess_per_s"]
+                      / mixture["numpyro_dense_warm"]["ess_per_s"])
     for name in ("bcirl", "numpyro_dense_warm"):
         assert ENTRY | {"kept_clusters"} <= set(mixture[name]), name
         check_entry(mixture[name], mixture)

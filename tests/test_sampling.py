@@ -61,14 +61,17 @@ def test_fewer_demonstrations_are_the_first_of_more_and_share_one_sampler():
     mdp, _, pi = problem()
     logpi = jnp.log(jnp.asarray(pi, jnp.float32))
     eight = sample_demonstrations(jax.random.key(7), mdp, logpi, 8)
-    before = _sample_arrays._cache_size()
     five = sample_demonstrations(jax.random.key(7), mdp, logpi, 5)
+    after_five = _sample_arrays._cache_size()
     six = sample_demonstrations(jax.random.key(7), mdp, logpi, 6)
-    assert _sample_arrays._cache_size() - before == 1
+    assert _sample_arrays._cache_size() == after_five  # 6 ran 5's program
+    # Under jit (the module's `sample`) the cut is traced: the same draws.
+    traced = sample(jax.random.key(7), mdp, logpi, num_demos=5)
     assert five.states.shape[0] == 5 and six.states.shape[0] == 6
     for name in ("states", "actions", "lengths"):
         np.testing.assert_array_equal(getattr(five, name), getattr(eight, name)[:5])
         np.testing.assert_array_equal(getattr(six, name), getattr(eight, name)[:6])
+        np.testing.assert_array_equal(getattr(traced, name), getattr(five, name))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

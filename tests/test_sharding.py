@@ -81,8 +81,7 @@ FITS_TWO_DEVICES = textwrap.dedent("""
     task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0, horizon=8)
     demos, labels = task.labelled_demonstrations(jax.random.key(1), 6)
     demos = demos.take(np.arange(11))
-    kw = dict(max_clusters=4, prior_scale=3.0, restarts=2, max_iterations=10,
-              min_iterations=10, settle_iterations=5)
+    kw = SMALL_EM_KW  # filled in by the test: tests/conftest.py SmallEM.em_kw
     two = fit_em(jax.random.key(0), task.mdp, task.features, demos, mesh=demo_mesh(), **kw)
     print(json.dumps(dict(weights=np.asarray(two.weights).tolist(),
                           assignments=np.asarray(two.assignments).tolist(),
@@ -93,7 +92,8 @@ FITS_TWO_DEVICES = textwrap.dedent("""
 
 @pytest.mark.xdist_group("small_em")
 def test_fits_with_a_mesh_give_the_numbers_of_one_device(small_em):
-    two = json.loads(run_on_two_devices(FITS_TWO_DEVICES)[-2])
+    script = FITS_TWO_DEVICES.replace("SMALL_EM_KW", repr(small_em.em_kw))
+    two = json.loads([line for line in run_on_two_devices(script) if line.startswith("{")][-1])
     task, demos, _ = small_em.data(1)
     one = fit_em(jax.random.key(0), task.mdp, task.features, demos.take(np.arange(11)),
                  **small_em.em_kw)
