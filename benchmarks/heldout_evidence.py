@@ -10,11 +10,17 @@ partition is scored by `partition_evidence`, the Laplace log evidence EM maximis
 - the best partition one *dissolve* away from EM's: every demonstration of one cluster goes
   to the other cluster that explains it best (log mixing + log-likelihood under the fit);
 - the best one *move* away: the m members of cluster k that cluster j explains best relative
-  to k (largest `ll_nj - ll_nk`) go to j, over every k, j and m.
+  to k (largest `ll_nj - ll_nk`) go to j, over every k, j and m;
+- greedily on: from the best of those, the best dissolve or move again, while the evidence
+  rises (at most `ROUNDS` rounds; the rankings use each group's MAP reward by `fit_maxent`).
 
-If the true partition scores below EM's, or below a partition one move away, the objective
-itself prefers a wrong partition there, and no search under it reaches the oracle; if it
-scores above all of them, EM's search failed.
+Each score is of the clustering one polish (an E-step and refits) reaches from the given
+partition, which can move demonstrations; every ARI reported is of that scored clustering.
+
+If the true partition scores below EM's, or below a partition greedy search reaches from it,
+the objective itself prefers a wrong partition there, and no search under it reaches the
+oracle ("objective"); if it scores above all of them, EM's search failed ("search", as far
+as these moves can tell).
 
     python benchmarks/heldout_evidence.py            # the six misses
     python benchmarks/heldout_evidence.py 101 125    # chosen seeds
@@ -35,13 +41,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcirl.inference import adjusted_rand_index, fit_em, partition_evidence
+from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, partition_evidence
 from bcirl.models.mixture import cluster_log_likelihoods
 from bcirl.tasks import block_gridworld
 
 #: every held-out seed (of 100-129) on which EM missed the oracle ARI by more than 0.05
 MISSES = (101, 103, 112, 115, 121, 125)
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
+ROUNDS = 3  # greedy rounds at most
 
 
 def dissolves(labels: np.ndarray, loglik: np.ndarray, log_mix: np.ndarray):
@@ -68,8 +75,20 @@ def moves(labels: np.ndarray, loglik: np.ndarray):
                 yield (int(k), int(j), m), new
 
 
+def group_fit(task, demos, partition: np.ndarray):
+    """`(N, G)` log-likelihoods under each group's MAP reward (prior N(0, SCALE^2), by
+    `fit_maxent`) and the `(G,)` log group shares."""
+    groups = np.unique(partition)
+    weights = np.stack([fit_maxent(task.mdp, task.features,
+                                   demos.take(np.flatnonzero(partition == g)),
+                                   l2=1.0 / SCALE**2).weights[0] for g in groups])
+    loglik = np.asarray(cluster_log_likelihoods(task.mdp, task.features, demos,
+                                                jnp.asarray(weights)))
+    return loglik, np.log(np.bincount(np.searchsorted(groups, partition)) / len(partition))
+
+
 def diagnose(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: int = PER_EXPERT,
-             **em_kw) -> dict:
+             rounds: int = ROUNDS, **em_kw) -> dict:
     task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
                            horizon=horizon)
     demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
@@ -83,28 +102,40 @@ def diagnose(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: in
                  prior_scale=SCALE, **em_kw)
     ev_kw = dict(alpha=1.0, prior_scale=SCALE, max_clusters=em_kw["max_clusters"])
 
-    def score(partition):
-        return partition_evidence(task.mdp, task.features, demos, partition, **ev_kw)[0]
+    def scores(partitions):
+        """Evidence and the scored clusterings' assignments (the polishing E-step can move
+        demonstrations; the ARI reported is of where they went)."""
+        out = partition_evidence(task.mdp, task.features, demos, np.stack(partitions), **ev_kw)
+        return out.score, out.assignments
 
-    assigned = np.asarray(fit.assignments)
-    loglik = np.asarray(cluster_log_likelihoods(task.mdp, task.features, demos, fit.weights))
-    log_mix = np.log(np.maximum(np.asarray(fit.mixing), 1e-30))
+    assigned = np.unique(np.asarray(fit.assignments), return_inverse=True)[1]
+    (em_evidence, true_evidence), (em_scored, true_scored) = scores([assigned, labels])
     row = {"seed": seed, "oracle_ari": oracle, "em_ari": adjusted_rand_index(labels, assigned),
            "num_clusters": fit.num_clusters, "em_score": fit.extras["score"],
-           "em_partition_evidence": score(assigned), "true_evidence": score(labels)}
-    for name, candidates in (("dissolve", dissolves(assigned, loglik, log_mix)),
-                             ("move", moves(assigned, loglik))):
-        best = max(((score(p), what, p) for what, p in candidates), key=lambda c: c[0],
-                   default=None)
-        row[f"best_{name}"] = None if best is None else {
-            "evidence": best[0], "which": list(best[1]),
-            "ari": adjusted_rand_index(labels, best[2]),
-            "num_clusters": int(len(np.unique(best[2])))}
-    reachable = max([row["em_partition_evidence"]] + [row[f"best_{n}"]["evidence"]
-                                                      for n in ("dissolve", "move")
-                                                      if row[f"best_{n}"] is not None])
-    row["true_minus_best_reachable"] = row["true_evidence"] - reachable
-    row["verdict"] = ("objective" if row["true_evidence"] <= reachable else "search")
+           "em_partition_evidence": float(em_evidence), "true_evidence": float(true_evidence),
+           "true_scored_ari": adjusted_rand_index(labels, true_scored), "greedy": []}
+    # Greedy local search under EM's objective: the best dissolve or move of the current
+    # partition, while it raises the evidence.
+    current, best = np.unique(em_scored, return_inverse=True)[1], float(em_evidence)
+    for _ in range(rounds):
+        loglik, log_mix = group_fit(task, demos, current)
+        candidates = [("dissolve", what, p) for what, p in dissolves(current, loglik, log_mix)]
+        candidates += [("move", what, p) for what, p in moves(current, loglik)]
+        values, scored = scores([p for *_, p in candidates])
+        i = int(np.argmax(values))
+        if values[i] <= best:
+            break
+        kind, what, _ = candidates[i]
+        current = np.unique(scored[i], return_inverse=True)[1]
+        best = float(values[i])
+        row["greedy"].append({"kind": kind, "which": list(what), "evidence": best,
+                              "ari": adjusted_rand_index(labels, current),
+                              "num_clusters": int(current.max() + 1),
+                              "candidates": len(candidates)})
+    row["best_reachable_evidence"] = best
+    row["best_reachable_ari"] = adjusted_rand_index(labels, current)
+    row["true_minus_best_reachable"] = float(true_evidence) - best
+    row["verdict"] = "objective" if true_evidence <= best else "search"
     row["seconds"] = time.perf_counter() - start
     return row
 
@@ -125,13 +156,12 @@ def main(argv=None) -> int:
         for seed in args.seeds or MISSES:
             rows.append(diagnose(seed))
             r = rows[-1]
+            steps = ", ".join(f"{g['kind']} {g['which']} -> {g['evidence']:.2f} (ARI "
+                              f"{g['ari']:.3f}, K = {g['num_clusters']})" for g in r["greedy"])
             print(f"seed {seed}: oracle ARI {r['oracle_ari']:.3f}, EM {r['em_ari']:.3f} "
                   f"(K = {r['num_clusters']}); evidence EM {r['em_partition_evidence']:.2f}, "
-                  f"truth {r['true_evidence']:.2f}, best dissolve "
-                  f"{r['best_dissolve']['evidence']:.2f} (ARI {r['best_dissolve']['ari']:.3f}),"
-                  f" best move {r['best_move']['evidence']:.2f} (ARI "
-                  f"{r['best_move']['ari']:.3f}): {r['verdict']}; {r['seconds']:.0f} s",
-                  flush=True)
+                  f"truth {r['true_evidence']:.2f}; greedy: {steps or 'no move raises it'}; "
+                  f"{r['verdict']}; {r['seconds']:.0f} s", flush=True)
     out = {"quick": args.quick, "command": " ".join(["python", "benchmarks/heldout_evidence.py",
                                                       *(sys.argv[1:] if argv is None
                                                         else argv)]),

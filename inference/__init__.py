@@ -4,7 +4,7 @@ from .actor_critic import ActorCriticConfig, make_train
 from .base import Algorithm, IRLProblem, RunOutput, make_problem, run, static_partial
 from .comparison import KFold, compare, kfold
 from .em import EMConfig, EMInfo, EMState, em_algorithm, fit_em
-from .evidence import partition_evidence
+from .evidence import PartitionEvidence, partition_evidence
 from .margin import MarginConfig, fit_margin, margin
 from .maxent import MaxEntConfig, fit_maxent, maxent
 from .methods import METHODS, Method
@@ -52,6 +52,7 @@ __all__: list[str] = [
     "EMState",
     "EMInfo",
     "partition_evidence",
+    "PartitionEvidence",
     "fit_svi",
     "shard_problem",
     "demo_mesh",

@@ -10,6 +10,7 @@ prefers the fit's answer to the truth (then no search under this model reaches t
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,31 +19,54 @@ import numpy as np
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
 from ._clustering import check_clustering_inputs, check_counts
-from ._em_moves import polish, refit_one
+from ._em_moves import cluster_loglik, polish, refit_one, refresh
 from ._em_step import EMConfig, EMState
 from .base import make_problem
 
-__all__ = ["partition_evidence"]
+__all__ = ["PartitionEvidence", "partition_evidence"]
+
+
+class PartitionEvidence(NamedTuple):
+    """What `partition_evidence` scored.
+
+    Attributes:
+        score: the Laplace log evidence (float, or `(P,)` for P partitions).
+        log_likelihood: the marginal log-likelihood of the demonstrations (likewise).
+        assignments: `(N,)` (or `(P, N)`) each demonstration's most responsible group in the
+            scored clustering, numbered as the groups of the input in sorted order of their
+            ids: the polishing E-steps can move demonstrations, and the score is of where
+            they went.
+    """
+
+    score: float | np.ndarray
+    log_likelihood: float | np.ndarray
+    assignments: np.ndarray
 
 
 @functools.partial(jax.jit, static_argnames=("config", "passes"))
 def _score(problem, labels, *, config: EMConfig, passes: int):
-    """`(score, log_likelihood)` after `passes` polishes from the hard partition `labels`
-    (`(N_b,)` ints in `[0, K)`; padding rows are masked out by one-hot times `demo_mask`)."""
+    """`(score, log_likelihood, assignments (N_b,))` after `passes` polishes from the hard
+    partition `labels` (`(N_b,)` ints in `[0, K)`; padding rows are masked out by one-hot
+    times `demo_mask`)."""
     mask = problem.demo_mask
     resp = jax.nn.one_hot(labels, config.num_slots, dtype=mask.dtype) * mask[:, None]
     mass = resp.sum(axis=0)
     active = mass > 0
     start = jnp.full(problem.features.num_features, config.prior_mean, mask.dtype)
-    weights = jax.vmap(lambda r: refit_one(start, r, problem, config), in_axes=1)(resp)
-    weights = jnp.where(active[:, None], weights, config.prior_mean)
+    def refit(args):  # occupied slots only (a real branch; most of the K are empty)
+        r, on = args
+        return jax.lax.cond(on, lambda: refit_one(start, r, problem, config), lambda: start)
+
+    weights = jax.lax.map(refit, (resp.T, active))
     zero = jnp.zeros((), mask.dtype)
     # `polish` reads weights, mass and active and refreshes the rest it reports; the
     # iteration bookkeeping is a shell.
     state = EMState(weights, mass, active, (), zero, zero, jnp.array(0, jnp.int32),
                     jnp.array(False), zero, jnp.array(0, jnp.int32), jnp.array(False))
     state = jax.lax.fori_loop(0, passes, lambda _, s: polish(s, problem, config), state)
-    return state.score, state.log_likelihood
+    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    resp, _ = refresh(loglik, state.mass, state.active, mask)
+    return state.score, state.log_likelihood, jnp.argmax(resp, axis=1)
 
 
 def partition_evidence(
@@ -56,7 +80,7 @@ def partition_evidence(
     prior_scale: float = 1.0,
     temperature: float = 1.0,
     merge_steps: int = 20,
-    passes: int = 4,
+    passes: int = 1,
     max_clusters: int = 10,
 ) -> tuple[float, float]:
     """The Laplace log evidence that `fit_em` maximises, of the partition `labels`.
@@ -65,25 +89,26 @@ def partition_evidence(
     (`merge_steps` L-BFGS iterations from the prior mean, as EM refits a merged cluster);
     then `passes` polishes, each one E-step (the demonstrations' responsibilities under the
     groups' rewards and masses) and an L-BFGS refit of every group, as `fit_em` ends its
-    fits. The score is of the soft clustering so reached, which starts at `labels` and moves
-    little from a partition the rewards support; it is `fit_em`'s `extras["score"]` for
-    EM's own assignments up to that polishing. Approximate, as EM's objective is: a Laplace
-    approximation of each cluster's marginal likelihood and the Ewens probability of the
-    soft masses (see `log_evidence`). Equal hyperparameters to the fit's make the scores
-    comparable.
+    fits with one. The score is of the soft clustering so reached, which starts at `labels`
+    but can move demonstrations a partition's rewards do not support (`assignments` says
+    where they went); for EM's own assignments it is `fit_em`'s `extras["score"]`.
+    Approximate, as EM's objective is: a Laplace approximation of each cluster's marginal
+    likelihood and the Ewens probability of the soft masses (see `log_evidence`). Equal
+    hyperparameters to the fit's make the scores comparable.
 
     Args:
         mdp, features, demos: the problem (validated as `fit_em` does).
         labels: `(N,)` integer group of each demonstration; any ids (only which
-            demonstrations share one matters), at most `max_clusters` distinct ones.
+            demonstrations share one matters), at most `max_clusters` distinct ones. Or
+            `(P, N)`: P partitions, validated once and scored one after another by the
+            same compiled program.
         alpha, prior_mean, prior_scale, temperature, merge_steps: as in `fit_em`.
         passes: polishes after the refit (integer >= 1; each ends by scoring).
         max_clusters: the slots of the compiled program (partitions with up to this many
             groups share it; capped at N).
 
     Returns:
-        `(score, log_likelihood)`: the log evidence and the marginal log-likelihood of the
-        demonstrations, floats.
+        `PartitionEvidence(score, log_likelihood, assignments)`.
 
     Raises:
         InputError: labels of the wrong length, not integers, or more distinct groups than
@@ -96,20 +121,29 @@ def partition_evidence(
     check_counts(merge_steps=merge_steps)
     check_counts(passes=passes)
     raw = np.asarray(labels)
-    if raw.shape != (demos.num_demos,):
-        raise InputError(f"labels must have shape ({demos.num_demos},), one per "
-                         f"demonstration, got {raw.shape}")
+    n = demos.num_demos
+    if raw.shape[-1:] != (n,) or raw.ndim not in (1, 2) or raw.size == 0:
+        raise InputError(f"labels must have shape ({n},), one per demonstration, or (P, {n}) "
+                         f"for P partitions, got {raw.shape}")
     if raw.dtype.kind not in "iu":
         if raw.dtype.kind != "f" or not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
             raise InputError(f"labels must be integers, got dtype {raw.dtype}")
-    _, ids = np.unique(raw, return_inverse=True)
-    if ids.max() + 1 > k:
-        raise InputError(f"labels hold {ids.max() + 1} groups, more than max_clusters={k}")
+    rows = raw.reshape(-1, n)
+    ids = np.stack([np.unique(row, return_inverse=True)[1] for row in rows])
+    groups = int(ids.max()) + 1
+    if groups > k:
+        raise InputError(f"labels hold {groups} groups, more than max_clusters={k}")
     config = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
                       prior_scale=float(prior_scale), temperature=float(temperature),
                       merge_steps=int(merge_steps), num_slots=k)
     problem = make_problem(mdp, features, demos)
-    padded = np.zeros(problem.demo_mask.shape[0], np.int32)
-    padded[:demos.num_demos] = ids
-    score, ll = _score(problem, jax.device_put(padded), config=config, passes=int(passes))
-    return float(score), float(ll)
+    padded = np.zeros((len(rows), problem.demo_mask.shape[0]), np.int32)
+    padded[:, :n] = ids
+    out = [jax.device_get(_score(problem, jax.device_put(row), config=config,
+                                 passes=int(passes))) for row in padded]
+    score = np.array([o[0] for o in out], float)
+    ll = np.array([o[1] for o in out], float)
+    assignments = np.stack([o[2][:n] for o in out]).astype(int)
+    if raw.ndim == 1:
+        return PartitionEvidence(float(score[0]), float(ll[0]), assignments[0])
+    return PartitionEvidence(score, ll, assignments)

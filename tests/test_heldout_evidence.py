@@ -15,10 +15,10 @@ def test_quick_run_scores_the_partitions_and_gives_a_verdict(tmp_path, load_benc
     assert script.main(["--quick", "--out", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert row["seed"] == 100 and np.isfinite(row["true_evidence"])
-    reachable = [row["em_partition_evidence"]] + [row[k]["evidence"] for k in
-                                                  ("best_dissolve", "best_move") if row[k]]
-    assert row["true_minus_best_reachable"] == pytest.approx(
-        row["true_evidence"] - max(reachable))
+    path = [row["em_partition_evidence"]] + [step["evidence"] for step in row["greedy"]]
+    assert all(np.diff(path) > 0)  # greedy: every step raises it
+    assert row["best_reachable_evidence"] == pytest.approx(path[-1])
+    assert row["true_minus_best_reachable"] == pytest.approx(row["true_evidence"] - path[-1])
     assert row["verdict"] == ("objective" if row["true_minus_best_reachable"] <= 0
                               else "search")
 
