@@ -5,7 +5,10 @@ seeds 101 and 103 failed and were diagnosed (2026-12-15), a second held-out set,
 (`--second`), was fixed before any of it was run, for the algorithm changes made after that
 diagnosis; both sets are reported. A third set, seeds 120-129 (`--third`), was fixed
 (2026-12-15, 12:06 UTC) before any was run, for the merge proposals ranked by `cross_fit`;
-all three sets are reported. Data as
+all three sets are reported. A fourth set, seeds 130-139 (`--fourth`), was fixed (2026-12-15,
+18:49 UTC) before any was run, for `--refine`: each EM fit followed by `refine_partition`
+(greedy dissolve/move search under EM's objective; the diagnosis of the misses of the first
+three sets, `heldout_evidence.py`, motivated it). Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults and key = seed. For each seed it records EM's ARI
@@ -15,6 +18,7 @@ number of clusters and the wall time.
     python benchmarks/heldout_clustering.py            # seeds 100-109
     python benchmarks/heldout_clustering.py --second   # seeds 110-119
     python benchmarks/heldout_clustering.py --third    # seeds 120-129
+    python benchmarks/heldout_clustering.py --fourth --refine   # 130-139, EM and refined
     python benchmarks/heldout_clustering.py --quick    # one small seed (smoke test)
 
 Writes `benchmarks/results/heldout_clustering.json` (or `--out`).
@@ -33,19 +37,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcirl.inference import adjusted_rand_index, fit_em
+from bcirl.inference.refine import refine_partition
 from bcirl.models.mixture import cluster_log_likelihoods
 from bcirl.tasks import block_gridworld
 
 SEEDS = tuple(range(100, 110))
 SECOND_SEEDS = tuple(range(110, 120))  # fixed 2026-12-15 before any was run
 THIRD_SEEDS = tuple(range(120, 130))   # fixed 2026-12-15 12:06 UTC before any was run
+FOURTH_SEEDS = tuple(range(130, 140))  # fixed 2026-12-15 18:49 UTC before any was run
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
 
 
 def evaluate(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: int = PER_EXPERT,
-             **em_kw) -> dict:
+             refine: bool = False, **em_kw) -> dict:
     task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
                            horizon=horizon)
     demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
@@ -58,10 +64,21 @@ def evaluate(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: in
                  prior_scale=SCALE, **em_kw)
     seconds = time.perf_counter() - start
     ari = adjusted_rand_index(labels, fit.assignments)
-    return {"seed": seed, "oracle_ari": oracle, "em_ari": ari, "gap": oracle - ari,
-            "within_tolerance": bool(ari >= oracle - TOLERANCE),
-            "num_clusters": fit.num_clusters, "seconds": seconds,
-            "restart_scores": fit.extras["restart_scores"]}
+    row = {"seed": seed, "oracle_ari": oracle, "em_ari": ari, "gap": oracle - ari,
+           "within_tolerance": bool(ari >= oracle - TOLERANCE),
+           "num_clusters": fit.num_clusters, "seconds": seconds,
+           "restart_scores": fit.extras["restart_scores"]}
+    if refine:
+        start = time.perf_counter()
+        refined = refine_partition(task.mdp, task.features, demos, fit.assignments,
+                                   alpha=1.0, prior_scale=SCALE,
+                                   max_clusters=em_kw["max_clusters"])
+        r_ari = adjusted_rand_index(labels, refined.assignments)
+        row["refined"] = {"ari": r_ari, "within_tolerance": bool(r_ari >= oracle - TOLERANCE),
+                          "num_clusters": int(refined.assignments.max()) + 1,
+                          "score": refined.score, "start_score": refined.start_score,
+                          "steps": refined.steps, "seconds": time.perf_counter() - start}
+    return row
 
 
 def main(argv=None) -> int:
@@ -71,32 +88,48 @@ def main(argv=None) -> int:
                         help="the second held-out set, seeds 110-119")
     parser.add_argument("--third", action="store_true",
                         help="the third held-out set, seeds 120-129")
+    parser.add_argument("--fourth", action="store_true",
+                        help="the fourth held-out set, seeds 130-139")
+    parser.add_argument("--refine", action="store_true",
+                        help="also refine each EM fit by greedy search (refine_partition)")
     parser.add_argument("--out", default=None, help="results file (default "
                         "benchmarks/results/heldout_clustering.json, _second.json with "
                         "--second, _third.json with --third)")
     args = parser.parse_args(argv)
-    if args.second and args.third:
-        parser.error("--second and --third name different seed sets; give one")
-    suffix = "_second" if args.second else "_third" if args.third else ""
+    if args.second + args.third + args.fourth > 1:
+        parser.error("--second, --third and --fourth name different seed sets; give one")
+    suffix = ("_second" if args.second else "_third" if args.third else
+              "_fourth" if args.fourth else "") + ("_refined" if args.refine else "")
     if args.out is None:
         args.out = str(Path(__file__).parent / "results" / f"heldout_clustering{suffix}.json")
     if args.quick:
         # The small EM problem of the other smoke tests (tests/conftest.py SMALL_EM: 4x4,
         # horizon 8, 12 demonstrations, K = 4), so one compiled program serves them all.
         rows = [evaluate(100, size=4, horizon=8, per_expert=4, max_clusters=4,
-                         max_iterations=10, min_iterations=10, settle_iterations=5)]
+                         max_iterations=10, min_iterations=10, settle_iterations=5,
+                         refine=args.refine)]
     else:
         rows = []
-        for seed in SECOND_SEEDS if args.second else THIRD_SEEDS if args.third else SEEDS:
-            rows.append(evaluate(seed))
+        seeds = (SECOND_SEEDS if args.second else THIRD_SEEDS if args.third else
+                 FOURTH_SEEDS if args.fourth else SEEDS)
+        for seed in seeds:
+            rows.append(evaluate(seed, refine=args.refine))
             r = rows[-1]
+            refined = (f"  refined ARI {r['refined']['ari']:.3f} (clusters "
+                       f"{r['refined']['num_clusters']}, {r['refined']['seconds']:.1f}s)"
+                       if args.refine else "")
             print(f"seed {seed}: oracle ARI {r['oracle_ari']:.3f}  EM ARI {r['em_ari']:.3f}  "
-                  f"clusters {r['num_clusters']}  {r['seconds']:.1f}s", flush=True)
+                  f"clusters {r['num_clusters']}  {r['seconds']:.1f}s{refined}", flush=True)
     passed = sum(r["within_tolerance"] for r in rows)
     out = {"seeds": [r["seed"] for r in rows], "tolerance": TOLERANCE, "required": REQUIRED,
            "within_tolerance": passed, "met": (not args.quick) and passed >= REQUIRED,
            "quick": args.quick, "rows": rows}
     print(f"EM within {TOLERANCE} of the oracle ARI on {passed} of {len(rows)} seeds")
+    if args.refine:
+        refined = sum(r["refined"]["within_tolerance"] for r in rows)
+        out.update(refined_within_tolerance=refined,
+                   refined_met=(not args.quick) and refined >= REQUIRED)
+        print(f"refined: within {TOLERANCE} of the oracle ARI on {refined} of {len(rows)}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1, allow_nan=False))
     return 0

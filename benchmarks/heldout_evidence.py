@@ -17,10 +17,10 @@ partition is scored by `partition_evidence`, the Laplace log evidence EM maximis
 Each score is of the clustering one polish (an E-step and refits) reaches from the given
 partition, which can move demonstrations; every ARI reported is of that scored clustering.
 
-If the true partition scores below EM's, or below a partition greedy search reaches from it,
-the objective itself prefers a wrong partition there, and no search under it reaches the
-oracle ("objective"); if it scores above all of them, EM's search failed ("search", as far
-as these moves can tell).
+Verdicts: "search" when the greedy search reaches a clustering within 0.05 of the oracle ARI
+(EM stopped short of a partition its own objective prefers); "objective" when it does not and
+the true partition scores no higher than what it reached (the objective prefers a miss, and
+no search under it reaches the oracle); "unresolved" otherwise.
 
     python benchmarks/heldout_evidence.py            # the six misses
     python benchmarks/heldout_evidence.py 101 125    # chosen seeds
@@ -41,7 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, partition_evidence
+from bcirl.inference import adjusted_rand_index, fit_em, partition_evidence
+from bcirl.inference.refine import refine_partition
 from bcirl.models.mixture import cluster_log_likelihoods
 from bcirl.tasks import block_gridworld
 
@@ -49,42 +50,18 @@ from bcirl.tasks import block_gridworld
 MISSES = (101, 103, 112, 115, 121, 125)
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 ROUNDS = 3  # greedy rounds at most
+TOLERANCE = 0.05  # as in heldout_clustering.py
 
 
-def dissolves(labels: np.ndarray, loglik: np.ndarray, log_mix: np.ndarray):
-    """Each cluster's demonstrations handed to the best other cluster: `(k, labels)` pairs."""
-    for k in np.unique(labels):
-        others = np.array([j for j in range(loglik.shape[1]) if j != k])
-        new = labels.copy()
-        members = labels == k
-        new[members] = others[np.argmax((log_mix[others] + loglik[:, others])[members], 1)]
-        yield (int(k),), new
-
-
-def moves(labels: np.ndarray, loglik: np.ndarray):
-    """The top-m members of k by `ll_nj - ll_nk` moved to j: `((k, j, m), labels)` pairs."""
-    for k in np.unique(labels):
-        members = np.flatnonzero(labels == k)
-        for j in np.unique(labels):
-            if j == k:
-                continue
-            order = members[np.argsort(-(loglik[members, j] - loglik[members, k]))]
-            for m in range(1, len(members)):
-                new = labels.copy()
-                new[order[:m]] = j
-                yield (int(k), int(j), m), new
-
-
-def group_fit(task, demos, partition: np.ndarray):
-    """`(N, G)` log-likelihoods under each group's MAP reward (prior N(0, SCALE^2), by
-    `fit_maxent`) and the `(G,)` log group shares."""
-    groups = np.unique(partition)
-    weights = np.stack([fit_maxent(task.mdp, task.features,
-                                   demos.take(np.flatnonzero(partition == g)),
-                                   l2=1.0 / SCALE**2).weights[0] for g in groups])
-    loglik = np.asarray(cluster_log_likelihoods(task.mdp, task.features, demos,
-                                                jnp.asarray(weights)))
-    return loglik, np.log(np.bincount(np.searchsorted(groups, partition)) / len(partition))
+def verdict(oracle_ari: float, reached_ari: float, true_evidence: float,
+            reached_evidence: float) -> str:
+    """"search" when the search reaches a clustering within `TOLERANCE` of the oracle (EM
+    stopped short of it); otherwise "objective" when the truth scores no higher than what the
+    search reached (the objective prefers a miss), else "unresolved" (the truth scores higher,
+    and these moves do not reach it)."""
+    if reached_ari >= oracle_ari - TOLERANCE:
+        return "search"
+    return "objective" if true_evidence <= reached_evidence else "unresolved"
 
 
 def diagnose(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: int = PER_EXPERT,
@@ -116,26 +93,18 @@ def diagnose(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: in
            "true_scored_ari": adjusted_rand_index(labels, true_scored), "greedy": []}
     # Greedy local search under EM's objective: the best dissolve or move of the current
     # partition, while it raises the evidence.
-    current, best = np.unique(em_scored, return_inverse=True)[1], float(em_evidence)
-    for _ in range(rounds):
-        loglik, log_mix = group_fit(task, demos, current)
-        candidates = [("dissolve", what, p) for what, p in dissolves(current, loglik, log_mix)]
-        candidates += [("move", what, p) for what, p in moves(current, loglik)]
-        values, scored = scores([p for *_, p in candidates])
-        i = int(np.argmax(values))
-        if values[i] <= best:
-            break
-        kind, what, _ = candidates[i]
-        current = np.unique(scored[i], return_inverse=True)[1]
-        best = float(values[i])
-        row["greedy"].append({"kind": kind, "which": list(what), "evidence": best,
-                              "ari": adjusted_rand_index(labels, current),
-                              "num_clusters": int(current.max() + 1),
-                              "candidates": len(candidates)})
+    refined = refine_partition(task.mdp, task.features, demos, assigned, rounds=rounds,
+                               **ev_kw)
+    best, current = refined.score, refined.assignments
+    for step in refined.steps:
+        row["greedy"].append({"kind": step["kind"], "which": step["which"],
+                              "evidence": step["score"], "num_clusters": step["num_clusters"],
+                              "candidates": step["candidates"]})
+    # (Each step's ARI is not kept by `refine_partition`; the final one is below.)
     row["best_reachable_evidence"] = best
     row["best_reachable_ari"] = adjusted_rand_index(labels, current)
     row["true_minus_best_reachable"] = float(true_evidence) - best
-    row["verdict"] = "objective" if true_evidence <= best else "search"
+    row["verdict"] = verdict(oracle, row["best_reachable_ari"], float(true_evidence), best)
     row["seconds"] = time.perf_counter() - start
     return row
 
@@ -156,12 +125,13 @@ def main(argv=None) -> int:
         for seed in args.seeds or MISSES:
             rows.append(diagnose(seed))
             r = rows[-1]
-            steps = ", ".join(f"{g['kind']} {g['which']} -> {g['evidence']:.2f} (ARI "
-                              f"{g['ari']:.3f}, K = {g['num_clusters']})" for g in r["greedy"])
+            steps = ", ".join(f"{g['kind']} {g['which']} -> {g['evidence']:.2f} "
+                              f"(K = {g['num_clusters']})" for g in r["greedy"])
             print(f"seed {seed}: oracle ARI {r['oracle_ari']:.3f}, EM {r['em_ari']:.3f} "
                   f"(K = {r['num_clusters']}); evidence EM {r['em_partition_evidence']:.2f}, "
-                  f"truth {r['true_evidence']:.2f}; greedy: {steps or 'no move raises it'}; "
-                  f"{r['verdict']}; {r['seconds']:.0f} s", flush=True)
+                  f"truth {r['true_evidence']:.2f}; greedy: {steps or 'no move raises it'}; final "
+                  f"ARI {r['best_reachable_ari']:.3f}; {r['verdict']}; {r['seconds']:.0f} s",
+                  flush=True)
     out = {"quick": args.quick, "command": " ".join(["python", "benchmarks/heldout_evidence.py",
                                                       *(sys.argv[1:] if argv is None
                                                         else argv)]),

@@ -19,6 +19,7 @@ from .metrics import (
 from .nuts import fit_nuts
 from .planning_metric import score_predictions
 from .posterior_tree import posterior_tree
+from .refine import Refinement, refine_partition
 from .relabel import relabel_draws
 from .relent import fit_relent
 from .results import IRLResult
@@ -53,6 +54,8 @@ __all__: list[str] = [
     "EMInfo",
     "partition_evidence",
     "PartitionEvidence",
+    "refine_partition",
+    "Refinement",
     "fit_svi",
     "shard_problem",
     "demo_mesh",

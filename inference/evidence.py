@@ -36,16 +36,22 @@ class PartitionEvidence(NamedTuple):
             scored clustering, numbered as the groups of the input in sorted order of their
             ids: the polishing E-steps can move demonstrations, and the score is of where
             they went.
+        weights: `(K, D)` (or `(P, K, D)`) the scored clustering's rewards, one slot per
+            input group in that order (`K = max_clusters`; unused slots hold the prior mean).
+        mass: `(K,)` (or `(P, K)`) its soft assignment mass per slot (0 for unused ones).
     """
 
     score: float | np.ndarray
     log_likelihood: float | np.ndarray
     assignments: np.ndarray
+    weights: np.ndarray
+    mass: np.ndarray
 
 
 @functools.partial(jax.jit, static_argnames=("config", "passes"))
 def _score(problem, labels, *, config: EMConfig, passes: int):
-    """`(score, log_likelihood, assignments (N_b,))` after `passes` polishes from the hard
+    """`(score, log_likelihood, assignments (N_b,), weights (K, D), mass (K,))` after
+    `passes` polishes from the hard
     partition `labels` (`(N_b,)` ints in `[0, K)`; padding rows are masked out by one-hot
     times `demo_mask`)."""
     mask = problem.demo_mask
@@ -66,7 +72,8 @@ def _score(problem, labels, *, config: EMConfig, passes: int):
     state = jax.lax.fori_loop(0, passes, lambda _, s: polish(s, problem, config), state)
     loglik = cluster_loglik(problem, state.weights, config.temperature)
     resp, _ = refresh(loglik, state.mass, state.active, mask)
-    return state.score, state.log_likelihood, jnp.argmax(resp, axis=1)
+    return (state.score, state.log_likelihood, jnp.argmax(resp, axis=1), state.weights,
+            state.mass)
 
 
 def partition_evidence(
@@ -144,6 +151,8 @@ def partition_evidence(
     score = np.array([o[0] for o in out], float)
     ll = np.array([o[1] for o in out], float)
     assignments = np.stack([o[2][:n] for o in out]).astype(int)
+    weights, mass = np.stack([o[3] for o in out]), np.stack([o[4] for o in out])
     if raw.ndim == 1:
-        return PartitionEvidence(float(score[0]), float(ll[0]), assignments[0])
-    return PartitionEvidence(score, ll, assignments)
+        return PartitionEvidence(float(score[0]), float(ll[0]), assignments[0], weights[0],
+                                 mass[0])
+    return PartitionEvidence(score, ll, assignments, weights, mass)

@@ -16,27 +16,30 @@ def test_the_true_behaviours_beat_one_cluster_and_a_shuffled_split(small_em):
     task, demos, labels = small_em.data(1)
     args = (task.mdp, task.features, demos)
     kw = dict(prior_scale=3.0, max_clusters=4)
-    true, true_ll, kept = partition_evidence(*args, labels, **kw)
-    one, one_ll, _ = partition_evidence(*args, np.zeros(12, int), **kw)
+    true, true_ll, kept, *_ = partition_evidence(*args, labels, **kw)
+    one, one_ll, *_ = partition_evidence(*args, np.zeros(12, int), **kw)
     assert np.array_equal(kept, labels)  # the rewards support the truth: nothing moved
     # Half of each behaviour in each group: the same sizes as the truth, nothing in common.
     shuffled = np.where(np.arange(12) % 2 == 0, labels, 1 - labels)
-    mixed, _, _ = partition_evidence(*args, shuffled, **kw)
+    mixed, *_ = partition_evidence(*args, shuffled, **kw)
     assert true > one and true > mixed
     assert true_ll > one_ll  # two rewards explain the data better than one
     # Only which demonstrations share a group matters.
-    renamed, _, _ = partition_evidence(*args, np.where(labels == 0, 7, 3), **kw)
+    renamed, *_ = partition_evidence(*args, np.where(labels == 0, 7, 3), **kw)
     assert renamed == pytest.approx(true, abs=1e-3)
     # A batch of partitions: one score per row, those of the single calls.
-    scores, lls, where = partition_evidence(*args, np.stack([labels, np.zeros(12, int)]), **kw)
+    scores, lls, where, weights, mass = partition_evidence(
+        *args, np.stack([labels, np.zeros(12, int)]), **kw)
     assert scores.shape == lls.shape == (2,) and where.shape == (2, 12)
+    assert weights.shape == (2, 4, 4) and mass.shape == (2, 4)
+    np.testing.assert_allclose(mass.sum(axis=1), 12.0, rtol=1e-5)  # every demonstration
     np.testing.assert_allclose(scores, [true, one], atol=1e-3)
 
 
 def test_em_own_partition_scores_what_the_fit_reports(small_em):
     task, demos, _ = small_em.data(1)
     fit = fit_em(jax.random.key(0), task.mdp, task.features, demos, **small_em.em_kw)
-    score, ll, _ = partition_evidence(task.mdp, task.features, demos, fit.assignments,
+    score, ll, *_ = partition_evidence(task.mdp, task.features, demos, fit.assignments,
                                       prior_scale=3.0, max_clusters=4)
     # The fit's score is of its polished soft clustering; its hard partition, refitted and
     # polished once more, as the fit was, lands on it.

@@ -1,0 +1,47 @@
+"""`refine_partition`: greedy dissolve/move search under EM's objective (the candidates, and a
+search from a wrong partition on the small EM problem of tests/conftest.py SmallEM)."""
+
+import numpy as np
+import pytest
+
+from bcirl.inference import adjusted_rand_index
+from bcirl.inference.evidence import partition_evidence
+from bcirl.inference.refine import dissolves, moves, refine_partition
+from bcirl.models import InputError
+
+pytestmark = pytest.mark.xdist_group("small_em")  # partition_evidence's program is shared
+
+
+def test_candidate_partitions_are_one_step_from_the_given_one():
+    labels = np.array([0, 0, 0, 1, 1, 2])
+    loglik = np.log(np.array([[.8, .1, .1], [.7, .2, .1], [.2, .7, .1], [.1, .8, .1],
+                              [.3, .6, .1], [.1, .2, .7]]))
+    dissolved = dict(dissolves(labels, loglik, np.log(np.full(3, 1 / 3))))
+    # Group 2's one demonstration goes to group 1, which explains it better than 0.
+    assert dissolved[(2,)].tolist() == [0, 0, 0, 1, 1, 1]
+    assert set(np.unique(dissolved[(0,)])) <= {1, 2}
+    moved = dict(moves(labels, loglik))
+    # From group 0 to 1, the member that 1 explains best (the third) moves first.
+    assert moved[(0, 1, 1)].tolist() == [0, 0, 1, 1, 1, 2]
+    assert (2, 0, 1) not in moved  # a one-member group has no proper part to move
+    assert len(moved) == 2 * 2 + 1 * 2  # (|k| - 1) per (k, j): 2 for k = 0 and 1 for k = 1
+    assert list(dissolves(np.zeros(3, int), np.zeros((3, 1)), np.zeros(1))) == []
+
+
+def test_search_from_a_wrong_partition_raises_the_evidence_to_the_truth(small_em):
+    task, demos, labels = small_em.data(1)
+    kw = dict(prior_scale=3.0, max_clusters=4)
+    # Two of behaviour 0's demonstrations put with behaviour 1.
+    wrong = labels.copy()
+    wrong[:2] = 1
+    refined = refine_partition(task.mdp, task.features, demos, wrong, **kw)
+    truth = partition_evidence(task.mdp, task.features, demos, labels, **kw).score
+    assert refined.score >= refined.start_score
+    assert refined.score == pytest.approx(truth, abs=0.05)
+    assert adjusted_rand_index(labels, refined.assignments) == 1.0
+    path = [refined.start_score] + [s["score"] for s in refined.steps]
+    assert np.all(np.diff(path) > 0)
+    # From the truth nothing raises the evidence further (no step is taken).
+    assert refine_partition(task.mdp, task.features, demos, labels, **kw).steps == []
+    with pytest.raises(InputError, match="rounds"):
+        refine_partition(task.mdp, task.features, demos, labels, rounds=-1, **kw)
