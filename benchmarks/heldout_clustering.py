@@ -50,8 +50,10 @@ TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
 
 
-def evaluate(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: int = PER_EXPERT,
-             refine: bool = False, **em_kw) -> dict:
+def seed_fit(seed: int, *, size: int = 8, horizon: int = HORIZON,
+             per_expert: int = PER_EXPERT, **em_kw):
+    """`(task, demos, labels, oracle_ari, fit, seconds)`: a seed's data, the oracle ARI of the
+    true rewards and the EM fit (defaults, key = seed; `em_kw` overrides, `max_clusters` 10)."""
     task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
                            horizon=horizon)
     demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
@@ -59,10 +61,13 @@ def evaluate(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: in
                                       jnp.asarray(task.true_weights))
     oracle = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
     start = time.perf_counter()
-    em_kw = {"max_clusters": 10, **em_kw}
     fit = fit_em(jax.random.key(seed), task.mdp, task.features, demos, alpha=1.0,
-                 prior_scale=SCALE, **em_kw)
-    seconds = time.perf_counter() - start
+                 prior_scale=SCALE, **{"max_clusters": 10, **em_kw})
+    return task, demos, np.asarray(labels), oracle, fit, time.perf_counter() - start
+
+
+def evaluate(seed: int, *, refine: bool = False, **kw) -> dict:
+    task, demos, labels, oracle, fit, seconds = seed_fit(seed, **kw)
     ari = adjusted_rand_index(labels, fit.assignments)
     row = {"seed": seed, "oracle_ari": oracle, "em_ari": ari, "gap": oracle - ari,
            "within_tolerance": bool(ari >= oracle - TOLERANCE),
@@ -72,7 +77,7 @@ def evaluate(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: in
         start = time.perf_counter()
         refined = refine_partition(task.mdp, task.features, demos, fit.assignments,
                                    alpha=1.0, prior_scale=SCALE,
-                                   max_clusters=em_kw["max_clusters"])
+                                   max_clusters=kw.get("max_clusters", 10))
         r_ari = adjusted_rand_index(labels, refined.assignments)
         row["refined"] = {"ari": r_ari, "within_tolerance": bool(r_ari >= oracle - TOLERANCE),
                           "num_clusters": int(refined.assignments.max()) + 1,

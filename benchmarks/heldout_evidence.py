@@ -37,20 +37,17 @@ import sys
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from bcirl.inference import adjusted_rand_index, fit_em, partition_evidence
+from bcirl.inference import adjusted_rand_index, partition_evidence
 from bcirl.inference.refine import refine_partition
-from bcirl.models.mixture import cluster_log_likelihoods
-from bcirl.tasks import block_gridworld
+
+sys.path.insert(0, str(Path(__file__).parent))  # the held-out data and fit: one recipe
+from heldout_clustering import SCALE, TOLERANCE, seed_fit  # noqa: E402
 
 #: every held-out seed (of 100-129) on which EM missed the oracle ARI by more than 0.05
 MISSES = (101, 103, 112, 115, 121, 125)
-SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 ROUNDS = 3  # greedy rounds at most
-TOLERANCE = 0.05  # as in heldout_clustering.py
 
 
 def verdict(oracle_ari: float, reached_ari: float, true_evidence: float,
@@ -64,20 +61,10 @@ def verdict(oracle_ari: float, reached_ari: float, true_evidence: float,
     return "objective" if true_evidence <= reached_evidence else "unresolved"
 
 
-def diagnose(seed: int, *, size: int = 8, horizon: int = HORIZON, per_expert: int = PER_EXPERT,
-             rounds: int = ROUNDS, **em_kw) -> dict:
-    task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
-                           horizon=horizon)
-    demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
-    labels = np.asarray(labels)
-    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
-                                      jnp.asarray(task.true_weights))
-    oracle = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+def diagnose(seed: int, *, rounds: int = ROUNDS, **kw) -> dict:
     start = time.perf_counter()
-    em_kw = {"max_clusters": 10, **em_kw}
-    fit = fit_em(jax.random.key(seed), task.mdp, task.features, demos, alpha=1.0,
-                 prior_scale=SCALE, **em_kw)
-    ev_kw = dict(alpha=1.0, prior_scale=SCALE, max_clusters=em_kw["max_clusters"])
+    task, demos, labels, oracle, fit, _ = seed_fit(seed, **kw)
+    ev_kw = dict(alpha=1.0, prior_scale=SCALE, max_clusters=kw.get("max_clusters", 10))
 
     def scores(partitions):
         """Evidence and the scored clusterings' assignments (the polishing E-step can move
