@@ -9,9 +9,9 @@ against the truth,
 where `R_true` / `R_pred` are `w . Phi` with the true / predicted others. Both maximisations
 are the damped Newton search of `models.trajectory_likelihood.optimal_controls`; the plan
 against the truth is the better of the searches started from zero controls and from `u_pred`,
-so the regret is never negative, and a perfect prediction gives exactly 0 (the same
-computation plans against both). The optimum is local: the regret is relative to the best
-plan the planner finds.
+so the regret is never negative, and a perfect prediction gives 0 up to rounding (the same
+search plans against both, in separate computations the compiler may round differently). The
+optimum is local: the regret is relative to the best plan the planner finds.
 """
 
 from __future__ import annotations

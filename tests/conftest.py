@@ -20,6 +20,15 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 # Skip programs that compile in a blink: writing and reading them would cost what they save.
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+# Compile with XLA's LLVM back end at optimisation level 1, not the default 2: most of the
+# suite's CPU time is compilation of programs that then run for a few iterations, and level 1
+# compiles about a quarter faster (tests/test_maxent.py: 37 s -> 27 s of CPU) while the
+# longer-running tests lose less than that (tests/test_em.py with test_base.py: 195 s -> 163 s).
+# Only the tests run this way; the benchmarks' figures come from default builds. Appended, so
+# flags set by the caller (or a test's subprocess) are kept.
+_FLAG = "--xla_backend_optimization_level=1"
+if _FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

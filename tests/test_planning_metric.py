@@ -47,13 +47,16 @@ def test_regret_is_zero_for_a_perfect_prediction_and_grows_towards_collision(cro
     preds.append(np.stack([np.tile(agent1()[:1], (51, 1)), agent2]))
     score = score_predictions(MODEL, scene, W, np.stack(preds))
     regret, dist = np.asarray(score.regret), np.asarray(score.min_distance)
-    assert regret[0] == 0.0
-    assert np.all(np.diff(regret[:4]) > 0), regret
-    assert dist[0] > 1.0 and dist[-1] < 0.5, dist  # the stationary prediction collides
-    assert regret[-1] > regret[:4].max()
     # The regret is the true reward lost by the plan (recomputed from the features).
     reward = jax.jit(jax.vmap(lambda u: jnp.asarray(W) @ trajectory_features(MODEL, scene, u)))
     best, planned = np.asarray(reward(score.best_plan)), np.asarray(reward(score.plan))
+    # Zero up to rounding: the same search plans against the prediction and the truth, but
+    # they are separate computations (one batched over predictions), so the compiler may
+    # round them differently (4.6e-5 at XLA's optimisation level 1).
+    assert 0.0 <= regret[0] <= 1e-4 * max(1.0, abs(float(best[0]))), regret
+    assert np.all(np.diff(regret[:4]) > 0), regret
+    assert dist[0] > 1.0 and dist[-1] < 0.5, dist  # the stationary prediction collides
+    assert regret[-1] > regret[:4].max()
     np.testing.assert_allclose(regret, best - planned, rtol=1e-4, atol=1e-4)
     # The plan against the truth is at least as good as planning from zero controls.
     assert np.all(best >= planned[0] - 1e-4)

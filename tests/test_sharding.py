@@ -50,8 +50,8 @@ TWO_DEVICES = textwrap.dedent("""
 def run_on_two_devices(script: str) -> list[str]:
     """Run `script` in a Python subprocess that sees two CPU devices (XLA reads the flag at
     start-up), check that it printed "ok" last, and return its lines of output."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           env=env, timeout=600)
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
