@@ -8,7 +8,11 @@ diagnosis; both sets are reported. A third set, seeds 120-129 (`--third`), was f
 all three sets are reported. A fourth set, seeds 130-139 (`--fourth`), was fixed (2026-12-15,
 18:49 UTC) before any was run, for `--refine`: each EM fit followed by `refine_partition`
 (greedy dissolve/move search under EM's objective; the diagnosis of the misses of the first
-three sets, `heldout_evidence.py`, motivated it). Data as
+three sets, `heldout_evidence.py`, motivated it). A fifth set, seeds 140-149 (`--fifth`), was
+fixed (2026-12-15, 20:35 UTC) before any was run, to decide whether `fit_em` should refine by
+default; the rule, set down before the run: it should if, on these ten seeds, the refined fits
+are within tolerance on at least 9 and on more seeds than EM alone, and no seed's refined ARI
+is below EM's. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults and key = seed. For each seed it records EM's ARI
@@ -19,6 +23,7 @@ number of clusters and the wall time.
     python benchmarks/heldout_clustering.py --second   # seeds 110-119
     python benchmarks/heldout_clustering.py --third    # seeds 120-129
     python benchmarks/heldout_clustering.py --fourth --refine   # 130-139, EM and refined
+    python benchmarks/heldout_clustering.py --fifth --refine    # 140-149, EM and refined
     python benchmarks/heldout_clustering.py --quick    # one small seed (smoke test)
 
 Writes `benchmarks/results/heldout_clustering.json` (or `--out`).
@@ -45,6 +50,10 @@ SEEDS = tuple(range(100, 110))
 SECOND_SEEDS = tuple(range(110, 120))  # fixed 2026-12-15 before any was run
 THIRD_SEEDS = tuple(range(120, 130))   # fixed 2026-12-15 12:06 UTC before any was run
 FOURTH_SEEDS = tuple(range(130, 140))  # fixed 2026-12-15 18:49 UTC before any was run
+FIFTH_SEEDS = tuple(range(140, 150))   # fixed 2026-12-15 20:35 UTC before any was run
+# The sets by their flag (none: the first).
+SEED_SETS = {"second": SECOND_SEEDS, "third": THIRD_SEEDS, "fourth": FOURTH_SEEDS,
+             "fifth": FIFTH_SEEDS}
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
@@ -89,22 +98,19 @@ def evaluate(seed: int, *, refine: bool = False, **kw) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="one small seed (smoke test)")
-    parser.add_argument("--second", action="store_true",
-                        help="the second held-out set, seeds 110-119")
-    parser.add_argument("--third", action="store_true",
-                        help="the third held-out set, seeds 120-129")
-    parser.add_argument("--fourth", action="store_true",
-                        help="the fourth held-out set, seeds 130-139")
+    for name, seeds in SEED_SETS.items():
+        parser.add_argument(f"--{name}", action="store_true",
+                            help=f"the {name} held-out set, seeds {seeds[0]}-{seeds[-1]}")
     parser.add_argument("--refine", action="store_true",
                         help="also refine each EM fit by greedy search (refine_partition)")
     parser.add_argument("--out", default=None, help="results file (default "
-                        "benchmarks/results/heldout_clustering.json, _second.json with "
-                        "--second, _third.json with --third)")
+                        "benchmarks/results/heldout_clustering.json; _second.json with "
+                        "--second, and so on; _refined added with --refine)")
     args = parser.parse_args(argv)
-    if args.second + args.third + args.fourth > 1:
-        parser.error("--second, --third and --fourth name different seed sets; give one")
-    suffix = ("_second" if args.second else "_third" if args.third else
-              "_fourth" if args.fourth else "") + ("_refined" if args.refine else "")
+    chosen = [name for name in SEED_SETS if getattr(args, name)]
+    if len(chosen) > 1:
+        parser.error(f"{', '.join('--' + n for n in chosen)} name different seed sets; give one")
+    suffix = "".join(f"_{n}" for n in chosen) + ("_refined" if args.refine else "")
     if args.out is None:
         args.out = str(Path(__file__).parent / "results" / f"heldout_clustering{suffix}.json")
     if args.quick:
@@ -115,8 +121,7 @@ def main(argv=None) -> int:
                          refine=args.refine)]
     else:
         rows = []
-        seeds = (SECOND_SEEDS if args.second else THIRD_SEEDS if args.third else
-                 FOURTH_SEEDS if args.fourth else SEEDS)
+        seeds = SEED_SETS[chosen[0]] if chosen else SEEDS
         for seed in seeds:
             rows.append(evaluate(seed, refine=args.refine))
             r = rows[-1]
