@@ -57,7 +57,8 @@ def _enable_compilation_cache(args) -> None:
 
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
 #: (flags such as --allow-impossible: default False, refused when set)
-_METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "prior_scale",
+_METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "refine_rounds",
+                   "prior_scale",
                    "temperature", "num_chains", "num_warmup", "num_samples", "partition",
                    "proposal_scale", "allow_impossible")
 
@@ -252,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default 1)")
     fit.add_argument("--restarts", type=_number(True, 1, 1024), default=None,
                      help="EM restarts, the best kept (em), in [1, 1024] (default 4)")
+    fit.add_argument("--refine-rounds", type=_number(True, 0, 100), default=None,
+                     help="rounds of greedy refinement of EM's clustering under its own "
+                          "objective (em), in [0, 100]; 0 turns it off (default 3)")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
                      help="sd of the Gaussian prior over each cluster's weights (bayes, nuts), "
                           "in (0, 1e6] (default 1)")

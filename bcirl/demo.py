@@ -34,10 +34,11 @@ __all__ = ["HIGHWAY_EM", "TASKS", "run_demo", "highway_demo", "gridworld_demo",
            "membership_table"]
 
 #: the demo's EM budget: 2 restarts of 40 iterations with merges every 5 (the large-world
-#: budget), weights' prior sd 5 (collision weights are large). On the embedded data it
-#: finds the three behaviours (see README, "The main job").
+#: budget), weights' prior sd 5 (collision weights are large), no refinement (on the embedded
+#: data its three rounds took 87 s after EM's 40 s, for one move worth 0.29 nats and the same
+#: ARI). On the embedded data it finds the three behaviours (see README, "The main job").
 HIGHWAY_EM = dict(max_clusters=6, alpha=1.0, prior_scale=5.0, restarts=2, max_iterations=40,
-                  min_iterations=30, merge_every=5)
+                  min_iterations=30, merge_every=5, refine_rounds=0)
 
 
 def membership_table(labels, assignments, num_labels: int, num_clusters: int) -> np.ndarray:

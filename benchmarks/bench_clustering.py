@@ -190,13 +190,15 @@ def main(argv: list[str] | None = None) -> dict:
                       em_kw={}, svi_kw=dict(init="anneal")),
                  dict(size=64, block=8, per_expert=20, horizon=30, truncation=10,
                       em_kw=dict(restarts=1, max_iterations=30, min_iterations=30,
-                                 merge_every=5),
+                                 merge_every=5, refine_rounds=0),
                       svi_kw=dict(init="anneal", num_steps=600, vi_steps=200,
                                   restarts=2, num_samples=20)),
-                 # A second large world: 32x32, 4x4 blocks (D = 64), four behaviours.
+                 # A second large world: 32x32, 4x4 blocks (D = 64), four behaviours. The
+                 # large worlds run without refinement (the budget: its rounds would cost
+                 # more than EM's 30 iterations there; not measured).
                  dict(size=32, block=4, per_expert=20, horizon=40, truncation=10, experts=4,
                       em_kw=dict(restarts=1, max_iterations=30, min_iterations=30,
-                                 merge_every=5),
+                                 merge_every=5, refine_rounds=0),
                       svi_kw=dict(init="anneal", num_steps=600, vi_steps=200,
                                   restarts=2, num_samples=20))]
     rows = []

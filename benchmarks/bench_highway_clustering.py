@@ -80,10 +80,12 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         # The large-world budget of bench_clustering.py (one restart, 30 iterations, a merge
         # test every 5): with fit_em's defaults (4 restarts, merges every iteration) the
-        # first seed had not finished after 10 minutes on this 2-core CPU.
+        # first seed had not finished after 10 minutes on this 2-core CPU. No refinement:
+        # at this size its rounds cost more than EM (on the demo's highway data, 87 s after
+        # EM's 40 s).
         spec = dict(horizon=40, per_driver=20, truncation=10, seeds=SEEDS,
                     em_kw=dict(restarts=1, max_iterations=30, min_iterations=30,
-                               merge_every=5))
+                               merge_every=5, refine_rounds=0))
     task = choi_kim_task(horizon=spec["horizon"], reward_scale=SCALE)
     rows = []
     print(f"{'seed':>4} {'N':>4} {'oracle':>6} {'K':>3} {'ARI':>5} {'first s':>8} "

@@ -41,7 +41,7 @@ from bcirl.inference.trajectory_maxent import (
     make_trajectory_problem,
     trajectory_objective,
 )
-from bcirl.inference.trajectory_study import feature_set_study, study_table
+from bcirl.inference.trajectory_study import STUDY_SUBSETS, feature_set_study, study_table
 from bcirl.profiling import CompileCounter
 from bcirl.tasks.crossing import crossing_task
 
@@ -160,7 +160,11 @@ def main(argv=None) -> dict:
     slope_iter = float(np.polyfit(np.log(sizes), np.log(per_iteration), 1)[0])
 
     study_task = crossing_task(key_a, agent_n, num_agents=3, horizon=horizon)
-    rows = feature_set_study(study_task.scenes, study_task.controls)
+    # Quick: one subset that fits and one that is improper (both branches of the table and
+    # the plot); the study's five subsets are tested in tests/test_trajectory_study.py.
+    subsets = ({name: STUDY_SUBSETS[name] for name in ("all", "no_control")} if quick
+               else None)
+    rows = feature_set_study(study_task.scenes, study_task.controls, subsets=subsets)
     table = study_table(rows)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -15,9 +15,10 @@ are within tolerance on at least 9 and on more seeds than EM alone, and no seed'
 is below EM's. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
-N(0, 3^2), `fit_em` with its defaults and key = seed. For each seed it records EM's ARI
-against the experts, the oracle ARI (each demonstration classified by the true rewards), the
-number of clusters and the wall time.
+N(0, 3^2), `fit_em` with its defaults but no refinement (`refine_rounds=0`, as when the sets
+were run) and key = seed. For each seed it records EM's ARI against the experts, the oracle
+ARI (each demonstration classified by the true rewards), the number of clusters and the wall
+time.
 
     python benchmarks/heldout_clustering.py            # seeds 100-109
     python benchmarks/heldout_clustering.py --second   # seeds 110-119
@@ -62,7 +63,9 @@ REQUIRED = 9      # ... on at least this many of the ten seeds
 def seed_fit(seed: int, *, size: int = 8, horizon: int = HORIZON,
              per_expert: int = PER_EXPERT, **em_kw):
     """`(task, demos, labels, oracle_ari, fit, seconds)`: a seed's data, the oracle ARI of the
-    true rewards and the EM fit (defaults, key = seed; `em_kw` overrides, `max_clusters` 10)."""
+    true rewards and the EM fit (defaults, key = seed; `em_kw` overrides, `max_clusters` 10).
+    EM alone (`refine_rounds=0`), as every set was run: `--refine` adds `refine_partition`
+    after it, which `fit_em` now runs by default (its EM-score check aside)."""
     task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
                            horizon=horizon)
     demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
@@ -71,7 +74,7 @@ def seed_fit(seed: int, *, size: int = 8, horizon: int = HORIZON,
     oracle = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
     start = time.perf_counter()
     fit = fit_em(jax.random.key(seed), task.mdp, task.features, demos, alpha=1.0,
-                 prior_scale=SCALE, **{"max_clusters": 10, **em_kw})
+                 prior_scale=SCALE, **{"max_clusters": 10, "refine_rounds": 0, **em_kw})
     return task, demos, np.asarray(labels), oracle, fit, time.perf_counter() - start
 
 

@@ -3,8 +3,9 @@
 A diagnosis of the misses of `heldout_clustering.py` (seeds 101, 103, 112, 115, 121 and 125:
 every seed of the three held-out sets on which EM ended more than 0.05 below the oracle ARI),
 not an evaluation: these seeds have been looked at. Data and fit as there (8x8 block world, 3
-experts, 20 demonstrations each, horizon 60, `fit_em` with its defaults, key = seed). Each
-partition is scored by `partition_evidence`, the Laplace log evidence EM maximises:
+experts, 20 demonstrations each, horizon 60, `fit_em` with its defaults but
+`refine_rounds=0`, key = seed). Each partition is scored by `partition_evidence`, the Laplace
+log evidence EM maximises:
 
 - EM's partition (its assignments) and the true one (the experts);
 - the best partition one *dissolve* away from EM's: every demonstration of one cluster goes

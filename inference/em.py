@@ -61,10 +61,17 @@ from ._clustering import (
 from ._em_moves import log_evidence, polish
 from ._em_step import EMConfig, EMInfo, EMState, done, em_algorithm, init, step
 from .base import make_problem, run
+from .refine import refine_partition
 from .results import IRLResult
 
 __all__ = ["EMConfig", "EMState", "EMInfo", "init", "step", "done", "em_algorithm",
            "log_evidence", "fit_em"]
+
+
+#: nats by which the refined clustering must beat EM's score to replace it: re-scoring EM's
+#: own partition lands within 0.05 nats of EM's score (tests/test_evidence.py), so smaller
+#: differences are the polish's rounding, not a better clustering
+REFINE_MARGIN = 0.1
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -131,6 +138,7 @@ def fit_em(
     settle_iterations: int = 10,
     min_mass: float | None = None,
     parallel_restarts: bool = False,
+    refine_rounds: int = 3,
     progress: bool | None = None,
     allow_impossible: bool = False,
     mesh: jax.sharding.Mesh | None = None,
@@ -170,6 +178,14 @@ def fit_em(
             are while loops, which batch poorly; see benchmarks/bench_fit_overhead.py). The
             settling steps of a batch are numbered on from its longest run, so their keys
             differ from the sequential runs'.
+        refine_rounds: rounds of `refine_partition` after EM (non-parametric only; 0: none):
+            a greedy search, from EM's assignments, over the partitions one dissolve or one
+            move away, under EM's own objective; the refined clustering is returned when it
+            scores higher. On the held-out block-world seeds 140-149 it took EM from 9 to 10
+            of 10 within 0.05 of the oracle ARI (and 46 of 50 held-out seeds against EM's 42;
+            none lower), at 3-20 s after EM's 6-8 s there (`benchmarks/heldout_clustering.py`).
+            Each round scores about `(G - 1) N + G` partitions, each a refit of the G clusters:
+            on large problems it costs more than EM itself.
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
@@ -183,8 +199,12 @@ def fit_em(
         (K', D)`, `mixing (K',)`, `responsibilities (N, K')`, per-demonstration marginal
         log-likelihood; `history` = log-likelihood per iteration of the chosen run; `extras`
         holds `score`, `restart_scores`, `num_clusters_history`, `iterations`, `alpha`,
-        `nonparametric`, `max_clusters`, `prior_mean`, `prior_scale` and `temperature`.
-        Every cluster's weights are polished by L-BFGS on its final responsibilities.
+        `nonparametric`, `max_clusters`, `prior_mean`, `prior_scale`, `temperature` and,
+        when `refine_rounds > 0`, `refinement` (`em_score`, the search's `steps`, and
+        `accepted`: whether its clustering, or EM's partition re-scored from hard assignments
+        where the search found nothing better, scored more than `REFINE_MARGIN` nats above
+        EM's and is the one returned; `score` is the returned clustering's). Every cluster's
+        weights are polished by L-BFGS on its final responsibilities.
 
     Raises:
         InputError: `max_clusters < 1`, `alpha <= 0`, bad hyperparameters, or demonstrations
@@ -202,7 +222,8 @@ def fit_em(
                  merge_every=merge_every, max_iterations=max_iterations,
                  check_every=check_every)
     check_counts(minimum=0, min_iterations=min_iterations,
-                 settle_iterations=settle_iterations, reassign_every=reassign_every)
+                 settle_iterations=settle_iterations, reassign_every=reassign_every,
+                 refine_rounds=refine_rounds)
     check_positive("learning_rate", learning_rate)
     if not np.isfinite(float(tol)) or tol < 0:
         raise InputError(f"tol must be a finite number >= 0, got {tol!r}")
@@ -236,20 +257,37 @@ def fit_em(
     best_state, info, active, converged = runs[best]
     history = np.asarray(info.log_likelihood)[active]
     clusters = np.asarray(info.num_clusters)[active]
+    kept = dict(mdp=mdp, features=features, demos=problem.demos, temperature=temperature,
+                min_mass=threshold, num_demos=demos.num_demos)
     weights, mixing, resp, per_demo = keep_clusters(
-        mdp, features, problem.demos, best_state.weights, best_state.mass,
-        temperature=temperature, min_mass=threshold, slots=best_state.active,
-        num_demos=demos.num_demos)
+        weights=best_state.weights, mass=best_state.mass, slots=best_state.active, **kept)
+    score, refinement = float(scores[best]), {}
+    if nonparametric and refine_rounds > 0:
+        found = refine_partition(mdp, features, demos, np.argmax(np.asarray(resp), axis=1),
+                                 rounds=int(refine_rounds), alpha=alpha, prior_mean=prior_mean,
+                                 prior_scale=prior_scale, temperature=temperature,
+                                 merge_steps=merge_steps, max_clusters=k,
+                                 allow_impossible=allow_impossible)
+        # Kept when it beats EM's own (soft) score. The search starts from EM's partition
+        # re-scored from hard assignments, which can itself score above EM's (e.g. where a
+        # reported cluster is nobody's most responsible one): then that clustering is kept.
+        accepted = found.score > score + REFINE_MARGIN
+        refinement = {"refinement": {"em_score": score, "steps": found.steps,
+                                     "accepted": accepted}}
+        if accepted:
+            score = found.score
+            weights, mixing, resp, per_demo = keep_clusters(
+                weights=found.weights, mass=found.mass, slots=found.mass > 0, **kept)
     return IRLResult.from_clusters(
         "em", features.names, weights, mixing, resp, per_demo,
         history=history, converged=bool(converged),
         runtime_s=time.perf_counter() - start,
         extras={"iterations": int(active.sum()), "nonparametric": bool(nonparametric),
-                "alpha": float(alpha), "max_clusters": k, "score": float(scores[best]),
+                "alpha": float(alpha), "max_clusters": k, "score": score,
                 # the model's settings, so prediction (`prediction_model`) uses the same prior
                 "prior_mean": float(prior_mean), "prior_scale": float(prior_scale),
                 "temperature": float(temperature),
                 "restart_scores": scores.tolist(),
                 "num_clusters_history": clusters.astype(int).tolist(),
-                "min_mass": threshold},
+                "min_mass": threshold, **refinement},
     )

@@ -89,7 +89,8 @@ def partition_evidence(
     merge_steps: int = 20,
     passes: int = 1,
     max_clusters: int = 10,
-) -> tuple[float, float]:
+    allow_impossible: bool = False,
+) -> PartitionEvidence:
     """The Laplace log evidence that `fit_em` maximises, of the partition `labels`.
 
     Each group's reward is its MAP under the base measure `N(prior_mean, prior_scale^2)`
@@ -113,9 +114,10 @@ def partition_evidence(
         passes: polishes after the refit (integer >= 1; each ends by scoring).
         max_clusters: the slots of the compiled program (partitions with up to this many
             groups share it; capped at N).
+        allow_impossible: accept demonstrations with moves of probability 0 (as `fit_em`).
 
     Returns:
-        `PartitionEvidence(score, log_likelihood, assignments)`.
+        `PartitionEvidence(score, log_likelihood, assignments, weights, mass)`.
 
     Raises:
         InputError: labels of the wrong length, not integers, or more distinct groups than
@@ -124,7 +126,8 @@ def partition_evidence(
     check_counts(max_clusters=max_clusters)
     k = check_clustering_inputs(mdp, features, demos,
                                 max_clusters=min(int(max_clusters), demos.num_demos), alpha=alpha,
-                                prior_scale=prior_scale, temperature=temperature)
+                                prior_scale=prior_scale, temperature=temperature,
+                                allow_impossible=allow_impossible)
     check_counts(merge_steps=merge_steps)
     check_counts(passes=passes)
     raw = np.asarray(labels)
@@ -143,7 +146,7 @@ def partition_evidence(
     config = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
                       prior_scale=float(prior_scale), temperature=float(temperature),
                       merge_steps=int(merge_steps), num_slots=k)
-    problem = make_problem(mdp, features, demos)
+    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
     padded = np.zeros((len(rows), problem.demo_mask.shape[0]), np.int32)
     padded[:, :n] = ids
     out = [jax.device_get(_score(problem, jax.device_put(row), config=config,

@@ -64,10 +64,11 @@ def _margin(key, mdp, features, demos, *, allow_impossible: bool = False):
 
 
 def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
-        max_iterations: int = 100, restarts: int = 4, allow_impossible: bool = False):
+        max_iterations: int = 100, restarts: int = 4, refine_rounds: int = 3,
+        allow_impossible: bool = False):
     return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
                   max_iterations=max_iterations, restarts=restarts,
-                  allow_impossible=allow_impossible)
+                  refine_rounds=refine_rounds, allow_impossible=allow_impossible)
 
 
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
@@ -182,7 +183,7 @@ METHODS: dict[str, Method] = {
     "margin": Method(_margin, ("allow_impossible",),
                      "projection-method apprenticeship learning (baseline)"),
     "em": Method(_em, ("max_clusters", "alpha", "max_iterations", "restarts",
-                       "allow_impossible"),
+                       "refine_rounds", "allow_impossible"),
                  "behaviour clustering, Dirichlet-process mixture by EM"),
     "svi": Method(_svi, ("max_clusters", "alpha", "allow_impossible"),
                   "behaviour clustering, Dirichlet-process mixture by SVI (posterior), started "

@@ -11,7 +11,9 @@ the evidence rises:
 - move (k, j, m): the m members of cluster k that cluster j explains best relative to k
   (largest `ll_nj - ll_nk`) join j, for every ordered pair and every m below k's size.
 
-A round scores about `(G - 1) N + G` partitions (G groups), one compiled program for all.
+A round scores about `(G - 1) N + G` partitions (G groups), one compiled program for all, one
+after another: side by side under `vmap` they were 3-5x slower (the refits' L-BFGS line
+searches are while loops, which batch poorly).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from bcirl.models import Demonstrations, Features, TabularMDP
 from bcirl.models.mixture import cluster_log_likelihoods
 
 from ._clustering import check_counts
+from .base import make_problem
 from .evidence import partition_evidence
 
 __all__ = ["Refinement", "refine_partition", "dissolves", "moves"]
@@ -40,12 +43,17 @@ class Refinement(NamedTuple):
         steps: one dict per accepted round: `kind` ("dissolve" or "move"), `which` (the
             cluster, or `(k, j, m)`), `score`, `num_clusters`, `candidates` (scored that
             round).
+        weights: `(K, D)` the rewards of the clustering `score` is of (slots as
+            `partition_evidence` numbers them; unused slots hold the prior mean).
+        mass: `(K,)` its soft assignment mass per slot (0 for unused ones).
     """
 
     assignments: np.ndarray
     score: float
     start_score: float
     steps: list
+    weights: np.ndarray
+    mass: np.ndarray
 
 
 def dissolves(labels: np.ndarray, loglik: np.ndarray, log_mix: np.ndarray):
@@ -91,13 +99,14 @@ def refine_partition(
     temperature: float = 1.0,
     merge_steps: int = 20,
     max_clusters: int = 10,
+    allow_impossible: bool = False,
 ) -> Refinement:
     """Greedy dissolve-or-move search from `labels (N,)` under EM's Laplace evidence.
 
     A heuristic: each round keeps the single best-scoring neighbour, so it finds a local
     optimum of these moves, not the best partition. Pass the fit's hyperparameters (as for
-    `partition_evidence`); `rounds` caps the rounds (each costs about `(G - 1) N + G`
-    evaluations of `partition_evidence`).
+    `partition_evidence`, `allow_impossible` included); `rounds` caps the rounds (each costs
+    about `(G - 1) N + G` evaluations of `partition_evidence`).
 
     Returns:
         `Refinement`.
@@ -107,16 +116,20 @@ def refine_partition(
     """
     check_counts(minimum=0, rounds=rounds)
     kw = dict(alpha=alpha, prior_mean=prior_mean, prior_scale=prior_scale,
-              temperature=temperature, merge_steps=merge_steps, max_clusters=max_clusters)
+              temperature=temperature, merge_steps=merge_steps, max_clusters=max_clusters,
+              allow_impossible=allow_impossible)
     start = partition_evidence(mdp, features, demos, labels, **kw)
+    # The fit's padded demonstrations and all K slots, so the log-likelihood matrix below is
+    # one program for every round and every data set of the bucket (sliced in NumPy).
+    padded = make_problem(mdp, features, demos, allow_impossible=allow_impossible).demos
+    n = demos.num_demos
     current = np.unique(start.assignments, return_inverse=True)[1]
-    best, steps = start.score, []
+    best, steps, weights, mass = start.score, [], start.weights, start.mass
     for _ in range(int(rounds)):
         scored = partition_evidence(mdp, features, demos, current, **kw)
         groups = int(current.max()) + 1
-        loglik = np.asarray(cluster_log_likelihoods(mdp, features, demos,
-                                                    scored.weights[:groups],
-                                                    temperature=temperature))
+        loglik = np.asarray(cluster_log_likelihoods(mdp, features, padded, scored.weights,
+                                                    temperature=temperature))[:n, :groups]
         log_mix = np.log(np.maximum(scored.mass[:groups], 1e-30) / demos.num_demos)
         candidates = [("dissolve", w, p) for w, p in dissolves(current, loglik, log_mix)]
         candidates += [("move", w, p) for w, p in moves(current, loglik)]
@@ -127,9 +140,9 @@ def refine_partition(
         i = int(np.argmax(out.score))
         if out.score[i] <= best:
             break
-        best = float(out.score[i])
+        best, weights, mass = float(out.score[i]), out.weights[i], out.mass[i]
         current = np.unique(out.assignments[i], return_inverse=True)[1]
         steps.append({"kind": candidates[i][0], "which": list(candidates[i][1]),
                       "score": best, "num_clusters": int(current.max()) + 1,
                       "candidates": len(candidates)})
-    return Refinement(current, best, start.score, steps)
+    return Refinement(current, best, start.score, steps, weights, mass)

@@ -108,14 +108,18 @@ class BlockWorld:
         return task, demos, labels
 
     def em(self, seed):
-        """`(labels, task, demos, result)` of the default DP-EM fit with key `seed`."""
+        """`(labels, task, demos, result)` of the default DP-EM fit with key `seed`, without
+        the refinement after it: these fixtures test EM's own search (the refinement is
+        tested in tests/test_refine.py and measured by benchmarks/heldout_clustering.py; it
+        would add 10-40 s a fit here)."""
         if seed not in self._em:
             from bcirl.inference import fit_em
 
             task, demos, labels = self.data(seed)
             self._em[seed] = (labels, task, demos,
                               fit_em(jax.random.key(seed), task.mdp, task.features, demos,
-                                     max_clusters=10, alpha=1.0, prior_scale=self.scale))
+                                     max_clusters=10, alpha=1.0, prior_scale=self.scale,
+                                     refine_rounds=0))
         return self._em[seed]
 
 

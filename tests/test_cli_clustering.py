@@ -26,7 +26,7 @@ def test_fit_em_writes_the_clusters(tmp_path):
     proc = subprocess.run([BCIRL, "fit", "--mdp", str(tmp_path / "mdp.npz"), "--demos",
                            str(tmp_path / "demos.npz"), "--method", "em", "--max-clusters",
                            "6", "--alpha", "1.0", "--restarts", "2", "--max-iterations", "40",
-                           "--out", str(out)],
+                           "--refine-rounds", "1", "--out", str(out)],
                           capture_output=True, text=True,
                           env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert proc.returncode == 0, proc.stderr
@@ -38,6 +38,9 @@ def test_fit_em_writes_the_clusters(tmp_path):
     assert np.isclose(sum(summary["mixing"]), 1.0)
     assert len(summary["per_demo_log_likelihood"]) == 24
     assert adjusted_rand_index(labels, summary["assignments"]) >= 0.9
+    # One round of refinement ran (at most one step) and says whether it replaced EM's answer.
+    assert len(summary["refinement"]["steps"]) <= 1
+    assert summary["score"] >= summary["refinement"]["em_score"]
 
     bad = subprocess.run([BCIRL, "fit", "--mdp", str(tmp_path / "mdp.npz"), "--demos",
                           str(tmp_path / "demos.npz"), "--method", "em", "--alpha", "0",

@@ -134,7 +134,7 @@ def test_fit_is_deterministic_per_key_and_reports_the_contract_fields(block_worl
     # so that the compiled EM chunk is shared with the fits below.
     task, demos, _ = block_world.data(2)
     kw = dict(max_clusters=10, prior_scale=block_world.scale, restarts=1, max_iterations=10,
-              settle_iterations=10)
+              settle_iterations=10, refine_rounds=0)  # the refinement: tests/test_refine.py
     a = fit_em(jax.random.key(5), task.mdp, task.features, demos, **kw)
     b = fit_em(jax.random.key(5), task.mdp, task.features, demos, **kw)
     assert np.array_equal(a.weights, b.weights)

@@ -1,10 +1,12 @@
 """`refine_partition`: greedy dissolve/move search under EM's objective (the candidates, and a
 search from a wrong partition on the small EM problem of tests/conftest.py SmallEM)."""
 
+import jax
 import numpy as np
 import pytest
 
-from bcirl.inference import adjusted_rand_index
+from bcirl.inference import adjusted_rand_index, fit_em
+from bcirl.inference.em import REFINE_MARGIN
 from bcirl.inference.evidence import partition_evidence
 from bcirl.inference.refine import dissolves, moves, refine_partition
 from bcirl.models import InputError
@@ -45,3 +47,38 @@ def test_search_from_a_wrong_partition_raises_the_evidence_to_the_truth(small_em
     assert refine_partition(task.mdp, task.features, demos, labels, **kw).steps == []
     with pytest.raises(InputError, match="rounds"):
         refine_partition(task.mdp, task.features, demos, labels, rounds=-1, **kw)
+    # The clustering scored is the one returned: its weights and mass, and its score.
+    again = partition_evidence(task.mdp, task.features, demos, refined.assignments, **kw)
+    assert refined.mass.sum() == pytest.approx(12.0, rel=1e-5)
+    assert refined.weights.shape == again.weights.shape
+    assert again.score == pytest.approx(refined.score, abs=0.05)
+
+
+def test_fit_em_keeps_the_refined_clustering_only_when_it_scores_higher(small_em):
+    """One short EM run (1 iteration, no settling) leaves a third cluster that nobody's
+    demonstrations join; the refinement's re-scored partition drops it and scores higher."""
+    task, demos, labels = small_em.data(1)
+    short = dict(small_em.em_kw, restarts=1, max_iterations=1, min_iterations=0,
+                 settle_iterations=0)
+    key = jax.random.key(0)
+    plain = fit_em(key, task.mdp, task.features, demos, refine_rounds=0, **short)
+    refined = fit_em(key, task.mdp, task.features, demos, **short)
+    assert "refinement" not in plain.extras and plain.num_clusters == 3
+    info = refined.extras["refinement"]
+    assert info["accepted"] and info["em_score"] == pytest.approx(plain.extras["score"])
+    assert refined.extras["score"] > plain.extras["score"] + REFINE_MARGIN
+    assert refined.num_clusters == 2 and adjusted_rand_index(labels, refined.assignments) == 1
+    resp = np.asarray(refined.responsibilities)
+    assert resp.shape == (12, 2) and resp.sum(axis=1) == pytest.approx(np.ones(12), rel=1e-5)
+    assert np.asarray(refined.mixing).sum() == pytest.approx(1.0, rel=1e-6)
+    # Its score is the evidence of the returned partition.
+    scored = partition_evidence(task.mdp, task.features, demos, refined.assignments,
+                                prior_scale=3.0, max_clusters=4)
+    assert refined.extras["score"] == pytest.approx(scored.score, abs=0.05)
+    # A full fit on the same data: EM's answer is kept (nothing scores higher).
+    full = fit_em(key, task.mdp, task.features, demos, **small_em.em_kw)
+    assert not full.extras["refinement"]["accepted"]
+    assert full.extras["score"] == full.extras["refinement"]["em_score"]
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InputError, match="refine_rounds must be an integer >= 0"):
+            fit_em(key, task.mdp, task.features, demos, refine_rounds=bad, **short)

@@ -19,33 +19,6 @@ from bcirl.inference.sharding import shard_problem
 from bcirl.models import InputError
 from bcirl.tasks import colour_gridworld
 
-TWO_DEVICES = textwrap.dedent("""
-    import jax, numpy as np
-    from bcirl.inference.base import make_problem, run
-    from bcirl.inference.maxent import MaxEntConfig, maxent
-    from bcirl.inference.sharding import shard_problem
-    from bcirl.models.mixture import cluster_log_likelihoods
-    from bcirl.tasks import colour_gridworld
-
-    assert len(jax.devices()) == 2, jax.devices()
-    task = colour_gridworld(4, 4, horizon=6)
-    plain = make_problem(task.mdp, task.features, task.demonstrations(jax.random.key(0), 5))
-    split = shard_problem(plain)  # 5 demonstrations -> bucket 6 -> 3 per device
-    assert split.demos.states.shape[0] == 6
-    assert split.demos.states.sharding.shard_shape((6, 6)) == (3, 6)
-    weights = jax.random.normal(jax.random.key(1), (3, task.features.num_features))
-    matrix = jax.jit(lambda p, w: cluster_log_likelihoods(p.mdp, p.features, p.demos, w))
-    a, b = np.asarray(matrix(plain, weights)), np.asarray(matrix(split, weights))
-    assert len(matrix(split, weights).sharding.device_set) == 2
-    np.testing.assert_allclose(a, b, rtol=1e-6)
-    fit = maxent(MaxEntConfig(l2=1.0))
-    one = run(fit, jax.random.key(0), plain, max_iterations=50).state
-    two = run(fit, jax.random.key(0), split, max_iterations=50).state
-    np.testing.assert_allclose(one.weights, two.weights, rtol=1e-5)
-    assert bool(one.converged) and bool(two.converged)
-    print("ok")
-""")
-
 
 def run_on_two_devices(script: str) -> list[str]:
     """Run `script` in a Python subprocess that sees two CPU devices (XLA reads the flag at
@@ -63,12 +36,31 @@ FITS_TWO_DEVICES = textwrap.dedent("""
 
     import jax, numpy as np
     from bcirl.inference import fit_em, fit_maxent
-    from bcirl.inference.sharding import demo_mesh
+    from bcirl.inference.base import make_problem, run
+    from bcirl.inference.maxent import MaxEntConfig, maxent
+    from bcirl.inference.sharding import demo_mesh, shard_problem
+    from bcirl.models.mixture import cluster_log_likelihoods
     from bcirl.tasks import block_gridworld, colour_gridworld
 
     assert len(jax.devices()) == 2, jax.devices()
     task = colour_gridworld(4, 4, horizon=6)
     demos = task.demonstrations(jax.random.key(0), 5)
+    # The problem split by hand: layout, the likelihood matrix, a driver run.
+    plain = make_problem(task.mdp, task.features, demos)
+    split = shard_problem(plain)  # 5 demonstrations -> bucket 6 -> 3 per device
+    assert split.demos.states.shape[0] == 6
+    assert split.demos.states.sharding.shard_shape((6, 6)) == (3, 6)
+    weights = jax.random.normal(jax.random.key(1), (3, task.features.num_features))
+    matrix = jax.jit(lambda p, w: cluster_log_likelihoods(p.mdp, p.features, p.demos, w))
+    a, b = np.asarray(matrix(plain, weights)), np.asarray(matrix(split, weights))
+    assert len(matrix(split, weights).sharding.device_set) == 2
+    np.testing.assert_allclose(a, b, rtol=1e-6)
+    fit = maxent(MaxEntConfig(l2=1.0))
+    one = run(fit, jax.random.key(0), plain, max_iterations=50).state
+    two = run(fit, jax.random.key(0), split, max_iterations=50).state
+    np.testing.assert_allclose(one.weights, two.weights, rtol=1e-5)
+    assert bool(one.converged) and bool(two.converged)
+    # The fits' mesh option.
     one = fit_maxent(task.mdp, task.features, demos, l2=1.0)
     two = fit_maxent(task.mdp, task.features, demos, l2=1.0, mesh=demo_mesh())
     np.testing.assert_allclose(one.weights, two.weights, rtol=1e-5, atol=1e-6)
@@ -91,7 +83,9 @@ FITS_TWO_DEVICES = textwrap.dedent("""
 
 
 @pytest.mark.xdist_group("small_em")
-def test_fits_with_a_mesh_give_the_numbers_of_one_device(small_em):
+def test_split_problems_and_fits_with_a_mesh_give_the_numbers_of_one_device(small_em):
+    """One subprocess (two CPU devices) for the problem split by hand (its layout, the
+    likelihood matrix, a driver run) and the fits' `mesh` option (MaxEnt, EM)."""
     script = FITS_TWO_DEVICES.replace("SMALL_EM_KW", repr(small_em.em_kw))
     two = json.loads([line for line in run_on_two_devices(script) if line.startswith("{")][-1])
     task, demos, _ = small_em.data(1)
@@ -101,10 +95,6 @@ def test_fits_with_a_mesh_give_the_numbers_of_one_device(small_em):
     assert np.array_equal(one.assignments, two["assignments"])
     np.testing.assert_allclose(one.weights, two["weights"], rtol=1e-3, atol=1e-3)
     assert two["responsibilities"] == [11, one.num_clusters]
-
-
-def test_two_devices_give_the_numbers_of_one():
-    run_on_two_devices(TWO_DEVICES)
 
 
 def test_one_device_and_bad_mesh():
