@@ -84,7 +84,10 @@ def per_method(quick: bool) -> list[dict]:
     if quick:
         # The settings (and shapes: 12 demonstrations of 8 steps, 16 states, 4 features) of
         # the test suite's `small_em` fits, so its smoke test reuses their compiled programs.
-        em_kw.update(restarts=2, max_iterations=10, min_iterations=10, settle_iterations=5)
+        # No refinement after EM in the smoke test (it is tested in tests/test_refine.py, and
+        # its second-call compilations in tests/test_base.py); the measured run keeps it.
+        em_kw.update(restarts=2, max_iterations=10, min_iterations=10, settle_iterations=5,
+                     refine_rounds=0)
     svi_kw = dict(max_clusters=10, prior_scale=3.0)
     rows = [
         _first_and_second("maxent", lambda: fit_maxent(colour.mdp, colour.features, demos)),
