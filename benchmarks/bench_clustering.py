@@ -25,6 +25,7 @@ D = 64, four behaviours, horizon 40) runs with the same budget.
 
     python benchmarks/bench_clustering.py            # S = 64 and S = 4096
     python benchmarks/bench_clustering.py --quick    # tiny sizes (smoke test)
+    python benchmarks/bench_clustering.py --small-only   # only S = 64 (clustering_small.json)
 
 Writes `benchmarks/results/clustering.json` (or `--out`) and prints a table.
 """
@@ -96,8 +97,13 @@ def _timed(fn, *args, **kwargs):
 
 
 def time_fits(task, demos, labels, *, truncation, em_kw, svi_kw) -> dict:
+    """EM and SVI, first and second call; where EM runs its default refinement, also EM
+    alone (`em_alone`, `refine_rounds=0`)."""
     out = {}
-    for name, fit, kw in (("em", fit_em, em_kw), ("svi", fit_svi, svi_kw)):
+    fits = [("em", fit_em, em_kw), ("svi", fit_svi, svi_kw)]
+    if "refine_rounds" not in em_kw:
+        fits.insert(1, ("em_alone", fit_em, dict(em_kw, refine_rounds=0)))
+    for name, fit, kw in fits:
         args = (task.mdp, task.features, demos)
         _, first = _timed(fit, jax.random.key(0), *args, max_clusters=truncation,
                           prior_scale=SCALE, **kw)
@@ -175,13 +181,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", default=str(Path(__file__).parent / "results"
                                                 / "clustering.json"))
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--small-only", action="store_true",
+                        help="only the S = 64 world (writes results/clustering_small.json "
+                             "unless --out is given)")
     args = parser.parse_args(argv)
+    if args.small_only and args.out == parser.get_default("out"):
+        args.out = str(Path(__file__).parent / "results" / "clustering_small.json")
     if args.quick:
         # A 4x4 world with short runs: every code path, little compilation (the small EM
         # problem of the other smoke tests, tests/conftest.py SMALL_EM).
         sizes = [dict(size=4, block=2, per_expert=4, horizon=8, truncation=4,
                       em_kw=dict(restarts=2, max_iterations=10, min_iterations=10,
-                                 settle_iterations=5),
+                                 settle_iterations=5, refine_rounds=0),
                       svi_kw=dict(init="anneal", num_steps=40, vi_steps=20, restarts=2,
                                   num_samples=5))]
         args.repeats = min(args.repeats, 2)
@@ -201,6 +212,8 @@ def main(argv: list[str] | None = None) -> dict:
                                  merge_every=5, refine_rounds=0),
                       svi_kw=dict(init="anneal", num_steps=600, vi_steps=200,
                                   restarts=2, num_samples=20))]
+    if args.small_only:
+        sizes = sizes[:1]
     rows = []
     for spec in sizes:
         task, demos, labels = problem(spec["size"], spec["block"], spec["per_expert"],
@@ -236,6 +249,8 @@ def main(argv: list[str] | None = None) -> dict:
                        "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}}
     if not args.quick:
         out["em_s64_under_target"] = rows[0]["em"]["seconds"] < TARGET_EM_S64_S
+        if "em_alone" in rows[0]:
+            out["em_alone_s64_under_target"] = rows[0]["em_alone"]["seconds"] < TARGET_EM_S64_S
         out["large_worlds_met"] = [
             bool(r["em"]["seconds"] < TARGET_LARGE_S and r["em"]["ari"] >= r["oracle_ari"] - 0.05)
             for r in rows[1:]]
