@@ -255,7 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="EM restarts, the best kept (em), in [1, 1024] (default 4)")
     fit.add_argument("--refine-rounds", type=_number(True, 0, 100), default=None,
                      help="rounds of greedy refinement of EM's clustering under its own "
-                          "objective (em), in [0, 100]; 0 turns it off (default 3)")
+                          "objective (em; for svi and nuts, of their EM start), in [0, 100]; "
+                          "0 turns it off (default 3)")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
                      help="sd of the Gaussian prior over each cluster's weights (bayes, nuts), "
                           "in (0, 1e6] (default 1)")

@@ -244,7 +244,8 @@ def main(argv: list[str] | None = None) -> dict:
               f"clusters, ARI {row['svi']['ari']:.2f}) | iteration vmap {it['vmap'] * 1e3:.1f}"
               f" ms vs loop {it['python_loop'] * 1e3:.1f} ms = {it['ratio']:.1f}x", flush=True)
     out = {"quick": args.quick, "rows": rows, "target_em_s64_s": TARGET_EM_S64_S,
-           "command": " ".join(["python", "benchmarks/bench_clustering.py", *(argv or [])]),
+           "command": " ".join(["python", "benchmarks/bench_clustering.py",
+                                 *(sys.argv[1:] if argv is None else argv)]),
            "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                        "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}}
     if not args.quick:

@@ -68,9 +68,11 @@ __all__ = ["EMConfig", "EMState", "EMInfo", "init", "step", "done", "em_algorith
            "log_evidence", "fit_em"]
 
 
-#: nats by which the refined clustering must beat EM's score to replace it: re-scoring EM's
-#: own partition lands within 0.05 nats of EM's score (tests/test_evidence.py), so smaller
-#: differences are the polish's rounding, not a better clustering
+#: nats by which the refined clustering must beat EM's score to replace it, so that rounding
+#: does not swap equal answers. (Re-scoring EM's partition from hard assignments lands within
+#: 0.05 nats of EM's soft score on the small test problem, tests/test_evidence.py, but 0.3-4.5
+#: nats off on the block world's seeds 140 and 148, either way: hence the comparison with
+#: EM's own score, not with the re-scored start.)
 REFINE_MARGIN = 0.1
 
 
@@ -181,11 +183,12 @@ def fit_em(
         refine_rounds: rounds of `refine_partition` after EM (non-parametric only; 0: none):
             a greedy search, from EM's assignments, over the partitions one dissolve or one
             move away, under EM's own objective; the refined clustering is returned when it
-            scores higher. On the held-out block-world seeds 140-149 it took EM from 9 to 10
-            of 10 within 0.05 of the oracle ARI (and 46 of 50 held-out seeds against EM's 42;
-            none lower), at 3-20 s after EM's 6-8 s there (`benchmarks/heldout_clustering.py`).
+            scores higher. On the block-world seeds run after it was written (130-149, fixed
+            before running) it gave 19 of 20 within 0.05 of the oracle ARI against EM's 18
+            (none lower), at 3-20 s after EM's 6-8 s (`benchmarks/heldout_clustering.py`).
             Each round scores about `(G - 1) N + G` partitions, each a refit of the G clusters:
-            on large problems it costs more than EM itself.
+            on large problems it costs more than EM itself. It runs on one device (`mesh`
+            splits EM only).
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
@@ -200,10 +203,11 @@ def fit_em(
         log-likelihood; `history` = log-likelihood per iteration of the chosen run; `extras`
         holds `score`, `restart_scores`, `num_clusters_history`, `iterations`, `alpha`,
         `nonparametric`, `max_clusters`, `prior_mean`, `prior_scale`, `temperature` and,
-        when `refine_rounds > 0`, `refinement` (`em_score`, the search's `steps`, and
-        `accepted`: whether its clustering, or EM's partition re-scored from hard assignments
-        where the search found nothing better, scored more than `REFINE_MARGIN` nats above
-        EM's and is the one returned; `score` is the returned clustering's). Every cluster's
+        when `refine_rounds > 0` and the fit is non-parametric, `refinement` (`em_score`, the
+        search's `steps`, and `accepted`: whether its clustering, or EM's partition re-scored
+        from hard assignments where the search found nothing better, scored more than
+        `REFINE_MARGIN` nats above EM's and is the one returned; `score` is the returned
+        clustering's). Every cluster's
         weights are polished by L-BFGS on its final responsibilities.
 
     Raises:

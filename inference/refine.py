@@ -43,8 +43,10 @@ class Refinement(NamedTuple):
         steps: one dict per accepted round: `kind` ("dissolve" or "move"), `which` (the
             cluster, or `(k, j, m)`), `score`, `num_clusters`, `candidates` (scored that
             round).
-        weights: `(K, D)` the rewards of the clustering `score` is of (slots as
-            `partition_evidence` numbers them; unused slots hold the prior mean).
+        weights: `(K, D)` the rewards of the clustering `score` is of, slots numbered as
+            `partition_evidence` numbered the groups of the partition it scored last (unused
+            slots hold the prior mean). `assignments` is renumbered from 0, so where the
+            polish emptied a group its ids no longer index these rows: select by `mass > 0`.
         mass: `(K,)` its soft assignment mass per slot (0 for unused ones).
     """
 

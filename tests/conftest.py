@@ -23,12 +23,12 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 # Compile with XLA's LLVM back end at optimisation level 1, not the default 2: most of the
 # suite's CPU time is compilation of programs that then run for a few iterations, and level 1
 # compiles about a quarter faster (tests/test_maxent.py: 37 s -> 27 s of CPU) while the
-# longer-running tests lose less than that (tests/test_em.py with test_base.py: 195 s -> 163 s).
-# Only the tests run this way; the benchmarks' figures come from default builds. Appended, so
-# flags set by the caller (or a test's subprocess) are kept.
-_FLAG = "--xla_backend_optimization_level=1"
-if _FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
+# longer-running tests gain less (tests/test_em.py with test_base.py: 195 s -> 163 s).
+# Only the tests run this way; the benchmarks' figures come from default builds. Appended to
+# the caller's flags, and not at all where the caller sets a level of its own.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    _flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=1"
+    os.environ["XLA_FLAGS"] = _flags.strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -111,7 +111,7 @@ class BlockWorld:
         """`(labels, task, demos, result)` of the default DP-EM fit with key `seed`, without
         the refinement after it: these fixtures test EM's own search (the refinement is
         tested in tests/test_refine.py and measured by benchmarks/heldout_clustering.py; it
-        would add 10-40 s a fit here)."""
+        would add 3-20 s a fit here)."""
         if seed not in self._em:
             from bcirl.inference import fit_em
 

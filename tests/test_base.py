@@ -254,8 +254,9 @@ def test_second_em_fit_of_the_same_shapes_compiles_nothing(small_em):
 @pytest.mark.xdist_group("small_em")
 def test_parallel_restarts_report_every_restart_and_pick_the_best(small_em):
     task, demos, _ = small_em.data(1)
+    # Without the refinement after EM, so the score is the best restart's.
     fit = fit_em(jax.random.key(0), task.mdp, task.features, demos, parallel_restarts=True,
-                 **small_em.em_kw)
+                 **dict(small_em.em_kw, refine_rounds=0))
     scores = fit.extras["restart_scores"]
     assert len(scores) == 2 and fit.extras["score"] == max(scores)
     assert len(fit.history) == fit.extras["iterations"] == 15
