@@ -13,7 +13,8 @@ log evidence EM maximises:
 - the best one *move* away: the m members of cluster k that cluster j explains best relative
   to k (largest `ll_nj - ll_nk`) go to j, over every k, j and m;
 - greedily on: from the best of those, the best dissolve or move again, while the evidence
-  rises (at most `ROUNDS` rounds; the rankings use each group's MAP reward by `fit_maxent`).
+  rises (`refine_partition`, at most `ROUNDS` rounds; the rankings use the rewards of the
+  clustering `partition_evidence` scored).
 
 Each score is of the clustering one polish (an E-step and refits) reaches from the given
 partition, which can move demonstrations; every ARI reported is of that scored clustering.
@@ -67,22 +68,19 @@ def diagnose(seed: int, *, rounds: int = ROUNDS, **kw) -> dict:
     task, demos, labels, oracle, fit, _ = seed_fit(seed, **kw)
     ev_kw = dict(alpha=1.0, prior_scale=SCALE, max_clusters=kw.get("max_clusters", 10))
 
-    def scores(partitions):
-        """Evidence and the scored clusterings' assignments (the polishing E-step can move
-        demonstrations; the ARI reported is of where they went)."""
-        out = partition_evidence(task.mdp, task.features, demos, np.stack(partitions), **ev_kw)
-        return out.score, out.assignments
-
     assigned = np.unique(np.asarray(fit.assignments), return_inverse=True)[1]
-    (em_evidence, true_evidence), (em_scored, true_scored) = scores([assigned, labels])
-    row = {"seed": seed, "oracle_ari": oracle, "em_ari": adjusted_rand_index(labels, assigned),
-           "num_clusters": fit.num_clusters, "em_score": fit.extras["score"],
-           "em_partition_evidence": float(em_evidence), "true_evidence": float(true_evidence),
-           "true_scored_ari": adjusted_rand_index(labels, true_scored), "greedy": []}
     # Greedy local search under EM's objective: the best dissolve or move of the current
-    # partition, while it raises the evidence.
+    # partition, while it raises the evidence; it scores EM's partition first (start_score).
     refined = refine_partition(task.mdp, task.features, demos, assigned, rounds=rounds,
                                **ev_kw)
+    # The truth, scored (the polishing E-step can move demonstrations; the ARI reported is of
+    # where they went).
+    truth = partition_evidence(task.mdp, task.features, demos, labels, **ev_kw)
+    true_evidence = truth.score
+    row = {"seed": seed, "oracle_ari": oracle, "em_ari": adjusted_rand_index(labels, assigned),
+           "num_clusters": fit.num_clusters, "em_score": fit.extras["score"],
+           "em_partition_evidence": refined.start_score, "true_evidence": true_evidence,
+           "true_scored_ari": adjusted_rand_index(labels, truth.assignments), "greedy": []}
     best, current = refined.score, refined.assignments
     for step in refined.steps:
         row["greedy"].append({"kind": step["kind"], "which": step["which"],

@@ -207,8 +207,8 @@ def fit_em(
         search's `steps`, and `accepted`: whether its clustering, or EM's partition re-scored
         from hard assignments where the search found nothing better, scored more than
         `REFINE_MARGIN` nats above EM's and is the one returned; `score` is the returned
-        clustering's). Every cluster's
-        weights are polished by L-BFGS on its final responsibilities.
+        clustering's). Every cluster's weights are polished by L-BFGS on its final
+        responsibilities.
 
     Raises:
         InputError: `max_clusters < 1`, `alpha <= 0`, bad hyperparameters, or demonstrations
