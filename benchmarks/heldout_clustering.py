@@ -12,7 +12,12 @@ three sets, `heldout_evidence.py`, motivated it). A fifth set, seeds 140-149 (`-
 fixed (2026-12-15, 20:35 UTC) before any was run, to decide whether `fit_em` should refine by
 default; the rule, set down before the run: it should if, on these ten seeds, the refined fits
 are within tolerance on at least 9 and on more seeds than EM alone, and no seed's refined ARI
-is below EM's. Data as
+is below EM's. A sixth set, seeds 150-159 (`--sixth --refine --shortlist 8`), was fixed
+(2026-12-22, 01:32 UTC) before any was run, to decide whether `fit_em`'s refinement should
+screen its moves (`refine_partition(shortlist=8)`: 3-8x faster on eight development seeds
+taken from the earlier sets, the same ARI on all eight); the rule, set down before the run:
+it should if, on these ten seeds, the screened refinement is within tolerance on at least 9
+and on at least as many seeds as the exhaustive one. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults but no refinement (`refine_rounds=0`, as when the sets
@@ -25,6 +30,8 @@ time.
     python benchmarks/heldout_clustering.py --third    # seeds 120-129
     python benchmarks/heldout_clustering.py --fourth --refine   # 130-139, EM and refined
     python benchmarks/heldout_clustering.py --fifth --refine    # 140-149, EM and refined
+    python benchmarks/heldout_clustering.py --sixth --refine --shortlist 8
+                                                       # 150-159, EM, exhaustive, screened
     python benchmarks/heldout_clustering.py --quick    # one small seed (smoke test)
 
 Writes `benchmarks/results/heldout_clustering.json` (or `--out`).
@@ -52,9 +59,10 @@ SECOND_SEEDS = tuple(range(110, 120))  # fixed 2026-12-15 before any was run
 THIRD_SEEDS = tuple(range(120, 130))   # fixed 2026-12-15 12:06 UTC before any was run
 FOURTH_SEEDS = tuple(range(130, 140))  # fixed 2026-12-15 18:49 UTC before any was run
 FIFTH_SEEDS = tuple(range(140, 150))   # fixed 2026-12-15 20:35 UTC before any was run
+SIXTH_SEEDS = tuple(range(150, 160))   # fixed 2026-12-22 01:32 UTC before any was run
 # The sets by their flag (none: the first).
 SEED_SETS = {"second": SECOND_SEEDS, "third": THIRD_SEEDS, "fourth": FOURTH_SEEDS,
-             "fifth": FIFTH_SEEDS}
+             "fifth": FIFTH_SEEDS, "sixth": SIXTH_SEEDS}
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
@@ -78,23 +86,33 @@ def seed_fit(seed: int, *, size: int = 8, horizon: int = HORIZON,
     return task, demos, np.asarray(labels), oracle, fit, time.perf_counter() - start
 
 
-def evaluate(seed: int, *, refine: bool = False, **kw) -> dict:
+def refined_row(task, demos, labels, oracle, assignments, **kw) -> dict:
+    """`refine_partition` from `assignments` (the fit's hyperparameters, `kw` passed on):
+    its ARI, tolerance check, clusters, score, steps and wall time."""
+    start = time.perf_counter()
+    refined = refine_partition(task.mdp, task.features, demos, assignments, alpha=1.0,
+                               prior_scale=SCALE, **kw)
+    ari = adjusted_rand_index(labels, refined.assignments)
+    return {"ari": ari, "within_tolerance": bool(ari >= oracle - TOLERANCE),
+            "num_clusters": int(refined.assignments.max()) + 1, "score": refined.score,
+            "start_score": refined.start_score, "steps": refined.steps,
+            "seconds": time.perf_counter() - start}
+
+
+def evaluate(seed: int, *, refine: bool = False, shortlist: int | None = None, **kw) -> dict:
     task, demos, labels, oracle, fit, seconds = seed_fit(seed, **kw)
     ari = adjusted_rand_index(labels, fit.assignments)
     row = {"seed": seed, "oracle_ari": oracle, "em_ari": ari, "gap": oracle - ari,
            "within_tolerance": bool(ari >= oracle - TOLERANCE),
            "num_clusters": fit.num_clusters, "seconds": seconds,
            "restart_scores": fit.extras["restart_scores"]}
+    slots = kw.get("max_clusters", 10)
     if refine:
-        start = time.perf_counter()
-        refined = refine_partition(task.mdp, task.features, demos, fit.assignments,
-                                   alpha=1.0, prior_scale=SCALE,
-                                   max_clusters=kw.get("max_clusters", 10))
-        r_ari = adjusted_rand_index(labels, refined.assignments)
-        row["refined"] = {"ari": r_ari, "within_tolerance": bool(r_ari >= oracle - TOLERANCE),
-                          "num_clusters": int(refined.assignments.max()) + 1,
-                          "score": refined.score, "start_score": refined.start_score,
-                          "steps": refined.steps, "seconds": time.perf_counter() - start}
+        row["refined"] = refined_row(task, demos, labels, oracle, fit.assignments,
+                                     max_clusters=slots)
+    if refine and shortlist is not None:
+        row["screened"] = refined_row(task, demos, labels, oracle, fit.assignments,
+                                      max_clusters=slots, shortlist=shortlist)
     return row
 
 
@@ -106,11 +124,16 @@ def main(argv=None) -> int:
                             help=f"the {name} held-out set, seeds {seeds[0]}-{seeds[-1]}")
     parser.add_argument("--refine", action="store_true",
                         help="also refine each EM fit by greedy search (refine_partition)")
+    parser.add_argument("--shortlist", type=int, default=None,
+                        help="with --refine, also refine with the moves screened to this "
+                        "many (refine_partition's shortlist)")
     parser.add_argument("--out", default=None, help="results file (default "
                         "benchmarks/results/heldout_clustering.json; _second.json with "
                         "--second, and so on; _refined added with --refine)")
     args = parser.parse_args(argv)
     chosen = [name for name in SEED_SETS if getattr(args, name)]
+    if args.shortlist is not None and (not args.refine or args.shortlist < 1):
+        parser.error("--shortlist needs --refine and an integer >= 1")
     if len(chosen) > 1:
         parser.error(f"{', '.join('--' + n for n in chosen)} name different seed sets; give one")
     suffix = "".join(f"_{n}" for n in chosen) + ("_refined" if args.refine else "")
@@ -121,16 +144,16 @@ def main(argv=None) -> int:
         # horizon 8, 12 demonstrations, K = 4), so one compiled program serves them all.
         rows = [evaluate(100, size=4, horizon=8, per_expert=4, max_clusters=4,
                          max_iterations=10, min_iterations=10, settle_iterations=5,
-                         refine=args.refine)]
+                         refine=args.refine, shortlist=args.shortlist)]
     else:
         rows = []
         seeds = SEED_SETS[chosen[0]] if chosen else SEEDS
         for seed in seeds:
-            rows.append(evaluate(seed, refine=args.refine))
+            rows.append(evaluate(seed, refine=args.refine, shortlist=args.shortlist))
             r = rows[-1]
-            refined = (f"  refined ARI {r['refined']['ari']:.3f} (clusters "
-                       f"{r['refined']['num_clusters']}, {r['refined']['seconds']:.1f}s)"
-                       if args.refine else "")
+            refined = "".join(f"  {name} ARI {r[name]['ari']:.3f} (clusters "
+                              f"{r[name]['num_clusters']}, {r[name]['seconds']:.1f}s)"
+                              for name in ("refined", "screened") if name in r)
             print(f"seed {seed}: oracle ARI {r['oracle_ari']:.3f}  EM ARI {r['em_ari']:.3f}  "
                   f"clusters {r['num_clusters']}  {r['seconds']:.1f}s{refined}", flush=True)
     passed = sum(r["within_tolerance"] for r in rows)
@@ -143,6 +166,11 @@ def main(argv=None) -> int:
         out.update(refined_within_tolerance=refined,
                    refined_met=(not args.quick) and refined >= REQUIRED)
         print(f"refined: within {TOLERANCE} of the oracle ARI on {refined} of {len(rows)}")
+    if args.shortlist is not None:
+        screened = sum(r["screened"]["within_tolerance"] for r in rows)
+        out.update(shortlist=args.shortlist, screened_within_tolerance=screened,
+                   screened_met=(not args.quick) and screened >= REQUIRED)
+        print(f"screened: within {TOLERANCE} of the oracle ARI on {screened} of {len(rows)}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1, allow_nan=False))
     return 0

@@ -11,21 +11,34 @@ the evidence rises:
 - move (k, j, m): the m members of cluster k that cluster j explains best relative to k
   (largest `ll_nj - ll_nk`) join j, for every ordered pair and every m below k's size.
 
-A round scores about `(G - 1) N + G` partitions (G groups), one compiled program for all, one
-after another: side by side under `vmap` they were 3-5x slower (the refits' L-BFGS line
-searches are while loops, which batch poorly).
+A round has about `(G - 1) N + G` candidates (G groups). Scored exhaustively (`shortlist=None`)
+each costs a `partition_evidence` (every group refitted from the prior mean, then a polish),
+one compiled program for all, one after another: side by side under `vmap` they were 3-5x
+slower (the refits' L-BFGS line searches are while loops, which batch poorly). With
+`shortlist=B` the moves are first *screened*: only the two groups a move changes are refitted,
+warm-started from the current rewards for `screen_steps` L-BFGS iterations, and the move is
+ranked by the change of the hard partition's log posterior (refitted groups' log-likelihood
+and log prior, and the Ewens term); the B best moves and every dissolve (at most G, and they
+change the number of groups, whose Occam factors the screen leaves out) are then scored in
+full. The screen only ranks: what is accepted is always a full score.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from bcirl.models import Demonstrations, Features, TabularMDP
-from bcirl.models.mixture import cluster_log_likelihoods
+from bcirl.models.mixture import cluster_log_likelihoods, log_gaussian_prior
 
 from ._clustering import check_counts
+from ._em_moves import demo_log_likelihood, refit_one
+from ._em_step import EMConfig
 from .base import make_problem
 from .evidence import partition_evidence
 
@@ -88,6 +101,63 @@ def moves(labels: np.ndarray, loglik: np.ndarray):
                 yield (k, j, m), new
 
 
+@functools.partial(jax.jit, static_argnames=("config",))
+def _group_objectives(problem, labels, starts, changed, *, config: EMConfig):
+    """`(K,)` each changed group's hard-partition log posterior `max_w sum_{n in g} ll_n(w) +
+    log prior(w)`, the max approximated by `config.merge_steps` L-BFGS iterations from
+    `starts (K, D)`; 0 for unchanged slots (a real branch: a move changes two of them).
+    `labels (N_b,)` ints in `[0, K)`, padding rows masked by `demo_mask`."""
+    resp = jax.nn.one_hot(labels, starts.shape[0], dtype=starts.dtype)
+    resp = resp * problem.demo_mask[:, None]
+    ll_of = demo_log_likelihood(problem, config.temperature)
+
+    def one(args):
+        w0, r, on = args
+
+        def fit():
+            w = refit_one(w0, r, problem, config)
+            return jnp.sum(r * ll_of(w)) + log_gaussian_prior(w, config.prior_mean,
+                                                              config.prior_scale)
+
+        return jax.lax.cond(on, fit, lambda: jnp.zeros((), starts.dtype))
+
+    return jax.lax.map(one, (starts, resp.T, changed))
+
+
+def screen_moves(problem, labels, weights, candidates, *, config: EMConfig, keep: int):
+    """The `keep` best of `candidates` (`[((k, j, m), labels)]` from `moves`), ranked by the
+    change of the hard partition's log posterior when only groups k and j are refitted,
+    warm-started from `weights (K, D)` (the current clustering's rewards, slot = group id);
+    the Ewens term `sum_g lgamma(n_g)` changes with the two groups' sizes. Approximate (a few
+    L-BFGS steps, no Occam factors): it ranks, it does not score."""
+    n = labels.shape[0]
+    pad = problem.demo_mask.shape[0]
+    slots = weights.shape[0]
+
+    def padded(row):
+        out = np.zeros(pad, np.int32)
+        out[:n] = row
+        return jax.device_put(out)
+
+    groups = int(labels.max()) + 1
+    base = np.asarray(_group_objectives(problem, padded(labels), weights,
+                                        jnp.arange(slots) < groups, config=config))
+    sizes = np.bincount(labels, minlength=slots)
+    pending = []
+    for (k, j, _), row in candidates:
+        changed = np.zeros(slots, bool)
+        changed[[k, j]] = True
+        pending.append(_group_objectives(problem, padded(row), weights, changed, config=config))
+    gains = []
+    for ((k, j, m), _), objective in zip(candidates, pending, strict=True):
+        objective = np.asarray(objective)
+        ewens = (math.lgamma(sizes[k] - m) + math.lgamma(sizes[j] + m)
+                 - math.lgamma(sizes[k]) - math.lgamma(sizes[j]))
+        gains.append(objective[k] + objective[j] - base[k] - base[j] + ewens)
+    order = np.argsort(-np.asarray(gains), kind="stable")[:keep]
+    return [candidates[i] for i in sorted(order)]
+
+
 def refine_partition(
     mdp: TabularMDP,
     features: Features,
@@ -102,28 +172,41 @@ def refine_partition(
     merge_steps: int = 20,
     max_clusters: int = 10,
     allow_impossible: bool = False,
+    shortlist: int | None = None,
+    screen_steps: int = 5,
 ) -> Refinement:
     """Greedy dissolve-or-move search from `labels (N,)` under EM's Laplace evidence.
 
     A heuristic: each round keeps the single best-scoring neighbour, so it finds a local
     optimum of these moves, not the best partition. Pass the fit's hyperparameters (as for
     `partition_evidence`, `allow_impossible` included); `rounds` caps the rounds (each costs
-    about `(G - 1) N + G` evaluations of `partition_evidence`).
+    about `(G - 1) N + G` evaluations of `partition_evidence`). `shortlist=B` screens the
+    moves and scores only the B best of them in full, beside every dissolve (see the module
+    docstring; `screen_steps` L-BFGS iterations per screened refit); `None` scores every
+    candidate in full.
 
     Returns:
         `Refinement`.
 
     Raises:
-        InputError: as `partition_evidence`, or `rounds` not an integer >= 0.
+        InputError: as `partition_evidence`, `rounds` not an integer >= 0, or `shortlist`,
+            `screen_steps` not integers >= 1.
     """
     check_counts(minimum=0, rounds=rounds)
+    check_counts(screen_steps=screen_steps)
+    if shortlist is not None:
+        check_counts(shortlist=shortlist)
     kw = dict(alpha=alpha, prior_mean=prior_mean, prior_scale=prior_scale,
               temperature=temperature, merge_steps=merge_steps, max_clusters=max_clusters,
               allow_impossible=allow_impossible)
     start = partition_evidence(mdp, features, demos, labels, **kw)
     # The fit's padded demonstrations and all K slots, so the log-likelihood matrix below is
     # one program for every round and every data set of the bucket (sliced in NumPy).
-    padded = make_problem(mdp, features, demos, allow_impossible=allow_impossible).demos
+    problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
+    padded = problem.demos
+    screen = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
+                      prior_scale=float(prior_scale), temperature=float(temperature),
+                      merge_steps=int(screen_steps), num_slots=start.weights.shape[0])
     n = demos.num_demos
     current = np.unique(start.assignments, return_inverse=True)[1]
     best, steps, weights, mass = start.score, [], start.weights, start.mass
@@ -134,7 +217,11 @@ def refine_partition(
                                                     temperature=temperature))[:n, :groups]
         log_mix = np.log(np.maximum(scored.mass[:groups], 1e-30) / demos.num_demos)
         candidates = [("dissolve", w, p) for w, p in dissolves(current, loglik, log_mix)]
-        candidates += [("move", w, p) for w, p in moves(current, loglik)]
+        moved = list(moves(current, loglik))
+        if shortlist is not None and len(moved) > shortlist:
+            moved = screen_moves(problem, current, scored.weights, moved, config=screen,
+                                 keep=int(shortlist))
+        candidates += [("move", w, p) for w, p in moved]
         if not candidates:
             break
         out = partition_evidence(mdp, features, demos, np.stack([p for *_, p in candidates]),
