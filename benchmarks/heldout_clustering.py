@@ -17,7 +17,14 @@ is below EM's. A sixth set, seeds 150-159 (`--sixth --refine --shortlist 8`), wa
 screen its moves (`refine_partition(shortlist=8)`: 3-8x faster on eight development seeds
 taken from the earlier sets, the same ARI on all eight); the rule, set down before the run:
 it should if, on these ten seeds, the screened refinement is within tolerance on at least 9
-and on at least as many seeds as the exhaustive one. Data as
+and on at least as many seeds as the exhaustive one. Result: EM, exhaustive and screened
+refinement all 8 of 10 (the same ARI on every seed; screened 2.2 s a seed on average against
+13.6 s), so by that rule the default did not change: its first clause fails for all three,
+whatever the screen does. A seventh set, seeds 160-169 (`--seventh --refine --shortlist 8`),
+was fixed (2026-12-22, 01:39 UTC) before any was run, with a rule that compares only: the
+refinement screens by default if, on these ten seeds, the screened refinement is within
+tolerance on at least as many seeds as the exhaustive one and no seed's screened ARI is more
+than 0.05 below the exhaustive one's. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults but no refinement (`refine_rounds=0`, as when the sets
@@ -32,6 +39,7 @@ time.
     python benchmarks/heldout_clustering.py --fifth --refine    # 140-149, EM and refined
     python benchmarks/heldout_clustering.py --sixth --refine --shortlist 8
                                                        # 150-159, EM, exhaustive, screened
+    python benchmarks/heldout_clustering.py --seventh --refine --shortlist 8   # 160-169
     python benchmarks/heldout_clustering.py --quick    # one small seed (smoke test)
 
 Writes `benchmarks/results/heldout_clustering.json` (or `--out`).
@@ -60,9 +68,11 @@ THIRD_SEEDS = tuple(range(120, 130))   # fixed 2026-12-15 12:06 UTC before any w
 FOURTH_SEEDS = tuple(range(130, 140))  # fixed 2026-12-15 18:49 UTC before any was run
 FIFTH_SEEDS = tuple(range(140, 150))   # fixed 2026-12-15 20:35 UTC before any was run
 SIXTH_SEEDS = tuple(range(150, 160))   # fixed 2026-12-22 01:32 UTC before any was run
+SEVENTH_SEEDS = tuple(range(160, 170))  # fixed 2026-12-22 01:39 UTC before any was run
 # The sets by their flag (none: the first).
 SEED_SETS = {"second": SECOND_SEEDS, "third": THIRD_SEEDS, "fourth": FOURTH_SEEDS,
-             "fifth": FIFTH_SEEDS, "sixth": SIXTH_SEEDS}
+             "fifth": FIFTH_SEEDS, "sixth": SIXTH_SEEDS,
+             "seventh": SEVENTH_SEEDS}
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds

@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 
 from bcirl.inference import adjusted_rand_index, fit_em
+from bcirl.inference._em_step import EMConfig
+from bcirl.inference.base import make_problem
 from bcirl.inference.em import REFINE_MARGIN
 from bcirl.inference.evidence import partition_evidence
-from bcirl.inference.refine import dissolves, moves, refine_partition
+from bcirl.inference.refine import _group_objectives, dissolves, moves, refine_partition
 from bcirl.models import InputError
+from bcirl.models.mixture import cluster_log_likelihoods
 
 pytestmark = pytest.mark.xdist_group("small_em")  # partition_evidence's program is shared
 
@@ -82,3 +85,55 @@ def test_fit_em_keeps_the_refined_clustering_only_when_it_scores_higher(small_em
     for bad in (-1, 1.5, True):
         with pytest.raises(InputError, match="refine_rounds must be an integer >= 0"):
             fit_em(key, task.mdp, task.features, demos, refine_rounds=bad, **short)
+
+
+def test_screen_objectives_are_the_groups_map_log_posteriors(small_em):
+    """The screen's per-group objective, `max_w sum_{n in g} ll_n(w) + log prior(w)` by
+    L-BFGS inside JAX, against SciPy's L-BFGS-B on the same sum (an independent optimiser);
+    unchanged slots give 0."""
+    from scipy.optimize import minimize
+
+    task, demos, labels = small_em.data(1)
+    problem = make_problem(task.mdp, task.features, demos)
+    config = EMConfig(alpha=1.0, prior_scale=3.0, merge_steps=60, num_slots=4)
+    padded = np.zeros(problem.demo_mask.shape[0], np.int32)
+    padded[:12] = labels
+    starts = jax.numpy.zeros((4, task.features.num_features))
+    changed = np.array([True, True, False, False])
+    got = np.asarray(_group_objectives(problem, padded, starts, changed, config=config))
+    assert got[2] == got[3] == 0.0
+
+    def negative(w, members):
+        ll = cluster_log_likelihoods(task.mdp, task.features, demos, w[None])[:, 0]
+        return -(jax.numpy.sum(members * ll) - (w**2).sum() / (2 * 3.0**2))
+
+    value_and_grad = jax.jit(jax.value_and_grad(negative))
+    for g in (0, 1):
+        members = jax.numpy.asarray(labels == g, jax.numpy.float32)
+        best = minimize(lambda w, members=members: [np.asarray(x, float) for x in value_and_grad(
+            jax.numpy.asarray(w, jax.numpy.float32), members)],
+            np.zeros(task.features.num_features), jac=True, method="L-BFGS-B",
+            options={"gtol": 1e-7, "maxiter": 500})
+        assert got[g] == pytest.approx(-best.fun, abs=2e-3)
+
+
+def test_screened_search_reaches_the_truth_from_a_wrong_partition(small_em):
+    """With the moves screened to a shortlist of 2 the search takes the exhaustive one's path
+    on the wrong partition of the test above, scoring at most G + 2 candidates a round."""
+    task, demos, labels = small_em.data(1)
+    kw = dict(prior_scale=3.0, max_clusters=4)
+    wrong = labels.copy()
+    wrong[:2] = 1
+    screened = refine_partition(task.mdp, task.features, demos, wrong, shortlist=2, **kw)
+    exhaustive = refine_partition(task.mdp, task.features, demos, wrong, **kw)
+    assert adjusted_rand_index(labels, screened.assignments) == 1.0
+    assert screened.score == pytest.approx(exhaustive.score, abs=1e-3)
+    assert all(s["candidates"] <= s["num_clusters"] + 1 + 2 for s in screened.steps)
+    assert screened.steps and all(s["candidates"] < e["candidates"]
+                                  for s, e in zip(screened.steps, exhaustive.steps, strict=False))
+    for bad in (0, -1, 1.5):
+        with pytest.raises(InputError, match="shortlist must be an integer >= 1"):
+            refine_partition(task.mdp, task.features, demos, wrong, shortlist=bad, **kw)
+    with pytest.raises(InputError, match="screen_steps must be an integer >= 1"):
+        refine_partition(task.mdp, task.features, demos, wrong, shortlist=2, screen_steps=0,
+                         **kw)
