@@ -24,7 +24,11 @@ whatever the screen does. A seventh set, seeds 160-169 (`--seventh --refine --sh
 was fixed (2026-12-22, 01:39 UTC) before any was run, with a rule that compares only: the
 refinement screens by default if, on these ten seeds, the screened refinement is within
 tolerance on at least as many seeds as the exhaustive one and no seed's screened ARI is more
-than 0.05 below the exhaustive one's. Data as
+than 0.05 below the exhaustive one's. Result: screened 5, exhaustive 5 (the same ARI on every
+seed), EM alone 6 of 10, so the refinement now screens by default (`fit_em`'s
+`refine_shortlist=8`). On the two sets together the refinement (either search) is within
+tolerance on 13 of 20 seeds and EM alone on 14: it lowered seed 167's ARI from 0.667 to
+0.620. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults but no refinement (`refine_rounds=0`, as when the sets

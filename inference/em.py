@@ -141,6 +141,7 @@ def fit_em(
     min_mass: float | None = None,
     parallel_restarts: bool = False,
     refine_rounds: int = 3,
+    refine_shortlist: int | None = 8,
     progress: bool | None = None,
     allow_impossible: bool = False,
     mesh: jax.sharding.Mesh | None = None,
@@ -183,12 +184,19 @@ def fit_em(
         refine_rounds: rounds of `refine_partition` after EM (non-parametric only; 0: none):
             a greedy search, from EM's assignments, over the partitions one dissolve or one
             move away, under EM's own objective; the refined clustering is returned when it
-            scores higher. On the block-world seeds run after it was written (130-149, fixed
-            before running) it gave 19 of 20 within 0.05 of the oracle ARI against EM's 18
-            (none lower), at 3-20 s after EM's 6-8 s (`benchmarks/heldout_clustering.py`).
-            Each round scores about `(G - 1) N + G` partitions, each a refit of the G clusters:
-            on large problems it costs more than EM itself. It runs on one device (`mesh`
-            splits EM only).
+            scores higher. On the block-world seeds run after it was written (fixed before
+            running; `benchmarks/heldout_clustering.py`), within 0.05 of the oracle ARI:
+            seeds 130-149, 19 of 20 refined against EM's 18 (none lower); seeds 150-169, 13
+            of 20 against EM's 14 (one lower, seed 167, where the objective itself prefers a
+            partition further from the experts'). It runs on one device (`mesh` splits EM
+            only).
+        refine_shortlist: `refine_partition`'s `shortlist` (default 8): each round's moves are
+            screened by refitting only the two clusters a move changes, and this many are
+            scored in full beside the dissolves; None scores every candidate in full (about
+            `(G - 1) N + G` refits of all G clusters a round, more than EM itself costs on
+            large problems). The default was set on seeds 160-169 by a rule fixed before
+            they were run; on all 28 block-world seeds compared (8 development, 150-169) it
+            gave the exhaustive search's ARI, 1.0-6.6 s after EM against 5-47 s.
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
@@ -228,6 +236,8 @@ def fit_em(
     check_counts(minimum=0, min_iterations=min_iterations,
                  settle_iterations=settle_iterations, reassign_every=reassign_every,
                  refine_rounds=refine_rounds)
+    if refine_shortlist is not None:
+        check_counts(refine_shortlist=refine_shortlist)
     check_positive("learning_rate", learning_rate)
     if not np.isfinite(float(tol)) or tol < 0:
         raise InputError(f"tol must be a finite number >= 0, got {tol!r}")
@@ -271,7 +281,8 @@ def fit_em(
                                  rounds=int(refine_rounds), alpha=alpha, prior_mean=prior_mean,
                                  prior_scale=prior_scale, temperature=temperature,
                                  merge_steps=merge_steps, max_clusters=k,
-                                 allow_impossible=allow_impossible)
+                                 allow_impossible=allow_impossible,
+                                 shortlist=refine_shortlist)
         # Kept when it beats EM's own (soft) score. The search starts from EM's partition
         # re-scored from hard assignments, which can itself score above EM's (e.g. where a
         # reported cluster is nobody's most responsible one): then that clustering is kept.
