@@ -28,7 +28,14 @@ than 0.05 below the exhaustive one's. Result: screened 5, exhaustive 5 (the same
 seed), EM alone 6 of 10, so the refinement now screens by default (`fit_em`'s
 `refine_shortlist=8`). On the two sets together the refinement (either search) is within
 tolerance on 13 of 20 seeds and EM alone on 14: it lowered seed 167's ARI from 0.667 to
-0.620. Data as
+0.620. An eighth set, seeds 170-179 (`--eighth --refine --shortlist 8 --merge`), was fixed
+(2026-12-22, 02:13 UTC) before any was run, for a third kind of candidate, *merges* (two groups
+joined; `refine_partition(merge=True)`: on the S = 1024 world of bench_clustering it took EM's
+answer from ARI 0.657 to 0.819 and to the true partition's evidence, where the moves and
+dissolves alone stopped at 0.712, 14 nats short); the rule, set down before the run: merges
+join the default search if, on these ten seeds, the screened search with merges is within
+tolerance on at least as many seeds as without them and no seed's ARI is more than 0.05 below
+it. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults but no refinement (`refine_rounds=0`, as when the sets
@@ -44,6 +51,7 @@ time.
     python benchmarks/heldout_clustering.py --sixth --refine --shortlist 8
                                                        # 150-159, EM, exhaustive, screened
     python benchmarks/heldout_clustering.py --seventh --refine --shortlist 8   # 160-169
+    python benchmarks/heldout_clustering.py --eighth --refine --shortlist 8 --merge
     python benchmarks/heldout_clustering.py --quick    # one small seed (smoke test)
 
 Writes `benchmarks/results/heldout_clustering.json` (or `--out`).
@@ -73,10 +81,11 @@ FOURTH_SEEDS = tuple(range(130, 140))  # fixed 2026-12-15 18:49 UTC before any w
 FIFTH_SEEDS = tuple(range(140, 150))   # fixed 2026-12-15 20:35 UTC before any was run
 SIXTH_SEEDS = tuple(range(150, 160))   # fixed 2026-12-22 01:32 UTC before any was run
 SEVENTH_SEEDS = tuple(range(160, 170))  # fixed 2026-12-22 01:39 UTC before any was run
+EIGHTH_SEEDS = tuple(range(170, 180))   # fixed 2026-12-22 02:13 UTC before any was run
 # The sets by their flag (none: the first).
 SEED_SETS = {"second": SECOND_SEEDS, "third": THIRD_SEEDS, "fourth": FOURTH_SEEDS,
              "fifth": FIFTH_SEEDS, "sixth": SIXTH_SEEDS,
-             "seventh": SEVENTH_SEEDS}
+             "seventh": SEVENTH_SEEDS, "eighth": EIGHTH_SEEDS}
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
@@ -113,7 +122,8 @@ def refined_row(task, demos, labels, oracle, assignments, **kw) -> dict:
             "seconds": time.perf_counter() - start}
 
 
-def evaluate(seed: int, *, refine: bool = False, shortlist: int | None = None, **kw) -> dict:
+def evaluate(seed: int, *, refine: bool = False, shortlist: int | None = None,
+             merge: bool = False, **kw) -> dict:
     task, demos, labels, oracle, fit, seconds = seed_fit(seed, **kw)
     ari = adjusted_rand_index(labels, fit.assignments)
     row = {"seed": seed, "oracle_ari": oracle, "em_ari": ari, "gap": oracle - ari,
@@ -127,6 +137,9 @@ def evaluate(seed: int, *, refine: bool = False, shortlist: int | None = None, *
     if refine and shortlist is not None:
         row["screened"] = refined_row(task, demos, labels, oracle, fit.assignments,
                                       max_clusters=slots, shortlist=shortlist)
+    if refine and shortlist is not None and merge:
+        row["merged"] = refined_row(task, demos, labels, oracle, fit.assignments,
+                                    max_clusters=slots, shortlist=shortlist, merge=True)
     return row
 
 
@@ -141,6 +154,8 @@ def main(argv=None) -> int:
     parser.add_argument("--shortlist", type=int, default=None,
                         help="with --refine, also refine with the moves screened to this "
                         "many (refine_partition's shortlist)")
+    parser.add_argument("--merge", action="store_true",
+                        help="with --shortlist, also the screened search with merges")
     parser.add_argument("--out", default=None, help="results file (default "
                         "benchmarks/results/heldout_clustering.json; _second.json with "
                         "--second, and so on; _refined added with --refine)")
@@ -148,6 +163,8 @@ def main(argv=None) -> int:
     chosen = [name for name in SEED_SETS if getattr(args, name)]
     if args.shortlist is not None and (not args.refine or args.shortlist < 1):
         parser.error("--shortlist needs --refine and an integer >= 1")
+    if args.merge and args.shortlist is None:
+        parser.error("--merge needs --shortlist")
     if len(chosen) > 1:
         parser.error(f"{', '.join('--' + n for n in chosen)} name different seed sets; give one")
     suffix = "".join(f"_{n}" for n in chosen) + ("_refined" if args.refine else "")
@@ -158,16 +175,17 @@ def main(argv=None) -> int:
         # horizon 8, 12 demonstrations, K = 4), so one compiled program serves them all.
         rows = [evaluate(100, size=4, horizon=8, per_expert=4, max_clusters=4,
                          max_iterations=10, min_iterations=10, settle_iterations=5,
-                         refine=args.refine, shortlist=args.shortlist)]
+                         refine=args.refine, shortlist=args.shortlist, merge=args.merge)]
     else:
         rows = []
         seeds = SEED_SETS[chosen[0]] if chosen else SEEDS
         for seed in seeds:
-            rows.append(evaluate(seed, refine=args.refine, shortlist=args.shortlist))
+            rows.append(evaluate(seed, refine=args.refine, shortlist=args.shortlist,
+                                 merge=args.merge))
             r = rows[-1]
             refined = "".join(f"  {name} ARI {r[name]['ari']:.3f} (clusters "
                               f"{r[name]['num_clusters']}, {r[name]['seconds']:.1f}s)"
-                              for name in ("refined", "screened") if name in r)
+                              for name in ("refined", "screened", "merged") if name in r)
             print(f"seed {seed}: oracle ARI {r['oracle_ari']:.3f}  EM ARI {r['em_ari']:.3f}  "
                   f"clusters {r['num_clusters']}  {r['seconds']:.1f}s{refined}", flush=True)
     passed = sum(r["within_tolerance"] for r in rows)
@@ -185,6 +203,12 @@ def main(argv=None) -> int:
         out.update(shortlist=args.shortlist, screened_within_tolerance=screened,
                    screened_met=(not args.quick) and screened >= REQUIRED)
         print(f"screened: within {TOLERANCE} of the oracle ARI on {screened} of {len(rows)}")
+    if args.merge:
+        merged = sum(r["merged"]["within_tolerance"] for r in rows)
+        out.update(merged_within_tolerance=merged,
+                   merged_met=(not args.quick) and merged >= REQUIRED)
+        print(f"screened with merges: within {TOLERANCE} of the oracle ARI on {merged} of "
+              f"{len(rows)}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1, allow_nan=False))
     return 0

@@ -9,7 +9,8 @@ the evidence rises:
 - dissolve cluster k: each of its demonstrations joins the other cluster that explains it
   best (log mixing proportion + log-likelihood);
 - move (k, j, m): the m members of cluster k that cluster j explains best relative to k
-  (largest `ll_nj - ll_nk`) join j, for every ordered pair and every m below k's size.
+  (largest `ll_nj - ll_nk`) join j, for every ordered pair and every m below k's size;
+- merge (k, j), with `merge=True`: clusters k and j joined.
 
 A round has about `(G - 1) N + G` candidates (G groups). Scored exhaustively (`shortlist=None`)
 each costs a `partition_evidence` (every group refitted from the prior mean, then a polish),
@@ -42,7 +43,7 @@ from ._em_step import EMConfig
 from .base import make_problem
 from .evidence import partition_evidence
 
-__all__ = ["Refinement", "refine_partition", "dissolves", "moves"]
+__all__ = ["Refinement", "refine_partition", "dissolves", "merges", "moves"]
 
 
 class Refinement(NamedTuple):
@@ -53,9 +54,9 @@ class Refinement(NamedTuple):
         score: its Laplace log evidence (that of the scored clustering, see
             `partition_evidence`).
         start_score: the evidence of the given partition.
-        steps: one dict per accepted round: `kind` ("dissolve" or "move"), `which` (the
-            cluster, or `(k, j, m)`), `score`, `num_clusters`, `candidates` (scored that
-            round).
+        steps: one dict per accepted round: `kind` ("dissolve", "move" or "merge"), `which`
+            (the cluster, `(k, j, m)`, or the pair `(k, j)`), `score`, `num_clusters`,
+            `candidates` (scored that round).
         weights: `(K, D)` the rewards of the clustering `score` is of, slots numbered as
             `partition_evidence` numbered the groups of the partition it scored last (unused
             slots hold the prior mean). `assignments` is renumbered from 0, so where the
@@ -83,6 +84,17 @@ def dissolves(labels: np.ndarray, loglik: np.ndarray, log_mix: np.ndarray):
         members = labels == k
         new[members] = others[np.argmax((log_mix[others] + loglik[:, others])[members], 1)]
         yield (k,), new
+
+
+def merges(labels: np.ndarray):
+    """Every pair of groups of `labels (N,)` joined (the larger id into the smaller):
+    yields `((k, j), labels)` for `k < j`."""
+    groups = int(labels.max()) + 1
+    for k in range(groups):
+        for j in range(k + 1, groups):
+            new = labels.copy()
+            new[labels == j] = k
+            yield (k, j), new
 
 
 def moves(labels: np.ndarray, loglik: np.ndarray):
@@ -174,6 +186,7 @@ def refine_partition(
     allow_impossible: bool = False,
     shortlist: int | None = None,
     screen_steps: int = 5,
+    merge: bool = False,
 ) -> Refinement:
     """Greedy dissolve-or-move search from `labels (N,)` under EM's Laplace evidence.
 
@@ -183,7 +196,8 @@ def refine_partition(
     about `(G - 1) N + G` evaluations of `partition_evidence`). `shortlist=B` screens the
     moves and scores only the B best of them in full, beside every dissolve (see the module
     docstring; `screen_steps` L-BFGS iterations per screened refit); `None` scores every
-    candidate in full.
+    candidate in full. `merge=True` adds every pair of groups joined to the candidates (scored
+    in full: `G (G - 1) / 2` of them).
 
     Returns:
         `Refinement`.
@@ -217,6 +231,8 @@ def refine_partition(
                                                     temperature=temperature))[:n, :groups]
         log_mix = np.log(np.maximum(scored.mass[:groups], 1e-30) / demos.num_demos)
         candidates = [("dissolve", w, p) for w, p in dissolves(current, loglik, log_mix)]
+        if merge:
+            candidates += [("merge", w, p) for w, p in merges(current)]
         moved = list(moves(current, loglik))
         if shortlist is not None and len(moved) > shortlist:
             moved = screen_moves(problem, current, scored.weights, moved, config=screen,
