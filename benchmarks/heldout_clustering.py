@@ -35,7 +35,9 @@ answer from ARI 0.657 to 0.819 and to the true partition's evidence, where the m
 dissolves alone stopped at 0.712, 14 nats short); the rule, set down before the run: merges
 join the default search if, on these ten seeds, the screened search with merges is within
 tolerance on at least as many seeds as without them and no seed's ARI is more than 0.05 below
-it. Data as
+it. Result: with merges 8, without 8 (the same ARI on every seed), exhaustive 7 and EM alone
+7 of 10 (177: 0.705 -> 0.740 screened, against an oracle 0.776), so `fit_em`'s search now
+includes merges. Data as
 in tests/test_em.py: the 8x8 Choi & Kim block world, 3 experts with weights 3 N(0, 1) per 2x2
 block, horizon 60, 20 soft-optimal demonstrations per expert (N = 60), the fit's base measure
 N(0, 3^2), `fit_em` with its defaults but no refinement (`refine_rounds=0`, as when the sets

@@ -192,11 +192,14 @@ def fit_em(
             only).
         refine_shortlist: `refine_partition`'s `shortlist` (default 8): each round's moves are
             screened by refitting only the two clusters a move changes, and this many are
-            scored in full beside the dissolves; None scores every candidate in full (about
-            `(G - 1) N + G` refits of all G clusters a round, more than EM itself costs on
-            large problems). The default was set on seeds 160-169 by a rule fixed before
-            they were run; on all 28 block-world seeds compared (8 development, 150-169) it
-            gave the exhaustive search's ARI, 1.0-6.6 s after EM against 5-47 s.
+            scored in full beside the dissolves and the merges of pairs (which the search
+            after EM always includes, `merge=True`); None scores every move in full (about
+            `(G - 1) N` refits of all G clusters a round, more than EM itself costs on large
+            problems). Both were set by rules fixed before fresh held-out seeds were run: the
+            screen on seeds 160-169 (screened and exhaustive search 5 of 10 within 0.05 of the
+            oracle, the same ARI on every seed), the merges on 170-179 (8 of 10 with and
+            without, no seed lower); screened, the search takes 1-7 s after EM's 9-15 s on the
+            block world, against 5-47 s exhaustive.
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
@@ -282,7 +285,7 @@ def fit_em(
                                  prior_scale=prior_scale, temperature=temperature,
                                  merge_steps=merge_steps, max_clusters=k,
                                  allow_impossible=allow_impossible,
-                                 shortlist=refine_shortlist)
+                                 shortlist=refine_shortlist, merge=True)
         # Kept when it beats EM's own (soft) score. The search starts from EM's partition
         # re-scored from hard assignments, which can itself score above EM's (e.g. where a
         # reported cluster is nobody's most responsible one): then that clustering is kept.

@@ -10,7 +10,13 @@ from bcirl.inference._em_step import EMConfig
 from bcirl.inference.base import make_problem
 from bcirl.inference.em import REFINE_MARGIN
 from bcirl.inference.evidence import partition_evidence
-from bcirl.inference.refine import _group_objectives, dissolves, moves, refine_partition
+from bcirl.inference.refine import (
+    _group_objectives,
+    dissolves,
+    merges,
+    moves,
+    refine_partition,
+)
 from bcirl.models import InputError
 from bcirl.models.mixture import cluster_log_likelihoods
 
@@ -137,3 +143,21 @@ def test_screened_search_reaches_the_truth_from_a_wrong_partition(small_em):
     with pytest.raises(InputError, match="screen_steps must be an integer >= 1"):
         refine_partition(task.mdp, task.features, demos, wrong, shortlist=2, screen_steps=0,
                          **kw)
+
+
+def test_merges_join_every_pair_and_repair_an_over_split(small_em):
+    joined = {k: v.tolist() for k, v in merges(np.array([0, 0, 1, 2, 2]))}
+    assert joined == {(0, 1): [0, 0, 0, 2, 2], (0, 2): [0, 0, 1, 0, 0],
+                      (1, 2): [0, 0, 1, 1, 1]}
+    assert list(merges(np.zeros(4, int))) == []
+    task, demos, labels = small_em.data(1)
+    kw = dict(prior_scale=3.0, max_clusters=4)
+    split = labels.copy()
+    split[np.flatnonzero(labels == 1)[:3]] = 2  # behaviour 1 cut in two halves
+    found = refine_partition(task.mdp, task.features, demos, split, merge=True, shortlist=2,
+                             **kw)
+    assert adjusted_rand_index(labels, found.assignments) == 1.0
+    # The first round scored the 3 dissolves, the 3 merges and the 2 shortlisted moves.
+    assert found.steps[0]["candidates"] == 3 + 3 + 2
+    without = refine_partition(task.mdp, task.features, demos, split, shortlist=2, **kw)
+    assert without.steps[0]["candidates"] == 3 + 2
