@@ -62,7 +62,12 @@ def cap_clusters(max_clusters: int, num_demos: int) -> int:
 def check_counts(minimum: int = 1, **counts) -> None:
     """Raise `InputError` naming the first of `counts` that is not an integer >= `minimum`."""
     for name, value in counts.items():
-        if isinstance(value, bool) or int(value) != value or int(value) < minimum:
+        try:  # strings, None, NaN and infinities are refused here, not deep inside
+            whole = int(value)
+            ok = not isinstance(value, bool) and whole == value and whole >= minimum
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
             raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 

@@ -181,15 +181,15 @@ def fit_em(
             are while loops, which batch poorly; see benchmarks/bench_fit_overhead.py). The
             settling steps of a batch are numbered on from its longest run, so their keys
             differ from the sequential runs'.
-        refine_rounds: rounds of `refine_partition` after EM (non-parametric only; 0: none):
-            a greedy search, from EM's assignments, over the partitions one dissolve or one
-            move away, under EM's own objective; the refined clustering is returned when it
+        refine_rounds: rounds of `refine_partition` after EM (non-parametric only; 0: none): a
+            greedy search, from EM's assignments, over the partitions one dissolve, one move or
+            one merge away, under EM's own objective; the refined clustering is returned when it
             scores higher. On the block-world seeds run after it was written (fixed before
-            running; `benchmarks/heldout_clustering.py`), within 0.05 of the oracle ARI:
-            seeds 130-149, 19 of 20 refined against EM's 18 (none lower); seeds 150-169, 13
-            of 20 against EM's 14 (one lower, seed 167, where the objective itself prefers a
-            partition further from the experts'). It runs on one device (`mesh` splits EM
-            only).
+            running; `benchmarks/heldout_clustering.py`), within 0.05 of the oracle ARI: seeds
+            130-149, 19 of 20 refined against EM's 18 (none lower); seeds 150-169, 13 of 20
+            against EM's 14 (one lower, seed 167, where the objective itself prefers a partition
+            further from the experts'); seeds 170-179 (the search screened, with merges), 8 of 10
+            against EM's 7. It runs on one device (`mesh` splits EM only).
         refine_shortlist: `refine_partition`'s `shortlist` (default 8): each round's moves are
             screened by refitting only the two clusters a move changes, and this many are
             scored in full beside the dissolves and the merges of pairs (which the search
@@ -199,7 +199,7 @@ def fit_em(
             screen on seeds 160-169 (screened and exhaustive search 5 of 10 within 0.05 of the
             oracle, the same ARI on every seed), the merges on 170-179 (8 of 10 with and
             without, no seed lower); screened, the search takes 1-7 s after EM's 9-15 s on the
-            block world, against 5-47 s exhaustive.
+            block world, against 5-45 s exhaustive.
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).

@@ -12,16 +12,17 @@ the evidence rises:
   (largest `ll_nj - ll_nk`) join j, for every ordered pair and every m below k's size;
 - merge (k, j), with `merge=True`: clusters k and j joined.
 
-A round has about `(G - 1) N + G` candidates (G groups). Scored exhaustively (`shortlist=None`)
-each costs a `partition_evidence` (every group refitted from the prior mean, then a polish),
-one compiled program for all, one after another: side by side under `vmap` they were 3-5x
-slower (the refits' L-BFGS line searches are while loops, which batch poorly). With
-`shortlist=B` the moves are first *screened*: only the two groups a move changes are refitted,
-warm-started from the current rewards for `screen_steps` L-BFGS iterations, and the move is
-ranked by the change of the hard partition's log posterior (refitted groups' log-likelihood
-and log prior, and the Ewens term); the B best moves and every dissolve (at most G, and they
-change the number of groups, whose Occam factors the screen leaves out) are then scored in
-full. The screen only ranks: what is accepted is always a full score.
+A round has about `(G - 1) N + G` candidates (G groups; `G (G - 1) / 2` more with merges).
+Scored exhaustively (`shortlist=None`) each costs a `partition_evidence` (every group refitted
+from the prior mean, then a polish), one compiled program for all, one after another: side by
+side under `vmap` they were 3-5x slower (the refits' L-BFGS line searches are while loops,
+which batch poorly). With `shortlist=B` the moves are first *screened*: only the two groups a
+move changes are refitted, warm-started from the current rewards for `screen_steps` L-BFGS
+iterations, and the move is ranked by the change of the hard partition's log posterior
+(refitted groups' log-likelihood and log prior, and the Ewens term); the B best moves and every
+dissolve (at most G, and they change the number of groups, whose Occam factors the screen
+leaves out) are then scored in full. The screen only ranks: what is accepted is always a full
+score.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ from ._em_step import EMConfig
 from .base import make_problem
 from .evidence import partition_evidence
 
-__all__ = ["Refinement", "refine_partition", "dissolves", "merges", "moves"]
+__all__ = ["Refinement", "refine_partition", "dissolves", "merges", "moves", "canonical",
+           "distinct"]
 
 
 class Refinement(NamedTuple):
@@ -56,7 +58,7 @@ class Refinement(NamedTuple):
         start_score: the evidence of the given partition.
         steps: one dict per accepted round: `kind` ("dissolve", "move" or "merge"), `which`
             (the cluster, `(k, j, m)`, or the pair `(k, j)`), `score`, `num_clusters`,
-            `candidates` (scored that round).
+            `candidates` (scored in full that round).
         weights: `(K, D)` the rewards of the clustering `score` is of, slots numbered as
             `partition_evidence` numbered the groups of the partition it scored last (unused
             slots hold the prior mean). `assignments` is renumbered from 0, so where the
@@ -95,6 +97,27 @@ def merges(labels: np.ndarray):
             new = labels.copy()
             new[labels == j] = k
             yield (k, j), new
+
+
+def canonical(labels: np.ndarray) -> tuple:
+    """`labels (N,)` renumbered by first appearance: equal for two labellings exactly when
+    they are the same partition."""
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(first.size, int)
+    rank[np.argsort(first)] = np.arange(first.size)
+    return tuple(rank[inverse].tolist())
+
+
+def distinct(candidates: list) -> list:
+    """`candidates` (`(kind, which, labels)`) without the later ones of any partition listed
+    twice (a dissolve whose members all join one cluster is that pair's merge)."""
+    seen, kept = set(), []
+    for candidate in candidates:
+        key = canonical(candidate[2])
+        if key not in seen:
+            seen.add(key)
+            kept.append(candidate)
+    return kept
 
 
 def moves(labels: np.ndarray, loglik: np.ndarray):
@@ -152,6 +175,7 @@ def screen_moves(problem, labels, weights, candidates, *, config: EMConfig, keep
         return jax.device_put(out)
 
     groups = int(labels.max()) + 1
+    weights = jax.device_put(weights)  # once, not per candidate
     base = np.asarray(_group_objectives(problem, padded(labels), weights,
                                         jnp.arange(slots) < groups, config=config))
     sizes = np.bincount(labels, minlength=slots)
@@ -188,16 +212,17 @@ def refine_partition(
     screen_steps: int = 5,
     merge: bool = False,
 ) -> Refinement:
-    """Greedy dissolve-or-move search from `labels (N,)` under EM's Laplace evidence.
+    """Greedy dissolve, move (and merge) search from `labels (N,)` under EM's Laplace evidence.
 
     A heuristic: each round keeps the single best-scoring neighbour, so it finds a local
     optimum of these moves, not the best partition. Pass the fit's hyperparameters (as for
     `partition_evidence`, `allow_impossible` included); `rounds` caps the rounds (each costs
-    about `(G - 1) N + G` evaluations of `partition_evidence`). `shortlist=B` screens the
+    about `(G - 1) N + G` evaluations of `partition_evidence`, or `G + B` with a shortlist of
+    B, plus the merges). `shortlist=B` screens the
     moves and scores only the B best of them in full, beside every dissolve (see the module
     docstring; `screen_steps` L-BFGS iterations per screened refit); `None` scores every
     candidate in full. `merge=True` adds every pair of groups joined to the candidates (scored
-    in full: `G (G - 1) / 2` of them).
+    in full: `G (G - 1) / 2` of them, less those that repeat a dissolve).
 
     Returns:
         `Refinement`.
@@ -231,8 +256,8 @@ def refine_partition(
                                                     temperature=temperature))[:n, :groups]
         log_mix = np.log(np.maximum(scored.mass[:groups], 1e-30) / demos.num_demos)
         candidates = [("dissolve", w, p) for w, p in dissolves(current, loglik, log_mix)]
-        if merge:
-            candidates += [("merge", w, p) for w, p in merges(current)]
+        if merge:  # a merge can repeat a dissolve: each partition is scored once
+            candidates = distinct(candidates + [("merge", w, p) for w, p in merges(current)])
         moved = list(moves(current, loglik))
         if shortlist is not None and len(moved) > shortlist:
             moved = screen_moves(problem, current, scored.weights, moved, config=screen,
@@ -242,8 +267,8 @@ def refine_partition(
             break
         out = partition_evidence(mdp, features, demos, np.stack([p for *_, p in candidates]),
                                  **kw)
-        i = int(np.argmax(out.score))
-        if out.score[i] <= best:
+        i = int(np.argmax(np.where(np.isfinite(out.score), out.score, -np.inf)))
+        if not out.score[i] > best:  # NaN never accepted
             break
         best, weights, mass = float(out.score[i]), out.weights[i], out.mass[i]
         current = np.unique(out.assignments[i], return_inverse=True)[1]

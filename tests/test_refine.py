@@ -12,10 +12,13 @@ from bcirl.inference.em import REFINE_MARGIN
 from bcirl.inference.evidence import partition_evidence
 from bcirl.inference.refine import (
     _group_objectives,
+    canonical,
     dissolves,
+    distinct,
     merges,
     moves,
     refine_partition,
+    screen_moves,
 )
 from bcirl.models import InputError
 from bcirl.models.mixture import cluster_log_likelihoods
@@ -88,9 +91,12 @@ def test_fit_em_keeps_the_refined_clustering_only_when_it_scores_higher(small_em
     full = fit_em(key, task.mdp, task.features, demos, **small_em.em_kw)
     assert not full.extras["refinement"]["accepted"]
     assert full.extras["score"] == full.extras["refinement"]["em_score"]
-    for bad in (-1, 1.5, True):
+    for bad in (-1, 1.5, True, "3", None):
         with pytest.raises(InputError, match="refine_rounds must be an integer >= 0"):
             fit_em(key, task.mdp, task.features, demos, refine_rounds=bad, **short)
+    for bad in (0, 1.5, True, "8", float("nan"), float("inf")):
+        with pytest.raises(InputError, match="refine_shortlist must be an integer >= 1"):
+            fit_em(key, task.mdp, task.features, demos, refine_shortlist=bad, **short)
 
 
 def test_screen_objectives_are_the_groups_map_log_posteriors(small_em):
@@ -157,7 +163,52 @@ def test_merges_join_every_pair_and_repair_an_over_split(small_em):
     found = refine_partition(task.mdp, task.features, demos, split, merge=True, shortlist=2,
                              **kw)
     assert adjusted_rand_index(labels, found.assignments) == 1.0
-    # The first round scored the 3 dissolves, the 3 merges and the 2 shortlisted moves.
-    assert found.steps[0]["candidates"] == 3 + 3 + 2
+    # The first round scored the 3 dissolves, the merges that repeat none of them (of 3) and
+    # the 2 shortlisted moves.
     without = refine_partition(task.mdp, task.features, demos, split, shortlist=2, **kw)
     assert without.steps[0]["candidates"] == 3 + 2
+    assert 3 + 2 <= found.steps[0]["candidates"] <= 3 + 3 + 2
+
+
+def test_candidates_are_scored_once_per_partition():
+    assert canonical(np.array([2, 2, 0, 1])) == canonical(np.array([0, 0, 1, 2])) == (0, 0, 1, 2)
+    assert canonical(np.array([0, 1, 1])) != canonical(np.array([0, 0, 1]))
+    # Of [0, 0, 1, 2]: dissolving group 2 into 1 is merge (1, 2); merge (0, 1) repeats nothing.
+    listed = [("dissolve", (2,), np.array([0, 0, 1, 1])), ("merge", (0, 1), np.array([0, 0, 0, 2])),
+              ("merge", (1, 2), np.array([0, 0, 1, 1]))]
+    kept = distinct(listed)
+    assert [(kind, which) for kind, which, _ in kept] == [("dissolve", (2,)), ("merge", (0, 1))]
+    assert len(distinct(listed[:1] * 3)) == 1
+
+
+def test_screen_ranks_moves_as_the_change_of_the_whole_hard_objective(small_em):
+    """The screen's gain of a move (two groups refitted, the Ewens change of their sizes)
+    ranks the moves as the whole hard-partition objective does, scored independently: every
+    group refitted from the same starts plus `sum_g lgamma(n_g)`."""
+    from math import lgamma
+
+    task, demos, labels = small_em.data(1)
+    wrong = labels.copy()
+    wrong[:2] = 1
+    kw = dict(prior_scale=3.0, max_clusters=4)
+    scored = partition_evidence(task.mdp, task.features, demos, wrong, **kw)
+    current = np.unique(scored.assignments, return_inverse=True)[1]
+    scored = partition_evidence(task.mdp, task.features, demos, current, **kw)
+    problem = make_problem(task.mdp, task.features, demos)
+    config = EMConfig(alpha=1.0, prior_scale=3.0, merge_steps=5, num_slots=4)
+    groups = int(current.max()) + 1
+    loglik = np.asarray(cluster_log_likelihoods(task.mdp, task.features, problem.demos,
+                                                scored.weights))[:12, :groups]
+    candidates = list(moves(current, loglik))
+
+    def whole(row):
+        padded = np.zeros(problem.demo_mask.shape[0], np.int32)
+        padded[:12] = row
+        objective = np.asarray(_group_objectives(problem, padded, scored.weights,
+                                                 np.arange(4) < groups, config=config))
+        return objective.sum() + sum(lgamma(c) for c in np.bincount(row) if c > 0)
+
+    totals = np.array([whole(row) for _, row in candidates])
+    expected = [candidates[i][0] for i in sorted(np.argsort(-totals, kind="stable")[:3])]
+    got = screen_moves(problem, current, scored.weights, candidates, config=config, keep=3)
+    assert [which for which, _ in got] == expected
