@@ -249,18 +249,25 @@ def refine_partition(
     n = demos.num_demos
     current = np.unique(start.assignments, return_inverse=True)[1]
     best, steps, weights, mass = start.score, [], start.weights, start.mass
+    # The partition scored last, renumbered as `partition_evidence` numbers it, and its
+    # clustering: where the polish moved nobody, `current` is that partition and its score
+    # is reused instead of computed again.
+    last_ids = np.unique(np.asarray(labels), return_inverse=True)[1]
+    last_weights, last_mass = start.weights, start.mass
     for _ in range(int(rounds)):
-        scored = partition_evidence(mdp, features, demos, current, **kw)
+        if not np.array_equal(current, last_ids):
+            scored = partition_evidence(mdp, features, demos, current, **kw)
+            last_weights, last_mass = scored.weights, scored.mass
         groups = int(current.max()) + 1
-        loglik = np.asarray(cluster_log_likelihoods(mdp, features, padded, scored.weights,
+        loglik = np.asarray(cluster_log_likelihoods(mdp, features, padded, last_weights,
                                                     temperature=temperature))[:n, :groups]
-        log_mix = np.log(np.maximum(scored.mass[:groups], 1e-30) / demos.num_demos)
+        log_mix = np.log(np.maximum(last_mass[:groups], 1e-30) / demos.num_demos)
         candidates = [("dissolve", w, p) for w, p in dissolves(current, loglik, log_mix)]
         if merge:  # a merge can repeat a dissolve: each partition is scored once
             candidates = distinct(candidates + [("merge", w, p) for w, p in merges(current)])
         moved = list(moves(current, loglik))
         if shortlist is not None and len(moved) > shortlist:
-            moved = screen_moves(problem, current, scored.weights, moved, config=screen,
+            moved = screen_moves(problem, current, last_weights, moved, config=screen,
                                  keep=int(shortlist))
         candidates += [("move", w, p) for w, p in moved]
         if not candidates:
@@ -272,6 +279,8 @@ def refine_partition(
             break
         best, weights, mass = float(out.score[i]), out.weights[i], out.mass[i]
         current = np.unique(out.assignments[i], return_inverse=True)[1]
+        last_ids = np.unique(candidates[i][2], return_inverse=True)[1]
+        last_weights, last_mass = weights, mass
         steps.append({"kind": candidates[i][0], "which": list(candidates[i][1]),
                       "score": best, "num_clusters": int(current.max()) + 1,
                       "candidates": len(candidates)})
