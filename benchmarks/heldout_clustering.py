@@ -93,22 +93,35 @@ TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
 
 
+def oracle_ari(task, demos, labels) -> float:
+    """The ARI of the demonstrations classified by the true rewards (most likely expert), a
+    ceiling no fit can beat by much."""
+    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
+                                      jnp.asarray(task.true_weights))
+    return adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+
+
+def seed_data(seed: int, *, size: int = 8, horizon: int = HORIZON,
+              per_expert: int = PER_EXPERT):
+    """`(task, demos, labels, oracle_ari)`: a seed's block world, demonstrations, experts."""
+    task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
+                           horizon=horizon)
+    demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
+    return task, demos, np.asarray(labels), oracle_ari(task, demos, labels)
+
+
 def seed_fit(seed: int, *, size: int = 8, horizon: int = HORIZON,
              per_expert: int = PER_EXPERT, **em_kw):
     """`(task, demos, labels, oracle_ari, fit, seconds)`: a seed's data, the oracle ARI of the
     true rewards and the EM fit (defaults, key = seed; `em_kw` overrides, `max_clusters` 10).
     EM alone (`refine_rounds=0`), as every set was run: `--refine` adds `refine_partition`
     after it, which `fit_em` now runs by default (its EM-score check aside)."""
-    task = block_gridworld(jax.random.key(seed), 3, size=size, reward_scale=SCALE,
-                           horizon=horizon)
-    demos, labels = task.labelled_demonstrations(jax.random.key(1000 + seed), per_expert)
-    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
-                                      jnp.asarray(task.true_weights))
-    oracle = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+    task, demos, labels, oracle = seed_data(seed, size=size, horizon=horizon,
+                                            per_expert=per_expert)
     start = time.perf_counter()
     fit = fit_em(jax.random.key(seed), task.mdp, task.features, demos, alpha=1.0,
                  prior_scale=SCALE, **{"max_clusters": 10, "refine_rounds": 0, **em_kw})
-    return task, demos, np.asarray(labels), oracle, fit, time.perf_counter() - start
+    return task, demos, labels, oracle, fit, time.perf_counter() - start
 
 
 def refined_row(task, demos, labels, oracle, assignments, **kw) -> dict:

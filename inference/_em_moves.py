@@ -18,14 +18,20 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
-from jax.scipy.special import gammaln
 
-from bcirl.models import log_likelihood
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
     log_gaussian_prior,
-    mixture_log_likelihood,
+)
+
+from ._laplace import (
+    demo_gradients,
+    demo_log_likelihood,
+    log_evidence,
+    log_mixing,
+    occam_curvature,
+    total_log_likelihood,
 )
 
 __all__ = ["Clustering", "MoveInfo", "accept", "first_occurrences", "propose_each",
@@ -105,28 +111,10 @@ def accept(candidates: Clustering, current: Clustering) -> tuple[Clustering, Mov
     return kept, MoveInfo(accepted, candidates.score[best])
 
 
-def demo_log_likelihood(problem, temperature):
-    """`w (D,) -> (N,)`: every demonstration's log-likelihood under the reward `features . w`
-    (0 for padding, whose length is 0)."""
-    return lambda w: log_likelihood(problem.mdp, problem.features.reward(w), problem.demos,
-                                    temperature=temperature)
-
-
 def cluster_loglik(problem, weights, temperature) -> jax.Array:
     """`(N, K)` log-likelihood of every demonstration under every cluster's weights."""
     return cluster_log_likelihoods(problem.mdp, problem.features, problem.demos, weights,
                                    temperature=temperature)
-
-
-def total_log_likelihood(mask, log_mix, loglik) -> jax.Array:
-    """`sum_n mask_n log sum_k pi_k p_nk`, the marginal log-likelihood of the real rows."""
-    return jnp.sum(mask * mixture_log_likelihood(log_mix, loglik))
-
-
-def log_mixing(mass: jax.Array, active: jax.Array) -> jax.Array:
-    m = jnp.where(active, mass, 0.0)
-    return jnp.where(active, jnp.log(jnp.maximum(m, 1e-30) / jnp.maximum(m.sum(), 1e-30)),
-                     -jnp.inf)
 
 
 def crp_log_prior(mass, active, resp, new_slot, alpha) -> jax.Array:
@@ -141,57 +129,6 @@ def crp_log_prior(mass, active, resp, new_slot, alpha) -> jax.Array:
     loo = jnp.maximum(mass[None, :] - resp, 1e-30)
     log_prior = jnp.where(active[None, :], jnp.log(loo), -jnp.inf)
     return jnp.where(new_slot[None, :], jnp.log(alpha), log_prior)
-
-
-def demo_gradients(problem, weights, temperature, active=None) -> jax.Array:
-    """`(K, N, D)`: gradient of each demonstration's log-likelihood at each cluster's weights.
-
-    With `active (K,)` only the active slots are computed (the others are zero), one slot
-    after another with a real branch: a fit uses a few of its K slots, and the D forward-mode
-    passes per slot are the bulk of a merge test (5 of 10 slots active on the 8x8 block world:
-    2.2 ms instead of 7.4 ms). Under `vmap` (batched restarts) the branch becomes a select and
-    every slot is computed, sequentially.
-    """
-    jacobian = jax.jacfwd(demo_log_likelihood(problem, temperature))
-    if active is None:
-        return jax.vmap(jacobian)(weights)
-    shape = (problem.demo_mask.shape[0], weights.shape[1])
-
-    def one(args):
-        w, on = args
-        return jax.lax.cond(on, jacobian, lambda w: jnp.zeros(shape, w.dtype), w)
-
-    return jax.lax.map(one, (weights, active))
-
-
-def log_evidence(weights, mass, active, loglik, grads, resp, config, mask):
-    """Laplace-approximated log evidence of a soft clustering (the merge-test score).
-
-    Args:
-        weights: `(K, D)`; mass, active: `(K,)`; loglik, resp: `(N, K)`;
-        grads: `(K, N, D)` per-demonstration gradients at each cluster's weights.
-        config: supplies alpha and the base measure.
-        mask: `(N,)`, 1 for a demonstration, 0 for padding.
-
-    Returns:
-        `(score, log_likelihood)`: `sum_nk r_nk log(p_nk / r_nk) + log Ewens(mass; alpha) -
-        sum_k Occam_k` (up to a constant), and the marginal log-likelihood
-        `sum_n log sum_k pi_k p_nk` with `pi = mass / N`.
-    """
-    log_mix = log_mixing(mass, active)
-    ll = total_log_likelihood(mask, log_mix, loglik)
-    # Collapsed over the mixing proportions: replace the plug-in `sum_k m_k log pi_k` inside
-    # `ll` by the Ewens log-probability `sum_k (log alpha + log Gamma(m_k))` (soft counts,
-    # clamped at one so that a nearly empty cluster earns nothing).
-    plug_in = jnp.sum(jnp.where(active, mass * log_mix, 0.0))
-    ewens = jnp.sum(jnp.where(active, jnp.log(config.alpha) + gammaln(jnp.maximum(mass, 1.0)),
-                              0.0))
-    s2 = config.prior_scale**2
-    fisher = jnp.einsum("nk,knd,kne->kde", resp, grads, grads)
-    eye = jnp.eye(weights.shape[1], dtype=weights.dtype)
-    logdet = jnp.linalg.slogdet(eye + s2 * fisher)[1]
-    occam = 0.5 * logdet - log_gaussian_prior(weights, config.prior_mean, config.prior_scale)
-    return ll - plug_in + ewens - jnp.sum(jnp.where(active, occam, 0.0)), ll
 
 
 def refresh(loglik, mass, active, mask):
@@ -289,8 +226,9 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
     grads = demo_gradients(problem, weights, config.temperature, alive)
-    score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
-                            problem.demo_mask)
+    score, _ = log_evidence(weights, mass, alive, loglik,
+                            occam_curvature(problem, config, weights, resp, alive, grads),
+                            config, problem.demo_mask)
     first = jax.random.categorical(
         k_first, jnp.where(alive, jnp.log(jnp.maximum(mass, 1e-30)), -jnp.inf), shape=(num,))
     others = alive[None, :] & (slots[None, :] != first[:, None])
@@ -298,25 +236,28 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
     flip = jax.random.bernoulli(k_side, 0.5, (num,))
 
     ll_of = demo_log_likelihood(problem, config.temperature)
+    fisher = config.occam == "fisher"  # the Hessian needs no per-demonstration gradients
 
     def refit(args):
         w0, r = args
         w = refit_one(w0, r, problem, config)
-        return w, ll_of(w), jax.jacfwd(ll_of)(w)
+        return w, ll_of(w), jax.jacfwd(ll_of)(w) if fisher else ()
 
     def propose(k, j, f):
         side = split_by_gradients(grads[k], resp[:, k]) ^ f
         r_k = jnp.where(side, 0.0, resp[:, k])
         r_j = resp[:, j] + jnp.where(side, resp[:, k], 0.0)
         # Both refits through one lax.map: one compiled L-BFGS instead of two.
-        (w_k, w_j), (l_k, l_j), (g_k, g_j) = jax.lax.map(
+        (w_k, w_j), (l_k, l_j), g = jax.lax.map(
             refit, (jnp.stack([weights[k], weights[j]]), jnp.stack([r_k, r_j])))
         w2 = weights.at[k].set(w_k).at[j].set(w_j)
         l2 = loglik.at[:, k].set(l_k).at[:, j].set(l_j)
-        g2 = grads.at[k].set(g_k).at[j].set(g_j)
+        g2 = grads.at[k].set(g[0]).at[j].set(g[1]) if fisher else None
         r2, m2 = refresh(l2, mass.at[k].set(r_k.sum()).at[j].set(r_j.sum()), alive,
                          problem.demo_mask)
-        s2, ll2 = log_evidence(w2, m2, alive, l2, g2, r2, config, problem.demo_mask)
+        s2, ll2 = log_evidence(w2, m2, alive, l2,
+                               occam_curvature(problem, config, w2, r2, alive, g2), config,
+                               problem.demo_mask)
         return Clustering(w2, m2, alive, l2, r2, ll2, s2)
 
     current = clustering._replace(score=score)
@@ -400,9 +341,11 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     """
     weights, mass, alive, loglik, resp = clustering[:5]
     slots = jnp.arange(weights.shape[0])
-    grads = demo_gradients(problem, weights, config.temperature, alive)
-    score, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config,
-                            problem.demo_mask)
+    fisher = config.occam == "fisher"  # the Hessian needs no per-demonstration gradients
+    grads = demo_gradients(problem, weights, config.temperature, alive) if fisher else None
+    score, _ = log_evidence(weights, mass, alive, loglik,
+                            occam_curvature(problem, config, weights, resp, alive, grads),
+                            config, problem.demo_mask)
     # The first key of split(key) (the stream the held-out results were measured with).
     first, second = merge_pairs(jax.random.split(key)[0], loglik, resp, mass, alive,
                                 config.merge_candidates)
@@ -415,9 +358,11 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
         w = refit_one(w0, resp[:, j] + resp[:, k], problem, config)
         keep = alive & (slots != k)
         w2, l2 = weights.at[j].set(w), loglik.at[:, j].set(ll_of(w))
-        g2 = grads.at[j].set(jax.jacfwd(ll_of)(w))
+        g2 = grads.at[j].set(jax.jacfwd(ll_of)(w)) if fisher else None
         r2, m2 = refresh(l2, mass.at[j].add(mass[k]).at[k].set(0.0), keep, problem.demo_mask)
-        s2, ll2 = log_evidence(w2, m2, keep, l2, g2, r2, config, problem.demo_mask)
+        s2, ll2 = log_evidence(w2, m2, keep, l2, occam_curvature(problem, config, w2, r2, keep,
+                                                                 g2),
+                               config, problem.demo_mask)
         return Clustering(w2, m2, keep, l2, r2, ll2, s2)
 
     current = clustering._replace(score=score)
@@ -444,8 +389,10 @@ def polish(state, problem, config):
     resp, mass = refresh(loglik, state.mass, state.active, mask)
     mass = jnp.where(state.active, mass, 0.0)
     if config.nonparametric:
-        grads = demo_gradients(problem, weights, config.temperature, state.active)
-        score, ll = log_evidence(weights, mass, state.active, loglik, grads, resp, config, mask)
+        grads = (demo_gradients(problem, weights, config.temperature, state.active)
+                 if config.occam == "fisher" else None)
+        curvature = occam_curvature(problem, config, weights, resp, state.active, grads)
+        score, ll = log_evidence(weights, mass, state.active, loglik, curvature, config, mask)
     else:
         ll = total_log_likelihood(mask, log_mixing(mass, state.active), loglik)
         prior = log_gaussian_prior(weights, config.prior_mean, config.prior_scale)

@@ -54,6 +54,7 @@ from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 from ._clustering import (
     check_clustering_inputs,
     check_counts,
+    check_occam,
     check_positive,
     default_min_mass,
     keep_clusters,
@@ -142,6 +143,7 @@ def fit_em(
     parallel_restarts: bool = False,
     refine_rounds: int = 3,
     refine_shortlist: int | None = 8,
+    occam: str = "fisher",
     progress: bool | None = None,
     allow_impossible: bool = False,
     mesh: jax.sharding.Mesh | None = None,
@@ -200,6 +202,10 @@ def fit_em(
             oracle, the same ARI on every seed), the merges on 170-179 (8 of 10 with and
             without, no seed lower); screened, the search takes 1-7 s after EM's 9-15 s on the
             block world, against 5-45 s exhaustive.
+        occam: the curvature in each cluster's Occam factor of the Laplace evidence (the
+            score of every merge, split-and-merge and refinement step and of the restarts):
+            `"fisher"`, the empirical Fisher of the demonstrations' gradients, or
+            `"hessian"`, the exact Hessian of the cluster's log-likelihood (see `_laplace`).
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
@@ -242,6 +248,7 @@ def fit_em(
     if refine_shortlist is not None:
         check_counts(refine_shortlist=refine_shortlist)
     check_positive("learning_rate", learning_rate)
+    check_occam(occam)
     if not np.isfinite(float(tol)) or tol < 0:
         raise InputError(f"tol must be a finite number >= 0, got {tol!r}")
     threshold = default_min_mass(demos.num_demos, min_mass)
@@ -251,7 +258,7 @@ def fit_em(
                       inner_steps=int(inner_steps), merge_steps=int(merge_steps),
                       merge_every=int(merge_every), reassign_every=int(reassign_every),
                       num_slots=k, init_clusters=init_k, check_every=int(check_every),
-                      min_iterations=int(min_iterations), tol=float(tol))
+                      min_iterations=int(min_iterations), tol=float(tol), occam=occam)
     # Padded to bucketed N and T (the padding weighs nothing), so data sets of similar sizes
     # share compiled programs.
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible, mesh=mesh)
@@ -285,7 +292,7 @@ def fit_em(
                                  prior_scale=prior_scale, temperature=temperature,
                                  merge_steps=merge_steps, max_clusters=k,
                                  allow_impossible=allow_impossible,
-                                 shortlist=refine_shortlist, merge=True)
+                                 shortlist=refine_shortlist, merge=True, occam=occam)
         # Kept when it beats EM's own (soft) score. The search starts from EM's partition
         # re-scored from hard assignments, which can itself score above EM's (e.g. where a
         # reported cluster is nobody's most responsible one): then that clustering is kept.
@@ -304,7 +311,7 @@ def fit_em(
                 "alpha": float(alpha), "max_clusters": k, "score": score,
                 # the model's settings, so prediction (`prediction_model`) uses the same prior
                 "prior_mean": float(prior_mean), "prior_scale": float(prior_scale),
-                "temperature": float(temperature),
+                "temperature": float(temperature), "occam": occam,
                 "restart_scores": scores.tolist(),
                 "num_clusters_history": clusters.astype(int).tolist(),
                 "min_mass": threshold, **refinement},

@@ -18,7 +18,7 @@ import numpy as np
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
-from ._clustering import check_clustering_inputs, check_counts
+from ._clustering import check_clustering_inputs, check_counts, check_occam
 from ._em_moves import cluster_loglik, polish, refit_one, refresh
 from ._em_step import EMConfig, EMState
 from .base import make_problem
@@ -90,6 +90,7 @@ def partition_evidence(
     passes: int = 1,
     max_clusters: int = 10,
     allow_impossible: bool = False,
+    occam: str = "fisher",
 ) -> PartitionEvidence:
     """The Laplace log evidence that `fit_em` maximises, of the partition `labels`.
 
@@ -115,6 +116,7 @@ def partition_evidence(
         max_clusters: the slots of the compiled program (partitions with up to this many
             groups share it; capped at N).
         allow_impossible: accept demonstrations with moves of probability 0 (as `fit_em`).
+        occam: the curvature of the Occam factors, as in `fit_em`.
 
     Returns:
         `PartitionEvidence(score, log_likelihood, assignments, weights, mass)`.
@@ -130,6 +132,7 @@ def partition_evidence(
                                 allow_impossible=allow_impossible)
     check_counts(merge_steps=merge_steps)
     check_counts(passes=passes)
+    check_occam(occam)
     raw = np.asarray(labels)
     n = demos.num_demos
     if raw.shape[-1:] != (n,) or raw.ndim not in (1, 2) or raw.size == 0:
@@ -145,7 +148,7 @@ def partition_evidence(
         raise InputError(f"labels hold {groups} groups, more than max_clusters={k}")
     config = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
                       prior_scale=float(prior_scale), temperature=float(temperature),
-                      merge_steps=int(merge_steps), num_slots=k)
+                      merge_steps=int(merge_steps), num_slots=k, occam=occam)
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
     padded = np.zeros((len(rows), problem.demo_mask.shape[0]), np.int32)
     padded[:, :n] = ids

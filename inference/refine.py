@@ -211,6 +211,7 @@ def refine_partition(
     shortlist: int | None = None,
     screen_steps: int = 5,
     merge: bool = False,
+    occam: str = "fisher",
 ) -> Refinement:
     """Greedy dissolve, move (and merge) search from `labels (N,)` under EM's Laplace evidence.
 
@@ -222,7 +223,8 @@ def refine_partition(
     moves and scores only the B best of them in full, beside every dissolve (see the module
     docstring; `screen_steps` L-BFGS iterations per screened refit); `None` scores every
     candidate in full. `merge=True` adds every pair of groups joined to the candidates (scored
-    in full: `G (G - 1) / 2` of them, less those that repeat a dissolve).
+    in full: `G (G - 1) / 2` of them, less those that repeat a dissolve). `occam` is the
+    curvature of the Occam factors (as in `fit_em`; the screen has none).
 
     Returns:
         `Refinement`.
@@ -237,7 +239,7 @@ def refine_partition(
         check_counts(shortlist=shortlist)
     kw = dict(alpha=alpha, prior_mean=prior_mean, prior_scale=prior_scale,
               temperature=temperature, merge_steps=merge_steps, max_clusters=max_clusters,
-              allow_impossible=allow_impossible)
+              allow_impossible=allow_impossible, occam=occam)
     start = partition_evidence(mdp, features, demos, labels, **kw)
     # The fit's padded demonstrations and all K slots, so the log-likelihood matrix below is
     # one program for every round and every data set of the bucket (sliced in NumPy).

@@ -31,6 +31,7 @@ from bcirl.inference._em_moves import (
     refit_one,
     refresh,
 )
+from bcirl.inference._laplace import fisher_curvature
 from bcirl.inference.base import make_problem
 from bcirl.inference.em import EMConfig, init, step
 from bcirl.inference.maxent import fit_maxent
@@ -84,7 +85,7 @@ def test_log_evidence_matches_numpy():
     resp, mass = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active),
                          jnp.ones(n))
     score, ll = log_evidence(jnp.asarray(w), mass, jnp.asarray(active), jnp.asarray(loglik),
-                             jnp.asarray(grads), resp, config, jnp.ones(n))
+                             fisher_curvature(resp, jnp.asarray(grads)), config, jnp.ones(n))
     # A padded row (mask 0) weighs nothing, whatever its likelihood and gradients.
     pad_ll = np.concatenate([loglik, rng.normal(-3, 1, (1, k))])
     pad_grads = np.concatenate([grads, rng.normal(size=(k, 1, d))], axis=1)
@@ -94,7 +95,8 @@ def test_log_evidence_matches_numpy():
     assert np.asarray(pad_resp)[n] == pytest.approx(np.zeros(k))
     assert np.asarray(pad_mass) == pytest.approx(np.asarray(mass), rel=1e-6)
     pad_score, pad_total = log_evidence(jnp.asarray(w), pad_mass, jnp.asarray(active),
-                                        jnp.asarray(pad_ll), jnp.asarray(pad_grads), pad_resp,
+                                        jnp.asarray(pad_ll),
+                                        fisher_curvature(pad_resp, jnp.asarray(pad_grads)),
                                         config, mask)
     assert float(pad_score) == pytest.approx(float(score), rel=1e-6)
     assert float(pad_total) == pytest.approx(float(ll), rel=1e-6)
@@ -221,7 +223,8 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
     ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
     grads = demo_gradients(problem, weights, 1.0)
-    before, _ = log_evidence(weights, mass, alive, loglik, grads, resp, config, mask)
+    before, _ = log_evidence(weights, mass, alive, loglik, fisher_curvature(resp, grads),
+                             config, mask)
     start = Clustering(weights, mass, alive, loglik, resp, ll, before)
     moved, info = jax.jit(reassign_test, static_argnames="config")(
         jax.random.key(0), start, problem, config=config)
@@ -236,8 +239,8 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     assert adjusted_rand_index(labels, np.argmax(np.asarray(r2)[:, :2], axis=1)) == 1.0
     # The reported score is the evidence of the returned clustering (up to the one further
     # E-step taken here, which moves the soft masses a little).
-    again, _ = log_evidence(w2, m2, alive, l2, demo_gradients(problem, w2, 1.0), r2, config,
-                            mask)
+    again, _ = log_evidence(w2, m2, alive, l2,
+                            fisher_curvature(r2, demo_gradients(problem, w2, 1.0)), config, mask)
     assert float(again) == pytest.approx(float(score), abs=0.1)
 
 
