@@ -47,3 +47,44 @@ def test_quick_large_refinement_records_every_search(tmp_path, load_benchmark):
     for row in out["searches"].values():
         assert row["score"] >= row["start_score"] and len(row["steps"]) <= 2
         assert row["true_minus_score"] == pytest.approx(out["true_evidence"] - row["score"])
+
+
+def test_quick_occam_run_fits_under_both_curvatures(tmp_path, load_benchmark):
+    """benchmarks/heldout_occam.py on the small EM problem: the default pipeline under the
+    empirical Fisher and the exact Hessian, each row scored against the oracle."""
+    script = load_benchmark("heldout_occam")
+    out = tmp_path / "occam.json"
+    assert script.main(["--quick", "--out", str(out)]) == 0
+    saved = json.loads(out.read_text())
+    assert saved["quick"] is True and saved["held_out"] is False
+    (row,) = saved["rows"]
+    for occam in ("fisher", "hessian"):
+        fit = row[occam]
+        assert -1 <= fit["ari"] <= 1 and fit["num_clusters"] >= 1 and fit["seconds"] > 0
+        assert fit["within_tolerance"] == (fit["ari"] >= row["oracle_ari"] - 0.05)
+    assert saved["decision"]["within_tolerance"] == {
+        c: int(row[c]["within_tolerance"]) for c in ("fisher", "hessian")}
+    with pytest.raises(SystemExit):
+        script.main(["--quick", "--ninth"])  # one seed set at a time
+
+
+def test_occam_rule_fails_on_each_clause_alone(load_benchmark):
+    """The pre-registered rule of heldout_occam.py: every clause can fail by itself."""
+    decide = load_benchmark("heldout_occam").decide
+
+    def row(fisher, hessian, seconds=(1.0, 1.0), oracle=1.0):
+        return {"oracle_ari": oracle, **{
+            c: {"ari": a, "within_tolerance": a >= oracle - 0.05, "seconds": s}
+            for c, a, s in (("fisher", fisher, seconds[0]), ("hessian", hessian, seconds[1]))}}
+
+    good = [row(0.9, 1.0), row(1.0, 1.0)]
+    assert decide(good)["hessian_default"] is True
+    tie = [row(1.0, 1.0), row(0.9, 0.9)]
+    assert decide(tie)["clauses"] == {"more_within_tolerance": False,
+                                       "at_most_one_lower": True, "time_ratio_ok": True}
+    two_lower = [row(0.9, 1.0), row(0.9, 1.0), row(0.9, 1.0), row(0.8, 0.7), row(0.8, 0.7)]
+    assert decide(two_lower)["clauses"]["at_most_one_lower"] is False
+    assert decide(two_lower)["hessian_default"] is False
+    slow = [row(0.9, 1.0, seconds=(1.0, 1.6))]
+    assert decide(slow)["clauses"] == {"more_within_tolerance": True,
+                                        "at_most_one_lower": True, "time_ratio_ok": False}
