@@ -54,7 +54,8 @@ class EMConfig:
         resample: drop clusters that no demonstration draws (non-parametric only).
         merge: run the merge test (non-parametric only).
         occam: the curvature of each cluster's Occam factor in the Laplace evidence,
-            `"fisher"` (empirical Fisher) or `"hessian"` (exact; see `_laplace`).
+            `"hessian"` (exact, the default) or `"fisher"` (empirical Fisher; see
+            `_laplace`).
         num_slots: K, the number of cluster slots (the truncation).
         init_clusters: clusters seeded at the start (<= num_slots; default all).
         init_steps: Adam steps fitting each seed cluster to its k-means group.
@@ -78,7 +79,7 @@ class EMConfig:
     reassign_every: int = 5
     resample: bool = True
     merge: bool = True
-    occam: str = "fisher"
+    occam: str = "hessian"
     num_slots: int = 10
     init_clusters: int | None = None
     init_steps: int = 20

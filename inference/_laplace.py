@@ -3,12 +3,14 @@
 Each cluster k is charged an Occam factor `0.5 log det(I + s^2 C_k) - log N(w_k; m, s^2)`,
 the Laplace approximation of its marginal likelihood under the Gaussian base measure
 `N(m, s^2 I)`, where `C_k` is the curvature of the cluster's responsibility-weighted
-log-likelihood at its weights `w_k`. Two curvatures (`EMConfig.occam`):
+log-likelihood at its weights `w_k`. Two curvatures (`EMConfig.occam`; `"hessian"` is the
+default, decided on held-out seeds by `benchmarks/heldout_occam.py`):
 
 - `"fisher"`: the empirical Fisher `sum_n r_nk g_nk g_nk^T` (per-demonstration gradients
   `g_nk`). Cheap to update when one cluster changes, but it is not the curvature: a cluster
   whose demonstrations all agree has small gradients there and so a small Occam factor,
-  however many parameters it spends.
+  however many parameters it spends. On block-world seeds it left a fourth cluster split off
+  one behaviour where the exact curvature preferred the three (`benchmarks/occam_probe.py`).
 - `"hessian"`: the exact `-d^2/dw^2 sum_n r_nk log p(demo_n | w_k)` (`jax.hessian`, D
   forward-over-reverse passes per cluster). The soft-Bellman log-likelihood is concave in
   the reward weights (it is the dual of the maximum causal entropy problem), so this is

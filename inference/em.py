@@ -143,7 +143,7 @@ def fit_em(
     parallel_restarts: bool = False,
     refine_rounds: int = 3,
     refine_shortlist: int | None = 8,
-    occam: str = "fisher",
+    occam: str = "hessian",
     progress: bool | None = None,
     allow_impossible: bool = False,
     mesh: jax.sharding.Mesh | None = None,
@@ -204,8 +204,12 @@ def fit_em(
             block world, against 5-45 s exhaustive.
         occam: the curvature in each cluster's Occam factor of the Laplace evidence (the
             score of every merge, split-and-merge and refinement step and of the restarts):
-            `"fisher"`, the empirical Fisher of the demonstrations' gradients, or
-            `"hessian"`, the exact Hessian of the cluster's log-likelihood (see `_laplace`).
+            `"hessian"` (default), the exact Hessian of the cluster's log-likelihood, or
+            `"fisher"`, the empirical Fisher of its demonstrations' gradients (see
+            `_laplace`). Set by a rule fixed before held-out seeds 180-199 were run
+            (`benchmarks/heldout_occam.py`): within 0.05 of the oracle ARI on 17 of 20 with
+            the Hessian against 15 with the Fisher, none lower, 1.12x the wall time (the
+            Fisher left a fourth cluster split off one behaviour where the Hessian did not).
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).

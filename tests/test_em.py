@@ -31,7 +31,7 @@ from bcirl.inference._em_moves import (
     refit_one,
     refresh,
 )
-from bcirl.inference._laplace import fisher_curvature
+from bcirl.inference._laplace import fisher_curvature, occam_curvature
 from bcirl.inference.base import make_problem
 from bcirl.inference.em import EMConfig, init, step
 from bcirl.inference.maxent import fit_maxent
@@ -81,7 +81,7 @@ def test_log_evidence_matches_numpy():
     grads = rng.normal(size=(k, n, d))
     active = np.array([True, True, False])
     mass = np.array([3.2, 1.8, 0.0])
-    config = EMConfig(alpha=0.5, prior_scale=1.5)
+    config = EMConfig(alpha=0.5, prior_scale=1.5, occam="fisher")
     resp, mass = refresh(jnp.asarray(loglik), jnp.asarray(mass), jnp.asarray(active),
                          jnp.ones(n))
     score, ll = log_evidence(jnp.asarray(w), mass, jnp.asarray(active), jnp.asarray(loglik),
@@ -223,7 +223,8 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
     ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
     grads = demo_gradients(problem, weights, 1.0)
-    before, _ = log_evidence(weights, mass, alive, loglik, fisher_curvature(resp, grads),
+    before, _ = log_evidence(weights, mass, alive, loglik,
+                             occam_curvature(problem, config, weights, resp, alive, grads),
                              config, mask)
     start = Clustering(weights, mass, alive, loglik, resp, ll, before)
     moved, info = jax.jit(reassign_test, static_argnames="config")(
@@ -240,7 +241,7 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     # The reported score is the evidence of the returned clustering (up to the one further
     # E-step taken here, which moves the soft masses a little).
     again, _ = log_evidence(w2, m2, alive, l2,
-                            fisher_curvature(r2, demo_gradients(problem, w2, 1.0)), config, mask)
+                            occam_curvature(problem, config, w2, r2, alive), config, mask)
     assert float(again) == pytest.approx(float(score), abs=0.1)
 
 

@@ -101,7 +101,7 @@ def test_log_evidence_with_the_hessian_matches_numpy():
                              jnp.asarray(loglik), jnp.asarray(curvature), config, jnp.ones(n))
     same, _ = log_evidence(jnp.asarray(w), jnp.asarray(mass), jnp.asarray(active),
                            jnp.asarray(loglik), jnp.asarray(curvature),
-                           EMConfig(alpha=0.7, prior_scale=2.0), jnp.ones(n))
+                           EMConfig(alpha=0.7, prior_scale=2.0, occam="fisher"), jnp.ones(n))
     pi = mass[:2] / mass[:2].sum()
     from scipy.special import gammaln, logsumexp
     ref_ll = logsumexp(np.log(pi) + loglik[:, :2], axis=1).sum()
@@ -130,8 +130,8 @@ def test_occam_curvature_dispatches_on_the_config(small_em):
     resp = jax.nn.softmax(jax.random.normal(jax.random.key(1), (12, 2)), axis=1)
     active = jnp.array([True, True])
     grads = demo_gradients(problem, weights, 1.0, active)
-    fisher = occam_curvature(problem, EMConfig(), weights, resp, active, grads)
-    exact = occam_curvature(problem, EMConfig(occam="hessian"), weights, resp, active)
+    fisher = occam_curvature(problem, EMConfig(occam="fisher"), weights, resp, active, grads)
+    exact = occam_curvature(problem, EMConfig(), weights, resp, active)  # the default
     np.testing.assert_allclose(fisher, fisher_curvature(resp, grads))
     np.testing.assert_allclose(exact, hessian_curvature(problem, weights, resp, active, 1.0))
     # Both are PSD and differ: the empirical Fisher is not the curvature away from the MLE.
@@ -149,9 +149,9 @@ def test_occam_is_validated_and_changes_only_the_occam_factors(small_em):
         with pytest.raises(InputError, match="occam must be one of"):
             fit_em(jax.random.key(0), task.mdp, task.features, demos, occam=bad)
     fisher = partition_evidence(task.mdp, task.features, demos, labels,
-                                prior_scale=scale)
+                                prior_scale=scale, occam="fisher")
     exact = partition_evidence(task.mdp, task.features, demos, labels,
-                               prior_scale=scale, occam="hessian")
+                               prior_scale=scale)  # the default
     assert np.isfinite(exact.score) and exact.score != fisher.score
     # Only the Occam factors differ: the same rewards and the same log-likelihood.
     np.testing.assert_allclose(exact.weights, fisher.weights, rtol=1e-5, atol=1e-5)
