@@ -56,6 +56,14 @@ TARGET_LARGE_S = 60.0   # issue 8: the large worlds, within 0.05 of the oracle A
 SCALE = 3.0
 
 
+def oracle_ari(task, demos, labels) -> float:
+    """The ARI of the demonstrations classified by the true rewards (each to its most likely
+    expert): how separable the behaviours are at all, a ceiling no fit can beat by much."""
+    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
+                                      jnp.asarray(task.true_weights))
+    return adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+
+
 def problem(size: int, block: int, per_expert: int, horizon: int, seed: int = 0,
             experts: int = 3):
     task = block_gridworld(jax.random.key(seed), experts, size=size, block=block,
@@ -222,11 +230,8 @@ def main(argv: list[str] | None = None) -> dict:
                "experts": spec.get("experts", 3),
                "demos": demos.num_demos, "horizon": spec["horizon"],
                "truncation": spec["truncation"]}
-        # How separable the behaviours are at all: the ARI of classifying each demonstration
-        # by the true rewards (an oracle no fit can beat by much).
-        true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
-                                          jnp.asarray(task.true_weights))
-        row["oracle_ari"] = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+        # How separable the behaviours are at all.
+        row["oracle_ari"] = oracle_ari(task, demos, labels)
         row["overlap"] = overlap_components(task, demos, labels)
         row["iteration"] = time_iteration(task, demos, truncation=spec["truncation"],
                                           inner_steps=5, repeats=args.repeats)

@@ -68,13 +68,14 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from bcirl.inference import adjusted_rand_index, fit_em
 from bcirl.inference.refine import refine_partition
-from bcirl.models.mixture import cluster_log_likelihoods
 from bcirl.tasks import block_gridworld
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_clustering import oracle_ari  # noqa: E402
 
 SEEDS = tuple(range(100, 110))
 SECOND_SEEDS = tuple(range(110, 120))  # fixed 2026-12-15 before any was run
@@ -91,14 +92,6 @@ SEED_SETS = {"second": SECOND_SEEDS, "third": THIRD_SEEDS, "fourth": FOURTH_SEED
 SCALE, HORIZON, PER_EXPERT = 3.0, 60, 20
 TOLERANCE = 0.05  # EM within this of the oracle ARI ...
 REQUIRED = 9      # ... on at least this many of the ten seeds
-
-
-def oracle_ari(task, demos, labels) -> float:
-    """The ARI of the demonstrations classified by the true rewards (most likely expert), a
-    ceiling no fit can beat by much."""
-    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
-                                      jnp.asarray(task.true_weights))
-    return adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
 
 
 def seed_data(seed: int, *, size: int = 8, horizon: int = HORIZON,

@@ -23,13 +23,18 @@ import sys
 from math import lgamma, log
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from bcirl.inference import adjusted_rand_index
-from bcirl.inference._em_moves import demo_log_likelihood, refit_one
+from bcirl.inference._em_moves import refit_one
 from bcirl.inference._em_step import EMConfig
+from bcirl.inference._laplace import (
+    demo_gradients,
+    demo_log_likelihood,
+    fisher_curvature,
+    hessian_curvature,
+)
 from bcirl.inference.base import make_problem
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -39,7 +44,7 @@ from heldout_clustering import SCALE, seed_fit  # noqa: E402
 def hard_scores(problem, labels: np.ndarray, config: EMConfig) -> dict:
     """`{"fisher": ..., "exact": ...}`: the hard partition `labels (N,)`'s Laplace evidence
     with the empirical-Fisher and with the exact-Hessian Occam factor."""
-    ll_of = demo_log_likelihood(problem, config.temperature)
+    ll_of, t = demo_log_likelihood(problem, config.temperature), config.temperature
     d, s2 = problem.features.num_features, config.prior_scale**2
     eye = jnp.eye(d)
     out = {"fisher": 0.0, "exact": 0.0}
@@ -51,9 +56,9 @@ def hard_scores(problem, labels: np.ndarray, config: EMConfig) -> dict:
         prior = -float(jnp.sum((w - config.prior_mean) ** 2)) / (2 * s2)
         fit = (float(jnp.sum(r * ll_of(w))) + prior + log(config.alpha)
                + lgamma(int((labels == g).sum())))
-        grads = jax.jacfwd(ll_of)(w)
-        fisher = jnp.einsum("n,nd,ne->de", r, grads, grads)
-        hessian = -jax.hessian(lambda v, r=r: jnp.sum(r * ll_of(v)))(w)
+        one = jnp.array([True])
+        fisher = fisher_curvature(r[:, None], demo_gradients(problem, w[None], t, one))[0]
+        hessian = hessian_curvature(problem, w[None], r[:, None], one, t)[0]
         out["fisher"] += fit - 0.5 * float(jnp.linalg.slogdet(eye + s2 * fisher)[1])
         out["exact"] += fit - 0.5 * float(jnp.linalg.slogdet(eye + s2 * hessian)[1])
     return out

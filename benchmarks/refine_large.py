@@ -24,14 +24,12 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from bcirl.inference import adjusted_rand_index, fit_em, partition_evidence, refine_partition
-from bcirl.models.mixture import cluster_log_likelihoods
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_clustering import SCALE, problem  # noqa: E402
+from bench_clustering import SCALE, oracle_ari, problem  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -53,9 +51,7 @@ def main(argv=None) -> dict:
                      merge_every=5)
     labels = np.asarray(labels)
     kw = dict(alpha=1.0, prior_scale=SCALE, max_clusters=em_kw["max_clusters"])
-    true_ll = cluster_log_likelihoods(task.mdp, task.features, demos,
-                                      jnp.asarray(task.true_weights))
-    oracle = adjusted_rand_index(labels, np.argmax(np.asarray(true_ll), axis=1))
+    oracle = oracle_ari(task, demos, labels)
     start = time.perf_counter()
     fit = fit_em(jax.random.key(0), task.mdp, task.features, demos, alpha=1.0,
                  prior_scale=SCALE, refine_rounds=0, **em_kw)
