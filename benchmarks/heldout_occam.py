@@ -16,8 +16,18 @@ on these twenty seeds, (a) the Hessian is within 0.05 of the oracle ARI on more 
 Fisher, (b) on at most one seed its ARI is more than 0.05 below the Fisher's, and (c) its
 total wall time is at most 1.5 times the Fisher's.
 
+Result of the ninth set: Hessian 17 of 20, Fisher 15, none lower, 1.12x the time, so the
+Hessian became the default. That version recomputed every cluster's Hessian for each move's
+candidate (at the E-step's responsibilities after the move); on the S = 1024 world of
+`refine_large.py` (D = 64) it made EM 8.6x slower than the Fisher (257 s against 30 s). The
+Hessian is now taken at the responsibilities each reward was fitted to and recomputed only for
+the clusters a candidate refits. That changes the objective's numbers, so a tenth set, seeds
+200-219 (`--tenth`), is fixed here before any of it is run, with the same rule: this version
+stays the default if it passes; otherwise the default returns to the Fisher.
+
     python benchmarks/heldout_occam.py 151 163 ...   # development seeds
     python benchmarks/heldout_occam.py --ninth       # the held-out set, 180-199
+    python benchmarks/heldout_occam.py --tenth       # the held-out set, 200-219
     python benchmarks/heldout_occam.py --quick       # one small seed (smoke test)
 
 Writes `benchmarks/results/heldout_occam[_ninth].json` (or `--out`).
@@ -39,6 +49,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from heldout_clustering import SCALE, TOLERANCE, seed_data  # noqa: E402
 
 NINTH_SEEDS = tuple(range(180, 200))  # fixed 2026-12-22 04:28 UTC before any was run
+TENTH_SEEDS = tuple(range(200, 220))  # fixed 2026-12-22 05:52 UTC before any was run
 CURVATURES = ("fisher", "hessian")
 MAX_LOWER = 1        # rule (b): seeds on which the Hessian may lose more than TOLERANCE
 MAX_TIME_RATIO = 1.5  # rule (c)
@@ -80,12 +91,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("seeds", nargs="*", type=int, help="development seeds")
     parser.add_argument("--ninth", action="store_true", help="the held-out set, 180-199")
+    parser.add_argument("--tenth", action="store_true", help="the held-out set, 200-219")
     parser.add_argument("--quick", action="store_true", help="one small seed (smoke test)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
-    if sum([bool(args.seeds), args.ninth, args.quick]) != 1:
-        parser.error("give development seeds, --ninth or --quick (one of them)")
-    name = "_ninth" if args.ninth else "_quick" if args.quick else ""
+    if sum([bool(args.seeds), args.ninth, args.tenth, args.quick]) != 1:
+        parser.error("give development seeds, --ninth, --tenth or --quick (one of them)")
+    name = ("_ninth" if args.ninth else "_tenth" if args.tenth else "_quick" if args.quick
+            else "")
     out_path = Path(args.out or Path(__file__).parent / "results" / f"heldout_occam{name}.json")
     if args.quick:
         # The small EM problem of the other smoke tests (tests/conftest.py SmallEM).
@@ -93,7 +106,7 @@ def main(argv=None) -> int:
                          max_iterations=10, min_iterations=10, settle_iterations=5)]
     else:
         rows = []
-        for seed in NINTH_SEEDS if args.ninth else args.seeds:
+        for seed in NINTH_SEEDS if args.ninth else TENTH_SEEDS if args.tenth else args.seeds:
             rows.append(evaluate(seed))
             r = rows[-1]
             print(f"seed {seed}: oracle {r['oracle_ari']:.3f}  " + "  ".join(
@@ -102,7 +115,8 @@ def main(argv=None) -> int:
     decision = decide(rows)
     print(json.dumps(decision))
     out = {"seeds": [r["seed"] for r in rows], "tolerance": TOLERANCE,
-           "held_out": args.ninth, "quick": args.quick, "decision": decision, "rows": rows}
+           "held_out": args.ninth or args.tenth, "quick": args.quick, "decision": decision,
+           "rows": rows}
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(out, indent=1, allow_nan=False))
     return 0

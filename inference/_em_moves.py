@@ -26,6 +26,7 @@ from bcirl.models.mixture import (
 )
 
 from ._laplace import (
+    cluster_hessian,
     demo_gradients,
     demo_log_likelihood,
     log_evidence,
@@ -226,9 +227,8 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
     slots = jnp.arange(weights.shape[0])
     num = config.merge_candidates
     grads = demo_gradients(problem, weights, config.temperature, alive)
-    score, _ = log_evidence(weights, mass, alive, loglik,
-                            occam_curvature(problem, config, weights, resp, alive, grads),
-                            config, problem.demo_mask)
+    curvature = occam_curvature(problem, config, weights, resp, alive, grads)
+    score, _ = log_evidence(weights, mass, alive, loglik, curvature, config, problem.demo_mask)
     first = jax.random.categorical(
         k_first, jnp.where(alive, jnp.log(jnp.maximum(mass, 1e-30)), -jnp.inf), shape=(num,))
     others = alive[None, :] & (slots[None, :] != first[:, None])
@@ -236,28 +236,29 @@ def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Cluster
     flip = jax.random.bernoulli(k_side, 0.5, (num,))
 
     ll_of = demo_log_likelihood(problem, config.temperature)
-    fisher = config.occam == "fisher"  # the Hessian needs no per-demonstration gradients
+    fisher = config.occam == "fisher"
 
-    def refit(args):
+    def refit(args):  # the refitted cluster's gradients (Fisher) or curvature (Hessian)
         w0, r = args
         w = refit_one(w0, r, problem, config)
-        return w, ll_of(w), jax.jacfwd(ll_of)(w) if fisher else ()
+        return w, ll_of(w), (jax.jacfwd(ll_of)(w) if fisher
+                             else cluster_hessian(problem, w, r, config.temperature))
 
     def propose(k, j, f):
         side = split_by_gradients(grads[k], resp[:, k]) ^ f
         r_k = jnp.where(side, 0.0, resp[:, k])
         r_j = resp[:, j] + jnp.where(side, resp[:, k], 0.0)
         # Both refits through one lax.map: one compiled L-BFGS instead of two.
-        (w_k, w_j), (l_k, l_j), g = jax.lax.map(
+        (w_k, w_j), (l_k, l_j), x = jax.lax.map(
             refit, (jnp.stack([weights[k], weights[j]]), jnp.stack([r_k, r_j])))
         w2 = weights.at[k].set(w_k).at[j].set(w_j)
         l2 = loglik.at[:, k].set(l_k).at[:, j].set(l_j)
-        g2 = grads.at[k].set(g[0]).at[j].set(g[1]) if fisher else None
         r2, m2 = refresh(l2, mass.at[k].set(r_k.sum()).at[j].set(r_j.sum()), alive,
                          problem.demo_mask)
-        s2, ll2 = log_evidence(w2, m2, alive, l2,
-                               occam_curvature(problem, config, w2, r2, alive, g2), config,
-                               problem.demo_mask)
+        c2 = (occam_curvature(problem, config, w2, r2, alive,
+                              grads.at[k].set(x[0]).at[j].set(x[1])) if fisher
+              else curvature.at[k].set(x[0]).at[j].set(x[1]))
+        s2, ll2 = log_evidence(w2, m2, alive, l2, c2, config, problem.demo_mask)
         return Clustering(w2, m2, alive, l2, r2, ll2, s2)
 
     current = clustering._replace(score=score)
@@ -343,9 +344,8 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     slots = jnp.arange(weights.shape[0])
     fisher = config.occam == "fisher"  # the Hessian needs no per-demonstration gradients
     grads = demo_gradients(problem, weights, config.temperature, alive) if fisher else None
-    score, _ = log_evidence(weights, mass, alive, loglik,
-                            occam_curvature(problem, config, weights, resp, alive, grads),
-                            config, problem.demo_mask)
+    curvature = occam_curvature(problem, config, weights, resp, alive, grads)
+    score, _ = log_evidence(weights, mass, alive, loglik, curvature, config, problem.demo_mask)
     # The first key of split(key) (the stream the held-out results were measured with).
     first, second = merge_pairs(jax.random.split(key)[0], loglik, resp, mass, alive,
                                 config.merge_candidates)
@@ -355,14 +355,16 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     def propose(k, j):
         w0 = (mass[j] * weights[j] + mass[k] * weights[k]) / jnp.maximum(mass[j] + mass[k],
                                                                           1e-12)
-        w = refit_one(w0, resp[:, j] + resp[:, k], problem, config)
+        joined = resp[:, j] + resp[:, k]
+        w = refit_one(w0, joined, problem, config)
         keep = alive & (slots != k)
         w2, l2 = weights.at[j].set(w), loglik.at[:, j].set(ll_of(w))
-        g2 = grads.at[j].set(jax.jacfwd(ll_of)(w)) if fisher else None
         r2, m2 = refresh(l2, mass.at[j].add(mass[k]).at[k].set(0.0), keep, problem.demo_mask)
-        s2, ll2 = log_evidence(w2, m2, keep, l2, occam_curvature(problem, config, w2, r2, keep,
-                                                                 g2),
-                               config, problem.demo_mask)
+        c2 = (occam_curvature(problem, config, w2, r2, keep,
+                              grads.at[j].set(jax.jacfwd(ll_of)(w))) if fisher
+              else curvature.at[j].set(cluster_hessian(problem, w, joined,
+                                                       config.temperature)))
+        s2, ll2 = log_evidence(w2, m2, keep, l2, c2, config, problem.demo_mask)
         return Clustering(w2, m2, keep, l2, r2, ll2, s2)
 
     current = clustering._replace(score=score)
@@ -385,13 +387,16 @@ def polish(state, problem, config):
         return jax.lax.cond(on, lambda w: refit_one(w, r, problem, config), lambda w: w, w)
 
     weights = jax.lax.map(refit, (state.weights, resp.T, state.active))
+    fitted = resp  # the Hessian is taken where the rewards were fitted (see `_laplace`)
     loglik = cluster_loglik(problem, weights, config.temperature)
     resp, mass = refresh(loglik, state.mass, state.active, mask)
     mass = jnp.where(state.active, mass, 0.0)
     if config.nonparametric:
-        grads = (demo_gradients(problem, weights, config.temperature, state.active)
-                 if config.occam == "fisher" else None)
-        curvature = occam_curvature(problem, config, weights, resp, state.active, grads)
+        if config.occam == "fisher":
+            grads = demo_gradients(problem, weights, config.temperature, state.active)
+            curvature = occam_curvature(problem, config, weights, resp, state.active, grads)
+        else:
+            curvature = occam_curvature(problem, config, weights, fitted, state.active)
         score, ll = log_evidence(weights, mass, state.active, loglik, curvature, config, mask)
     else:
         ll = total_log_likelihood(mask, log_mixing(mass, state.active), loglik)

@@ -12,9 +12,14 @@ default, decided on held-out seeds by `benchmarks/heldout_occam.py`):
   however many parameters it spends. On block-world seeds it left a fourth cluster split off
   one behaviour where the exact curvature preferred the three (`benchmarks/occam_probe.py`).
 - `"hessian"`: the exact `-d^2/dw^2 sum_n r_nk log p(demo_n | w_k)` (`jax.hessian`, D
-  forward-over-reverse passes per cluster). The soft-Bellman log-likelihood is concave in
-  the reward weights (it is the dual of the maximum causal entropy problem), so this is
-  positive semi-definite; eigenvalues rounded below zero are clamped.
+  forward-over-reverse passes per cluster, about three times a Fisher's D forward passes),
+  taken at the responsibilities the cluster's reward was fitted to: a move's candidate
+  recomputes it for the clusters it refits and keeps the others' (whose rewards it does not
+  change), so a candidate costs one Hessian per refitted cluster. The soft-Bellman
+  log-likelihood is concave in the reward weights (it is the dual of the maximum causal
+  entropy problem), so this is positive semi-definite; eigenvalues rounded below zero are
+  clamped. (The Fisher is instead taken at the E-step's responsibilities after the move;
+  it is cheap to recompute for every cluster from stored per-demonstration gradients.)
 
 Shapes: K cluster slots with an `active (K,)` mask, N (padded) demonstrations with a
 `demo_mask (N,)` (padded rows weigh nothing), D features.
@@ -30,7 +35,8 @@ from bcirl.models import log_likelihood
 from bcirl.models.mixture import log_gaussian_prior, mixture_log_likelihood
 
 __all__ = ["OCCAM_CURVATURES", "demo_log_likelihood", "total_log_likelihood", "log_mixing",
-           "demo_gradients", "fisher_curvature", "hessian_curvature", "occam_curvature",
+           "demo_gradients", "fisher_curvature", "cluster_hessian", "hessian_curvature",
+           "occam_curvature",
            "log_evidence"]
 
 OCCAM_CURVATURES = ("fisher", "hessian")
@@ -81,17 +87,21 @@ def fisher_curvature(resp, grads) -> jax.Array:
     return jnp.einsum("nk,knd,kne->kde", resp, grads, grads)
 
 
-def hessian_curvature(problem, weights, resp, active, temperature) -> jax.Array:
-    """`(K, D, D)`: `-d^2/dw^2 sum_n r_nk log p(demo_n | w)` at each active `w_k` (zero for
-    inactive slots; a real branch per slot, as in `demo_gradients`)."""
+def cluster_hessian(problem, w, r, temperature) -> jax.Array:
+    """`(D, D)`: `-d^2/dw^2 sum_n r_n log p(demo_n | w)` at `w (D,)`, `r (N,)`."""
     ll_of = demo_log_likelihood(problem, temperature)
+    return -jax.hessian(lambda v: jnp.sum(r * ll_of(v)))(w)
+
+
+def hessian_curvature(problem, weights, resp, active, temperature) -> jax.Array:
+    """`(K, D, D)`: `cluster_hessian` at each active `w_k` under `resp[:, k]` (zero for
+    inactive slots; a real branch per slot, as in `demo_gradients`)."""
     d = weights.shape[1]
 
     def one(args):
         w, r, on = args
-        def curvature(w):
-            return -jax.hessian(lambda v: jnp.sum(r * ll_of(v)))(w)
-        return jax.lax.cond(on, curvature, lambda w: jnp.zeros((d, d), w.dtype), w)
+        return jax.lax.cond(on, lambda w: cluster_hessian(problem, w, r, temperature),
+                            lambda w: jnp.zeros((d, d), w.dtype), w)
 
     return jax.lax.map(one, (weights, resp.T, active))
 
