@@ -54,7 +54,7 @@ class EMConfig:
         resample: drop clusters that no demonstration draws (non-parametric only).
         merge: run the merge test (non-parametric only).
         occam: the curvature of each cluster's Occam factor in the Laplace evidence,
-            `"hessian"` (exact, the default) or `"fisher"` (empirical Fisher; see
+            `"fisher"` (empirical Fisher, the default) or `"hessian"` (exact; see
             `_laplace`).
         num_slots: K, the number of cluster slots (the truncation).
         init_clusters: clusters seeded at the start (<= num_slots; default all).
@@ -79,7 +79,7 @@ class EMConfig:
     reassign_every: int = 5
     resample: bool = True
     merge: bool = True
-    occam: str = "hessian"
+    occam: str = "fisher"
     num_slots: int = 10
     init_clusters: int | None = None
     init_steps: int = 20

@@ -3,8 +3,8 @@
 Each cluster k is charged an Occam factor `0.5 log det(I + s^2 C_k) - log N(w_k; m, s^2)`,
 the Laplace approximation of its marginal likelihood under the Gaussian base measure
 `N(m, s^2 I)`, where `C_k` is the curvature of the cluster's responsibility-weighted
-log-likelihood at its weights `w_k`. Two curvatures (`EMConfig.occam`; `"hessian"` is the
-default, decided on held-out seeds by `benchmarks/heldout_occam.py`):
+log-likelihood at its weights `w_k`. Two curvatures (`EMConfig.occam`; `"fisher"` is the
+default, kept by held-out seeds in `benchmarks/heldout_occam.py`):
 
 - `"fisher"`: the empirical Fisher `sum_n r_nk g_nk g_nk^T` (per-demonstration gradients
   `g_nk`). Cheap to update when one cluster changes, but it is not the curvature: a cluster

@@ -90,7 +90,7 @@ def partition_evidence(
     passes: int = 1,
     max_clusters: int = 10,
     allow_impossible: bool = False,
-    occam: str = "hessian",
+    occam: str = "fisher",
 ) -> PartitionEvidence:
     """The Laplace log evidence that `fit_em` maximises, of the partition `labels`.
 

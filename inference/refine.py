@@ -211,7 +211,7 @@ def refine_partition(
     shortlist: int | None = None,
     screen_steps: int = 5,
     merge: bool = False,
-    occam: str = "hessian",
+    occam: str = "fisher",
 ) -> Refinement:
     """Greedy dissolve, move (and merge) search from `labels (N,)` under EM's Laplace evidence.
 

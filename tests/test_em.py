@@ -238,22 +238,25 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     l2 = cluster_log_likelihoods(task.mdp, task.features, demos, w2)
     r2, _ = refresh(l2, m2, alive, mask)
     assert adjusted_rand_index(labels, np.argmax(np.asarray(r2)[:, :2], axis=1)) == 1.0
-    # The reported score is the evidence of the returned clustering, up to the one further
-    # E-step taken here, which moves the soft masses a little, and (the Hessian's) the
-    # responsibilities it is taken at: the move's refits', here the E-step's (0.3 nats).
+    # The reported score is the evidence of the returned clustering (up to the one further
+    # E-step taken here, which moves the soft masses a little).
     again, _ = log_evidence(w2, m2, alive, l2,
-                            occam_curvature(problem, config, w2, r2, alive), config, mask)
-    assert float(again) == pytest.approx(float(score), abs=0.5)
-    fisher = EMConfig(prior_scale=3.0, merge_steps=30, occam="fisher")
-    moved, _ = jax.jit(reassign_test, static_argnames="config")(
-        jax.random.key(0), start, problem, config=fisher)
+                            occam_curvature(problem, config, w2, r2, alive,
+                                            demo_gradients(problem, w2, 1.0)), config, mask)
+    assert float(again) == pytest.approx(float(score), abs=0.1)
+    # With the Hessian, also up to the responsibilities it is taken at: the move's refits'
+    # (here: the E-step's, 0.3 nats apart).
+    exact = EMConfig(prior_scale=3.0, merge_steps=30, occam="hessian")
+    moved, info = jax.jit(reassign_test, static_argnames="config")(
+        jax.random.key(0), start, problem, config=exact)
+    assert bool(info.accepted)
     l2 = cluster_log_likelihoods(task.mdp, task.features, demos, moved.weights)
     r2, _ = refresh(l2, moved.mass, alive, mask)
+    assert adjusted_rand_index(labels, np.argmax(np.asarray(r2)[:, :2], axis=1)) == 1.0
     again, _ = log_evidence(moved.weights, moved.mass, alive, l2,
-                            occam_curvature(problem, fisher, moved.weights, r2, alive,
-                                            demo_gradients(problem, moved.weights, 1.0)),
-                            fisher, mask)
-    assert float(again) == pytest.approx(float(moved.score), abs=0.1)  # the Fisher's: r2
+                            occam_curvature(problem, exact, moved.weights, r2, alive), exact,
+                            mask)
+    assert float(again) == pytest.approx(float(moved.score), abs=0.5)
 
 
 def test_accept_keeps_the_best_candidate_only_when_it_beats_the_current_score():

@@ -130,8 +130,8 @@ def test_occam_curvature_dispatches_on_the_config(small_em):
     resp = jax.nn.softmax(jax.random.normal(jax.random.key(1), (12, 2)), axis=1)
     active = jnp.array([True, True])
     grads = demo_gradients(problem, weights, 1.0, active)
-    fisher = occam_curvature(problem, EMConfig(occam="fisher"), weights, resp, active, grads)
-    exact = occam_curvature(problem, EMConfig(), weights, resp, active)  # the default
+    fisher = occam_curvature(problem, EMConfig(), weights, resp, active, grads)  # default
+    exact = occam_curvature(problem, EMConfig(occam="hessian"), weights, resp, active)
     np.testing.assert_allclose(fisher, fisher_curvature(resp, grads))
     np.testing.assert_allclose(exact, hessian_curvature(problem, weights, resp, active, 1.0))
     # Both are PSD and differ: the empirical Fisher is not the curvature away from the MLE.
@@ -149,9 +149,9 @@ def test_occam_is_validated_and_changes_only_the_occam_factors(small_em):
         with pytest.raises(InputError, match="occam must be one of"):
             fit_em(jax.random.key(0), task.mdp, task.features, demos, occam=bad)
     fisher = partition_evidence(task.mdp, task.features, demos, labels,
-                                prior_scale=scale, occam="fisher")
+                                prior_scale=scale)  # the default
     exact = partition_evidence(task.mdp, task.features, demos, labels,
-                               prior_scale=scale)  # the default
+                               prior_scale=scale, occam="hessian")
     assert np.isfinite(exact.score) and exact.score != fisher.score
     # Only the Occam factors differ: the same rewards and the same log-likelihood.
     np.testing.assert_allclose(exact.weights, fisher.weights, rtol=1e-5, atol=1e-5)
