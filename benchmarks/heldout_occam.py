@@ -23,14 +23,18 @@ candidate (at the E-step's responsibilities after the move); on the S = 1024 wor
 Hessian is now taken at the responsibilities each reward was fitted to and recomputed only for
 the clusters a candidate refits. That changes the objective's numbers, so a tenth set, seeds
 200-219 (`--tenth`), is fixed here before any of it is run, with the same rule: this version
-stays the default if it passes; otherwise the default returns to the Fisher.
+stays the default if it passes; otherwise the default returns to the Fisher. Result: Hessian
+16 of 20, Fisher 16, one seed lower (212), 0.93x the time; clause (a) fails, so the default
+is the Fisher again and `occam="hessian"` an option.
 
     python benchmarks/heldout_occam.py 151 163 ...   # development seeds
     python benchmarks/heldout_occam.py --ninth       # the held-out set, 180-199
     python benchmarks/heldout_occam.py --tenth       # the held-out set, 200-219
     python benchmarks/heldout_occam.py --quick       # one small seed (smoke test)
 
-Writes `benchmarks/results/heldout_occam[_ninth].json` (or `--out`).
+Writes `benchmarks/results/heldout_occam.json` (development seeds; the committed
+development run is `heldout_occam_development.json`, of the ninth set's version),
+`heldout_occam_ninth.json`, `_tenth.json` or `_quick.json` (or `--out`).
 """
 
 from __future__ import annotations
@@ -62,6 +66,7 @@ def fit_row(task, demos, labels, oracle, seed, occam, **kw) -> dict:
     ari = adjusted_rand_index(labels, fit.assignments)
     return {"ari": ari, "within_tolerance": bool(ari >= oracle - TOLERANCE),
             "num_clusters": fit.num_clusters, "score": fit.extras["score"],
+            "occam": fit.extras["occam"],
             "refinement_accepted": fit.extras.get("refinement", {}).get("accepted"),
             "seconds": time.perf_counter() - start}
 

@@ -13,7 +13,7 @@ from bcirl.models import InputError
 from bcirl.models._validation import real_scalar
 from bcirl.models.mixture import check_problem, cluster_log_likelihoods
 
-from ._laplace import OCCAM_CURVATURES
+from ._laplace import check_occam
 
 __all__ = [
     "cap_clusters",
@@ -72,14 +72,6 @@ def check_counts(minimum: int = 1, **counts) -> None:
             ok = False
         if not ok:
             raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
-def check_occam(occam) -> str:
-    """`occam` (the Laplace evidence's curvature, see `_laplace`), or `InputError`."""
-    if not isinstance(occam, str) or occam not in OCCAM_CURVATURES:
-        raise InputError(f"occam must be one of {', '.join(map(repr, OCCAM_CURVATURES))}, "
-                         f"got {occam!r}")
-    return occam
 
 
 def check_positive(name: str, value) -> float:

@@ -12,10 +12,11 @@ default, kept by held-out seeds in `benchmarks/heldout_occam.py`):
   however many parameters it spends. On block-world seeds it left a fourth cluster split off
   one behaviour where the exact curvature preferred the three (`benchmarks/occam_probe.py`).
 - `"hessian"`: the exact `-d^2/dw^2 sum_n r_nk log p(demo_n | w_k)` (`jax.hessian`, D
-  forward-over-reverse passes per cluster, about three times a Fisher's D forward passes),
-  taken at the responsibilities the cluster's reward was fitted to: a move's candidate
-  recomputes it for the clusters it refits and keeps the others' (whose rewards it does not
-  change), so a candidate costs one Hessian per refitted cluster. The soft-Bellman
+  forward-over-reverse passes per cluster, about three times a Fisher's D forward passes).
+  A merge or split-and-merge test computes it for every active cluster of the current
+  clustering (at its responsibilities), and each candidate recomputes it only for the
+  clusters it refits, at the responsibilities of that refit, keeping the others'; the final
+  polish takes it at the responsibilities of its refit. The soft-Bellman
   log-likelihood is concave in the reward weights (it is the dual of the maximum causal
   entropy problem), so this is positive semi-definite; eigenvalues rounded below zero are
   clamped. (The Fisher is instead taken at the E-step's responsibilities after the move;
@@ -31,15 +32,25 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln
 
-from bcirl.models import log_likelihood
+from bcirl.models import InputError, log_likelihood
 from bcirl.models.mixture import log_gaussian_prior, mixture_log_likelihood
 
-__all__ = ["OCCAM_CURVATURES", "demo_log_likelihood", "total_log_likelihood", "log_mixing",
-           "demo_gradients", "fisher_curvature", "cluster_hessian", "hessian_curvature",
-           "occam_curvature",
+__all__ = ["OCCAM_CURVATURES", "check_occam", "demo_log_likelihood", "total_log_likelihood",
+           "log_mixing", "demo_gradients", "fisher_curvature", "cluster_hessian",
+           "hessian_curvature", "occam_curvature",
            "log_evidence"]
 
 OCCAM_CURVATURES = ("fisher", "hessian")
+
+
+def check_occam(occam) -> str:
+    """`occam` (one of `OCCAM_CURVATURES`), or `InputError`. `fit_em`, `refine_partition`
+    and `partition_evidence` check it first; `occam_curvature` again at trace time, for an
+    `EMConfig` built by hand."""
+    if not isinstance(occam, str) or occam not in OCCAM_CURVATURES:
+        raise InputError(f"occam must be one of {', '.join(map(repr, OCCAM_CURVATURES))}, "
+                         f"got {occam!r}")
+    return occam
 
 
 def demo_log_likelihood(problem, temperature):
@@ -110,7 +121,7 @@ def occam_curvature(problem, config, weights, resp, active, grads=None) -> jax.A
     """`(K, D, D)` the curvature `config.occam` names, at `weights (K, D)` under
     `resp (N, K)`; `grads (K, N, D)` (from `demo_gradients`) is what `"fisher"` reads and
     `"hessian"` ignores."""
-    if config.occam == "hessian":
+    if check_occam(config.occam) == "hessian":
         return hessian_curvature(problem, weights, resp, active, config.temperature)
     return fisher_curvature(resp, grads)
 

@@ -203,7 +203,8 @@ def fit_em(
             without, no seed lower); screened, the search takes 1-7 s after EM's 9-15 s on the
             block world, against 5-45 s exhaustive.
         occam: the curvature in each cluster's Occam factor of the Laplace evidence (the
-            score of every merge, split-and-merge and refinement step and of the restarts):
+            score of every merge, split-and-merge and refinement step and of the restarts;
+            non-parametric only, parametric EM scores by the log posterior):
             `"fisher"` (default), the empirical Fisher of its demonstrations' gradients, or
             `"hessian"`, the exact Hessian of the cluster's log-likelihood (see `_laplace`).
             On held-out block-world seeds (`benchmarks/heldout_occam.py`, rules fixed before
@@ -211,7 +212,7 @@ def fit_em(
             within 0.05 of the oracle ARI against 15) but cost 8.6x the Fisher's EM time at
             D = 64; the cheaper version tied it on 200-219 (16 and 16, one seed lower), so
             the default stayed the Fisher. The Hessian repairs clusters split off one
-            behaviour; at D = 64 it costs about 4x the Fisher's EM time (S = 1024).
+            behaviour; at D = 64 it cost about 4x the Fisher's EM time (S = 1024, one run).
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).

@@ -60,7 +60,8 @@ def test_quick_occam_run_fits_under_both_curvatures(tmp_path, load_benchmark):
     (row,) = saved["rows"]
     for occam in ("fisher", "hessian"):
         fit = row[occam]
-        assert -1 <= fit["ari"] <= 1 and fit["num_clusters"] >= 1 and fit["seconds"] > 0
+        assert fit["occam"] == occam  # what the fit used, from its own extras
+        assert -1 <= fit["ari"] <= 1 and fit["num_clusters"] >= 1
         assert fit["within_tolerance"] == (fit["ari"] >= row["oracle_ari"] - 0.05)
     assert saved["decision"]["within_tolerance"] == {
         c: int(row[c]["within_tolerance"]) for c in ("fisher", "hessian")}

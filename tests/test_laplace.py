@@ -1,6 +1,7 @@
 """The Laplace evidence's two curvatures (`inference._laplace`): the exact Hessian checked by
 brute force over every trajectory of a small deterministic MDP, the evidence against NumPy,
-and `occam` wired through `fit_em`, `partition_evidence` and `refine_partition`."""
+and `occam` validated by `fit_em`, `partition_evidence` and `refine_partition` and passed on
+by the last two (`fit_em`'s: tests/test_heldout_clustering.py, from the fit's extras)."""
 
 from __future__ import annotations
 
@@ -135,7 +136,11 @@ def test_occam_curvature_dispatches_on_the_config(small_em):
     np.testing.assert_allclose(fisher, fisher_curvature(resp, grads))
     np.testing.assert_allclose(exact, hessian_curvature(problem, weights, resp, active, 1.0))
     # Both are PSD and differ: the empirical Fisher is not the curvature away from the MLE.
+    for c in (fisher, exact):
+        assert np.linalg.eigvalsh(np.asarray(c)).min() > -1e-3 * np.abs(np.asarray(c)).max()
     assert not np.allclose(fisher, exact, rtol=0.1)
+    with pytest.raises(InputError, match="occam must be one of"):  # EMConfig built by hand
+        occam_curvature(problem, EMConfig(occam="Hessian"), weights, resp, active, grads)
 
 
 def test_occam_is_validated_and_changes_only_the_occam_factors(small_em):
@@ -156,6 +161,10 @@ def test_occam_is_validated_and_changes_only_the_occam_factors(small_em):
     # Only the Occam factors differ: the same rewards and the same log-likelihood.
     np.testing.assert_allclose(exact.weights, fisher.weights, rtol=1e-5, atol=1e-5)
     assert exact.log_likelihood == pytest.approx(fisher.log_likelihood, rel=1e-6)
+    # refine_partition passes `occam` on: its start is the Hessian's score of the partition.
+    start = refine_partition(task.mdp, task.features, demos, labels, rounds=0,
+                             prior_scale=scale, occam="hessian")
+    assert start.start_score == pytest.approx(exact.score, rel=1e-6)
 
 
 def test_a_demonstration_of_zero_responsibility_adds_no_curvature():
