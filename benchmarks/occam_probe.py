@@ -34,8 +34,10 @@ from bcirl.inference._laplace import (
     demo_log_likelihood,
     fisher_curvature,
     hessian_curvature,
+    occam_log_det,
 )
 from bcirl.inference.base import make_problem
+from bcirl.models.mixture import log_gaussian_prior
 
 sys.path.insert(0, str(Path(__file__).parent))
 from heldout_clustering import SCALE, seed_fit  # noqa: E402
@@ -46,21 +48,21 @@ def hard_scores(problem, labels: np.ndarray, config: EMConfig) -> dict:
     with the empirical-Fisher and with the exact-Hessian Occam factor."""
     ll_of, t = demo_log_likelihood(problem, config.temperature), config.temperature
     d, s2 = problem.features.num_features, config.prior_scale**2
-    eye = jnp.eye(d)
     out = {"fisher": 0.0, "exact": 0.0}
     for g in np.unique(labels):
         members = np.zeros(problem.demo_mask.shape[0], np.float32)
         members[: labels.size] = labels == g
         r = jnp.asarray(members)
         w = refit_one(jnp.full(d, config.prior_mean), r, problem, config)
-        prior = -float(jnp.sum((w - config.prior_mean) ** 2)) / (2 * s2)
+        prior = float(log_gaussian_prior(w, config.prior_mean, config.prior_scale))
         fit = (float(jnp.sum(r * ll_of(w))) + prior + log(config.alpha)
                + lgamma(int((labels == g).sum())))
         one = jnp.array([True])
-        fisher = fisher_curvature(r[:, None], demo_gradients(problem, w[None], t, one))[0]
-        hessian = hessian_curvature(problem, w[None], r[:, None], one, t)[0]
-        out["fisher"] += fit - 0.5 * float(jnp.linalg.slogdet(eye + s2 * fisher)[1])
-        out["exact"] += fit - 0.5 * float(jnp.linalg.slogdet(eye + s2 * hessian)[1])
+        fisher = fisher_curvature(r[:, None], demo_gradients(problem, w[None], t, one))
+        hessian = hessian_curvature(problem, w[None], r[:, None], one, t)
+        # The fits' log-determinants (the Hessian's from clamped eigenvalues).
+        out["fisher"] += fit - 0.5 * float(occam_log_det(fisher, s2, exact=False)[0])
+        out["exact"] += fit - 0.5 * float(occam_log_det(hessian, s2, exact=True)[0])
     return out
 
 

@@ -37,8 +37,7 @@ from bcirl.models.mixture import log_gaussian_prior, mixture_log_likelihood
 
 __all__ = ["OCCAM_CURVATURES", "check_occam", "demo_log_likelihood", "total_log_likelihood",
            "log_mixing", "demo_gradients", "fisher_curvature", "cluster_hessian",
-           "hessian_curvature", "occam_curvature",
-           "log_evidence"]
+           "hessian_curvature", "occam_curvature", "occam_log_det", "log_evidence"]
 
 OCCAM_CURVATURES = ("fisher", "hessian")
 
@@ -126,7 +125,7 @@ def occam_curvature(problem, config, weights, resp, active, grads=None) -> jax.A
     return fisher_curvature(resp, grads)
 
 
-def _occam_log_det(curvature, scale_sq, exact: bool) -> jax.Array:
+def occam_log_det(curvature, scale_sq, exact: bool) -> jax.Array:
     """`(K,)` `log det(I + s^2 C_k)`."""
     if exact:
         # Symmetric PSD up to rounding: eigenvalues, clamped at zero, so that rounding cannot
@@ -159,6 +158,6 @@ def log_evidence(weights, mass, active, loglik, curvature, config, mask):
     plug_in = jnp.sum(jnp.where(active, mass * log_mix, 0.0))
     ewens = jnp.sum(jnp.where(active, jnp.log(config.alpha) + gammaln(jnp.maximum(mass, 1.0)),
                               0.0))
-    logdet = _occam_log_det(curvature, config.prior_scale**2, config.occam == "hessian")
+    logdet = occam_log_det(curvature, config.prior_scale**2, config.occam == "hessian")
     occam = 0.5 * logdet - log_gaussian_prior(weights, config.prior_mean, config.prior_scale)
     return ll - plug_in + ewens - jnp.sum(jnp.where(active, occam, 0.0)), ll
