@@ -51,6 +51,9 @@ def add_generate_arguments(parser: argparse.ArgumentParser) -> None:
                         help="agents per scene, the ego included, in [2, 4] (default 3)")
     parser.add_argument("--horizon", type=number(True, 2, 1000), default=50,
                         help="steps of 0.1 s per trajectory, in [2, 1000] (default 50)")
+    parser.add_argument("--min-length", type=number(True, 1, 1000), default=None,
+                        help="draw each trajectory's length uniformly in [MIN_LENGTH, "
+                             "HORIZON] (the file's lengths; default: all HORIZON steps)")
     parser.add_argument("--seed", type=seed, default=0,
                         help="seed, in [0, 2^32 - 1]; the same seed gives the same data")
     parser.add_argument("--out", required=True, help="output directory")
@@ -61,21 +64,31 @@ def generate(args) -> int:
     weights (`bcirl.tasks.crossing.TRUE_WEIGHTS`) as `true_weights`."""
     import jax
 
-    from bcirl.models import save_trajectories
+    from bcirl.models import InputError, save_trajectories
     from bcirl.outputs import check_output, staged_output
     from bcirl.tasks.crossing import crossing_task
 
     check_output(args.out, "tasks crossing generate")
+    lengths = None
+    if args.min_length is not None:
+        if args.min_length > args.horizon:
+            raise InputError(f"--min-length {args.min_length} exceeds --horizon "
+                             f"{args.horizon}")
+        # A generator of its own, so the scenes are the seed's full-length ones, cut.
+        lengths = np.random.default_rng([args.seed, 1]).integers(
+            args.min_length, args.horizon + 1, args.scenes)
     start = time.perf_counter()
     task = crossing_task(jax.random.key(args.seed), args.scenes, num_agents=args.agents,
-                         horizon=args.horizon)
+                         horizon=args.horizon, lengths=lengths)
     seconds = time.perf_counter() - start
     with staged_output(args.out, "tasks crossing generate") as folder:
         save_trajectories(os.path.join(folder, "trajectories.npz"), task.model, task.scenes,
                           task.controls, true_weights=task.weights)
     w = ", ".join(f"{n} {x:g}" for n, x in zip(task.model.features, np.asarray(task.weights),
                                                strict=True))
-    print(f"{args.scenes} crossing scene(s) of {args.agents} agents and {args.horizon} steps, "
+    steps = (f"{args.horizon} steps" if lengths is None else
+             f"{int(lengths.min())}-{int(lengths.max())} steps (padded to {args.horizon})")
+    print(f"{args.scenes} crossing scene(s) of {args.agents} agents and {steps}, "
           f"one demonstration each from weights {w}, in {seconds:.1f} s -> "
           f"{args.out}/trajectories.npz")
     return 0

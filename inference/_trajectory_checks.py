@@ -45,7 +45,7 @@ def diverged(weights, weight_history) -> bool:
 PROPOSAL_FLOOR = 1e-2
 
 
-def check_proposal_scale(name: str, scale: float, controls) -> None:
+def check_proposal_scale(name: str, scale: float, controls, live=None) -> None:
     """Refuse a proposal sd negligible against the demonstrations' controls.
 
     The demonstrations are draws from the MaxEnt distribution, so their controls' size is
@@ -58,11 +58,17 @@ def check_proposal_scale(name: str, scale: float, controls) -> None:
     `exp(|eps|^2 / 2)`, as unevenly in 40 dimensions as for a useful proposal (median ESS 2.5
     of 1000 at every sd from 1 down to 1e-30 on that data).
 
+    `controls (N, T, 2)`; `live (N, T)` (optional) marks the steps before each scene's length,
+    the only ones counted.
+
     Raises:
         InputError: `scale < PROPOSAL_FLOOR * RMS` (RMS of the controls, larger channel).
     """
-    c = np.asarray(controls, float).reshape(-1, np.shape(controls)[-1])
-    size = float(np.max(np.sqrt(np.mean(c**2, axis=0))))
+    controls = np.asarray(controls, float)
+    c = controls.reshape(-1, controls.shape[-1])
+    steps = (np.ones(controls.shape[:-1]) if live is None else np.asarray(live, float))
+    steps = steps.reshape(-1)
+    size = float(np.max(np.sqrt(steps @ c**2 / max(steps.sum(), 1.0))))
     if scale < PROPOSAL_FLOOR * size:
         raise InputError(
             f"{name} {scale:g} is negligible against the demonstrations' controls (RMS "
@@ -151,7 +157,8 @@ def check_expansion(model, scenes, controls, expansion, n: int) -> None:
     """
     from bcirl.models._validation import MAX_FEATURE_MAGNITUDE
 
-    finite, phi = (np.asarray(x)[:n] for x in _expansion_summary(*expansion))
+    finite, phi = (np.asarray(x)[:n] for x in _expansion_summary(
+        expansion.features, expansion.jacobian, expansion.hessians))
     big = ~np.isfinite(phi) | (np.abs(np.nan_to_num(phi, nan=np.inf)) > MAX_FEATURE_MAGNITUDE)
     bad = ~finite | big.any(axis=1)
     if not bad.any():

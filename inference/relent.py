@@ -36,7 +36,7 @@ import optax
 
 from bcirl.models import InputError
 from bcirl.models import _validation as v
-from bcirl.models.trajectory import Scene, TrajectoryModel, trajectory_features
+from bcirl.models.trajectory import Scene, TrajectoryModel, live_controls, trajectory_features
 
 from ._trajectory_checks import (
     check_proposal_scale,
@@ -46,7 +46,7 @@ from ._trajectory_checks import (
 )
 from .base import Algorithm, run, static_partial
 from .results import IRLResult
-from .trajectory_maxent import TrajectoryProblem, make_trajectory_problem
+from .trajectory_maxent import TrajectoryProblem, live_step_mask, make_trajectory_problem
 
 __all__ = ["RelEntConfig", "RelEntState", "RelEntInfo", "relent_dual", "init", "step",
            "relent", "fit_relent"]
@@ -126,10 +126,14 @@ def init(key: jax.Array, problem: TrajectoryProblem, *, config: RelEntConfig = R
     `weights` (default: ones)."""
     model, k = config.model, config.num_samples
     n, t, c = problem.controls.shape
-    eps = jax.random.normal(key, (n, k, t, c), problem.controls.dtype)
+    # Only the live steps are perturbed and counted in the density: the padding past a
+    # scene's length changes no feature, and its dimensions would only add noise to log q.
+    live = jax.vmap(live_controls)(problem.scenes).reshape(n, 1, t, c)
+    eps = jax.random.normal(key, (n, k, t, c), problem.controls.dtype) * live
     samples = problem.controls[:, None] + config.scale * eps
-    log_q = (-0.5 * jnp.sum(eps**2, axis=(2, 3)) - t * c * math.log(config.scale)
-             - 0.5 * t * c * math.log(2 * math.pi))
+    dim = jnp.sum(live, axis=(1, 2, 3))[:, None]  # (N, 1): 2 L per scene
+    log_q = (-0.5 * jnp.sum(eps**2, axis=(2, 3))
+             - dim * (math.log(config.scale) + 0.5 * math.log(2 * math.pi)))
     features = jax.vmap(lambda scene, us: jax.vmap(
         lambda u: trajectory_features(model, scene, u))(us))(problem.scenes, samples)
     d = model.num_features
@@ -250,7 +254,8 @@ def fit_relent(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, 
     # Model-free: only the demonstrations' features, no derivatives of the dynamics.
     problem = make_trajectory_problem(model, scenes, controls, derivatives=False)
     n = int(np.asarray(scenes.start).shape[0])
-    check_proposal_scale("scale", config.scale, np.asarray(problem.controls)[:n])
+    check_proposal_scale("scale", config.scale, np.asarray(problem.controls)[:n],
+                         live_step_mask(problem.scenes)[:n])
     out = run(relent(config), key, problem,
               max_iterations=v.integer_in("max_iterations", max_iterations, 1),
               progress=progress, description="relent", metric=lambda i: float(i.objective))

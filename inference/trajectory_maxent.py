@@ -46,7 +46,7 @@ from .results import IRLResult
 __all__ = ["TrajectoryProblem", "make_trajectory_problem", "TrajectoryMaxEntConfig",
            "TrajectoryMaxEntState", "TrajectoryMaxEntInfo", "trajectory_objective", "init",
            "step", "trajectory_maxent", "fit_trajectory_maxent", "per_demo_log_likelihood",
-           "select_features"]
+           "select_features", "live_step_mask"]
 
 
 class TrajectoryProblem(NamedTuple):
@@ -79,6 +79,15 @@ def _expand_all(scenes, controls, *, model, derivatives):
     return Expansion(phi, jnp.zeros((n, d, 0), phi.dtype), jnp.zeros((n, d, 0, 0), phi.dtype))
 
 
+def live_step_mask(scenes: Scene) -> np.ndarray:
+    """`(N, T)` float, 1 for the steps before each scene's length (`Scene.length`), 0 for
+    padding; all 1 where the scenes carry no lengths (NumPy: for checks and summaries)."""
+    n, t = np.shape(scenes.start)[0], scenes.horizon
+    if scenes.length is None:
+        return np.ones((n, t))
+    return (np.arange(t)[None] < np.asarray(scenes.length)[:, None]).astype(float)
+
+
 def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
                             bucket: bool = True, derivatives: bool = True) -> TrajectoryProblem:
     """Validate scenes and demonstrations, pad N to a bucketed size and expand the features.
@@ -105,6 +114,8 @@ def make_trajectory_problem(model: TrajectoryModel, scenes: Scene, controls, *,
     scenes = check_scenes(scenes)
     n, t = scenes.start.shape[0], scenes.horizon
     controls = check_controls("controls", controls, n, t)
+    if scenes.length is not None:  # padding past a scene's length is stored as 0
+        controls = jax.device_put(np.asarray(controls) * live_step_mask(scenes)[..., None])
     n_b = bucket_size(n) if bucket else n
     mask = np.zeros(n_b, np.float32)
     mask[:n] = 1.0
@@ -299,8 +310,11 @@ def select_features(problem: TrajectoryProblem, full: TrajectoryModel,
         raise InputError(f"select_features: {full.features} lacks {missing}")
     rows = np.array([full.features.index(f) for f in model.features])
     # Sliced in NumPy: indexing a jax array eagerly compiles a gather per shape.
-    return problem._replace(expansion=jax.tree.map(
-        lambda x: jax.device_put(np.asarray(x)[:, rows]), problem.expansion))
+    e = problem.expansion
+    features, jacobian, hessians = (jax.device_put(np.asarray(x)[:, rows])
+                                    for x in (e.features, e.jacobian, e.hessians))
+    return problem._replace(expansion=e._replace(features=features, jacobian=jacobian,
+                                                 hessians=hessians))
 
 
 def _fit(model: TrajectoryModel, problem: TrajectoryProblem, n: int, start: float,

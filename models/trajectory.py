@@ -37,7 +37,8 @@ from . import _validation as v
 from .errors import InputError
 
 __all__ = ["FEATURES", "DYNAMICS", "Scene", "TrajectoryModel", "rollout", "positions",
-           "trajectory_features", "check_scenes", "check_controls"]
+           "trajectory_features", "live_steps", "live_controls", "check_scenes",
+           "check_controls"]
 
 #: The trajectory features a `TrajectoryModel` may name, in the study's order.
 FEATURES = ("goal", "effort", "effort_velocity", "effort_heading", "proximity",
@@ -59,17 +60,39 @@ class Scene(NamedTuple):
         others: `(M, T + 1, 2)` positions of the M other agents at steps 0..T (known).
         others_mask: `(M,)` float, 1 for an agent and 0 for padding (batches with fewer
             agents pad to M; padding agents add nothing to any feature).
+        length: `()` int in `[1, T]`, the steps this scene's trajectory has, or None (the
+            default) for all T. A batch of trajectories of different lengths pads them to the
+            longest, T: the controls of steps `t >= length` (and the other agents' positions
+            after step `length`) change no feature, and the likelihoods of
+            `models.trajectory_likelihood` integrate over the `2 length` live controls only,
+            so a padded scene has exactly the features and likelihood of its truncation.
     """
 
     start: jax.Array
     goal: jax.Array
     others: jax.Array
     others_mask: jax.Array
+    length: jax.Array | None = None
 
     @property
     def horizon(self) -> int:
-        """T, the number of controls of a trajectory in this scene."""
+        """T, the number of controls of a trajectory in this scene (the padded length)."""
         return int(self.others.shape[-2]) - 1
+
+
+def live_steps(scene: Scene) -> jax.Array:
+    """`(T,)` float, 1 for the steps `t < scene.length` (all of them when `length` is None)
+    and 0 for padding; one scene, no batch axis."""
+    t = scene.horizon
+    if scene.length is None:
+        return jnp.ones(t, scene.start.dtype)
+    return (jnp.arange(t) < scene.length).astype(scene.start.dtype)
+
+
+def live_controls(scene: Scene) -> jax.Array:
+    """`(T * 2,)` float, 1 for the flattened controls of live steps (`live_steps`), 0 for
+    padding: the coordinates the likelihood integrates over."""
+    return jnp.repeat(live_steps(scene), CONTROL_DIM)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,11 +187,12 @@ def positions(model: TrajectoryModel, states: jax.Array) -> tuple[jax.Array, jax
     return states[..., :2], states[..., 2:]
 
 
-def _proximity(ego: jax.Array, others: jax.Array, mask: jax.Array, radius: float) -> jax.Array:
-    """`sum_t sum_a mask_a exp(-|ego_t - others_{a,t}|^2 / (2 r^2))` for `ego (T, 2)`,
-    `others (M, T, 2)`."""
+def _proximity(ego: jax.Array, others: jax.Array, mask: jax.Array, radius: float,
+               live: jax.Array) -> jax.Array:
+    """`sum_t live_t sum_a mask_a exp(-|ego_t - others_{a,t}|^2 / (2 r^2))` for `ego (T, 2)`,
+    `others (M, T, 2)`, `live (T,)`."""
     sq = jnp.sum((ego[None] - others) ** 2, axis=-1)
-    return jnp.sum(mask[:, None] * jnp.exp(-0.5 * sq / radius**2))
+    return jnp.sum(mask[:, None] * live[None] * jnp.exp(-0.5 * sq / radius**2))
 
 
 def trajectory_features(model: TrajectoryModel, scene: Scene, controls: jax.Array) -> jax.Array:
@@ -183,13 +207,17 @@ def trajectory_features(model: TrajectoryModel, scene: Scene, controls: jax.Arra
         `(D,)` features in the order of `model.features` (see the module docstring).
     """
     dt = model.dt
+    live = live_steps(scene)  # (T,): padding steps count in no feature
+    # Padded controls are zeroed, not only their steps unweighted: the effort features sum the
+    # controls themselves (the dynamics are causal, so no live step's state depends on them).
+    controls = controls * live[:, None]
     states = rollout(model, scene.start, controls)
     pos, vel = positions(model, states[1:])  # (T, 2) after each control
     others = scene.others[:, 1:]  # (M, T, 2)
     values = {}
     names = model.features
     if "goal" in names:
-        values["goal"] = -dt * jnp.sum((pos - scene.goal) ** 2)
+        values["goal"] = -dt * jnp.sum(live * jnp.sum((pos - scene.goal) ** 2, -1))
     if "effort" in names:
         values["effort"] = -dt * jnp.sum(controls**2)
     if "effort_velocity" in names:
@@ -197,16 +225,18 @@ def trajectory_features(model: TrajectoryModel, scene: Scene, controls: jax.Arra
     if "effort_heading" in names:
         values["effort_heading"] = -dt * jnp.sum(controls[:, 1] ** 2)
     if "proximity" in names:
-        values["proximity"] = -dt * _proximity(pos, others, scene.others_mask, model.radius)
+        values["proximity"] = -dt * _proximity(pos, others, scene.others_mask, model.radius,
+                                               live)
     if "predicted_proximity" in names:
         ego_next = pos + dt * vel
         others_next = 2.0 * others - scene.others[:, :-1]
         values["predicted_proximity"] = -dt * _proximity(ego_next, others_next,
-                                                         scene.others_mask, model.radius)
+                                                         scene.others_mask, model.radius, live)
     return jnp.stack([values[n] for n in names])
 
 
-def check_scenes(scenes: Scene, *, batched: bool = True, prefix: str = "scenes.") -> Scene:
+def check_scenes(scenes: Scene, *, batched: bool = True, prefix: str = "scenes.",
+                 length_name: str | None = None) -> Scene:
     """Validate concrete scenes and return them as float arrays.
 
     Args:
@@ -214,13 +244,15 @@ def check_scenes(scenes: Scene, *, batched: bool = True, prefix: str = "scenes."
         batched: whether the scenes carry the leading N axis.
         prefix: what messages put before a field's name (`""` names a file's members
             `start`, `goal`, `others`, `others_mask`).
+        length_name: what messages call `length` (default: `prefix` + "length").
 
     Returns:
         The scenes as `jnp` arrays of the default float dtype.
 
     Raises:
         InputError: a field of the wrong shape, a non-finite value, no scene or no step,
-            or a mask entry other than 0 or 1.
+            a mask entry other than 0 or 1, or a `length` that is not a whole number in
+            `[1, T]`.
     """
     if not isinstance(scenes, Scene):
         raise InputError(f"scenes must be a bcirl.models.trajectory.Scene, got "
@@ -255,8 +287,29 @@ def check_scenes(scenes: Scene, *, batched: bool = True, prefix: str = "scenes."
         raise InputError(f"{prefix}others_mask must hold 0 or 1, got {mask[off][0]} at index "
                          f"{v.first_index(off)}")
     names = [f"{prefix}{k}" for k in ("start", "goal", "others", "others_mask")]
-    return Scene(*(_as_float(k, a) for k, a in zip(names, (start, goal, others, mask),
-                                                   strict=True)))
+    fields = [_as_float(k, a) for k, a in zip(names, (start, goal, others, mask), strict=True)]
+    length = None
+    if scenes.length is not None:
+        length = _check_length(length_name or f"{prefix}length", scenes.length, lead_shape,
+                               t1 - 1)
+    return Scene(*fields, length)
+
+
+def _check_length(name: str, value, shape: tuple[int, ...], horizon: int) -> jax.Array:
+    """Trajectory lengths of `shape`, whole numbers in `[1, horizon]`, as int32."""
+    array = v.as_array(name, value)
+    v.check_integer_kind(name, array, "whole numbers of steps")
+    if array.shape != shape:
+        raise InputError(f"{name} must have shape {shape} (one length per scene), got "
+                         f"{array.shape}")
+    v.check_finite(name, array)
+    out = (array < 1) | (array > horizon) | (array != np.floor(array))
+    if out.any():
+        idx = v.first_index(out)
+        raise InputError(f"{name} must hold whole numbers of steps in [1, T] = [1, {horizon}] "
+                         f"(the scenes' others hold T + 1 = {horizon + 1} positions), got "
+                         f"{v.show(array[idx])} at index {idx}")
+    return jax.device_put(array.astype(np.int32))
 
 
 def _as_float(name: str, array: np.ndarray) -> jax.Array:

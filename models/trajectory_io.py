@@ -5,10 +5,12 @@ rebuild the features and the dynamics (`TrajectoryModel`):
 
 - scenes: `start (N, 4)` the ego's initial state, `goal (N, 2)`, `others (N, M, T + 1, 2)`
   the other agents' positions at steps 0..T, `others_mask (N, M)` (1 an agent, 0 padding);
-- demonstrations: `controls (N, T, 2)`; optional `states (N, T + 1, 4)` (the rollout of the
-  controls from `start`, written for other tools and checked against the rollout when read)
-  and `lengths (N,)` (every entry must be T: trajectories of different lengths go in
-  different files, as the likelihood's dimension is 2 T);
+- demonstrations: `controls (N, T, 2)`; optional `lengths (N,)`, whole numbers in `[1, T]`:
+  scene i's trajectory has `lengths[i]` steps, T is the longest, and the shorter ones are
+  padded (controls past the length: any finite values, read as 0; `others` past step
+  `lengths[i]`: any finite positions, which no feature reads); absent, every trajectory has T;
+  optional `states (N, T + 1, 4)` (the rollout of the controls from `start`, written for other
+  tools and checked against the rollout when read, up to each trajectory's length);
 - the model: `feature_names (D,)` (names from `bcirl.models.trajectory.FEATURES`), scalar
   `dynamics` (`"unicycle"` or `"double_integrator"`), scalar `dt` (s) and `radius` (m);
 - optional ground truth for evaluation, never read by a fit: `true_weights (D,)`,
@@ -88,11 +90,12 @@ def save_trajectories(path: str | os.PathLike, model: TrajectoryModel, scenes: S
     """
     scenes = check_scenes(scenes)
     n, t = scenes.start.shape[0], scenes.horizon
-    controls = check_controls("controls", controls, n, t)
+    controls = _zero_padding(check_controls("controls", controls, n, t), scenes.length)
     arrays = {k: np.asarray(getattr(scenes, k)) for k in _SCENE_KEYS}
+    lengths = np.full(n, t, np.int32) if scenes.length is None else np.asarray(scenes.length)
     arrays.update(controls=np.asarray(controls),
                   states=np.asarray(_rollouts(scenes, controls, model=model)),
-                  lengths=np.full(n, t, np.int32),
+                  lengths=lengths,
                   feature_names=np.asarray(model.features, dtype=str),
                   dynamics=np.asarray(model.dynamics), dt=np.asarray(model.dt),
                   radius=np.asarray(model.radius))
@@ -129,8 +132,9 @@ def load_trajectories(path: str | os.PathLike) -> TrajectoryData:
     Raises:
         InputError: a missing, unreadable or corrupt file or member, a missing array, a
             wrong shape or dtype (booleans, strings where numbers belong), a non-finite
-            value, lengths other than T, states that are not the rollout of the controls,
-            or an unknown feature or dynamics; the message names the file and the array.
+            value, lengths that are not whole numbers in [1, T], states that are not the
+            rollout of the controls, or an unknown feature or dynamics; the message names the
+            file and the array.
     """
     with _open_npz(path, "trajectories") as archive, _in_file(path):
         _require(archive, _REQUIRED)
@@ -143,19 +147,16 @@ def load_trajectories(path: str | os.PathLike) -> TrajectoryData:
         except InputError as err:
             raise InputError(f"the trajectory model (feature_names, dynamics, dt, radius): "
                              f"{err}") from None
+        files = set(archive.members)
         scenes = check_scenes(Scene(*(numbers[k] for k in _SCENE_KEYS)), prefix="")
         n, t = scenes.start.shape[0], scenes.horizon
         controls = check_controls("controls", numbers["controls"], n, t)
-        files = set(archive.members)
-        if "lengths" in files:
-            lengths = v.index_array("lengths", _array(archive, "lengths"))
-            if lengths.shape != (n,):
-                raise InputError(f"lengths must have shape (N,) = ({n},), got {lengths.shape}")
-            if (lengths != t).any():
-                i = int(np.argmax(lengths != t))
-                raise InputError(f"lengths[{i}] is {int(lengths[i])}, but every trajectory "
-                                 f"must have T = {t} steps (others has T + 1 = {t + 1}); put "
-                                 f"trajectories of other lengths in another file")
+        if "lengths" in files:  # checked after the shapes they are measured against
+            lengths = check_scenes(scenes._replace(length=_array(archive, "lengths")),
+                                   prefix="", length_name="lengths").length
+            if not bool(np.all(np.asarray(lengths) == t)):  # all T: the unpadded programs
+                scenes = scenes._replace(length=lengths)
+                controls = _zero_padding(controls, lengths)
         if "states" in files:
             _check_states(v.real_array("states", _array(archive, "states"), allow_bool=False),
                           scenes, controls, model)
@@ -167,15 +168,27 @@ def load_trajectories(path: str | os.PathLike) -> TrajectoryData:
     return TrajectoryData(model, scenes, controls, weights, labels, label_names)
 
 
+def _zero_padding(controls: jax.Array, length) -> jax.Array:
+    """`controls (N, T, 2)` with the steps past each scene's `length (N,)` set to 0."""
+    if length is None:
+        return controls
+    live = np.arange(controls.shape[1])[None] < np.asarray(length)[:, None]
+    return jax.device_put(np.where(live[..., None], np.asarray(controls), 0.0)
+                          .astype(controls.dtype))
+
+
 def _check_states(states: np.ndarray, scenes: Scene, controls: jax.Array,
                   model: TrajectoryModel) -> None:
-    """`states (N, T + 1, 4)` must be the rollout of the controls under the file's model."""
+    """`states (N, T + 1, 4)` must be the rollout of the controls under the file's model, up
+    to each trajectory's length (step `lengths[i]` included; the padding is not read)."""
     n, t = controls.shape[0], controls.shape[1]
     if states.shape != (n, t + 1, 4):
         raise InputError(f"states must have shape (N, T + 1, 4) = ({n}, {t + 1}, 4), got "
                          f"{states.shape}")
     expected = np.asarray(_rollouts(scenes, controls, model=model), np.float64)
     off = np.abs(states - expected) > _STATES_RTOL * (1.0 + np.abs(expected))
+    if scenes.length is not None:
+        off &= (np.arange(t + 1)[None] <= np.asarray(scenes.length)[:, None])[..., None]
     if off.any():
         idx = v.first_index(off)
         raise InputError(f"states{list(idx)} is {states[idx]:.6g} but the controls rolled out "

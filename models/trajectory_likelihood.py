@@ -1,5 +1,8 @@
 """The MaxEnt likelihood of a control sequence, `p(u) = exp(w . Phi(u)) / Z(w)`, with the
 partition function `Z(w) = ∫ exp(w . Phi(u)) du` over `u in R^d` (`d = 2 T`) approximated.
+A scene with a `length` L below its padded horizon T integrates over the `d = 2 L` controls of
+its steps only (`Scene.length`): every function here gives a padded scene exactly the result
+of its truncation to L steps.
 
 Two approximations, both said to be approximations:
 
@@ -28,7 +31,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .trajectory import Scene, TrajectoryModel, trajectory_features
+from .trajectory import Scene, TrajectoryModel, live_controls, trajectory_features
 
 __all__ = ["Expansion", "LaplaceResult", "ISEstimate", "expand", "laplace_log_partition",
            "laplace_log_likelihood", "reward_hessian", "optimal_controls",
@@ -43,11 +46,15 @@ class Expansion(NamedTuple):
         features: `(D,)` `Phi(u0)`.
         jacobian: `(D, d)` `dPhi/du` at u0 (controls flattened, `d = 2 T`).
         hessians: `(D, d, d)` the Hessian of each feature at u0.
+        live: `(d,)` 1 for the controls of the trajectory's steps, 0 for those of padding
+            past its length (`Scene.length`; no feature depends on them, and the partition
+            function integrates over the live ones only); None: all live.
     """
 
     features: jax.Array
     jacobian: jax.Array
     hessians: jax.Array
+    live: jax.Array | None = None
 
 
 class LaplaceResult(NamedTuple):
@@ -93,7 +100,7 @@ def expand(model: TrajectoryModel, scene: Scene, controls: jax.Array) -> Expansi
     # One forward-over-reverse pass gives all three (`jax.hessian` is the same jacfwd of the
     # jacrev); separate calls traced and compiled the Jacobian twice and the features thrice.
     hessians, (value, jac) = jax.jacfwd(jacobian, has_aux=True)(controls.reshape(-1))
-    return Expansion(value, jac, hessians)
+    return Expansion(value, jac, hessians, live_controls(scene))
 
 
 def reward_hessian(weights: jax.Array, expansion: Expansion) -> jax.Array:
@@ -118,13 +125,20 @@ def laplace_log_partition(weights: jax.Array, expansion: Expansion) -> LaplaceRe
     g = expansion.jacobian.T @ weights
     neg_h = -reward_hessian(weights, expansion)
     neg_h = 0.5 * (neg_h + neg_h.T)
+    if expansion.live is not None:
+        # Padding coordinates (no feature depends on them: zero rows and columns of H, zero
+        # g) get unit curvature, a block that adds 0 to log det(-H), and leave the Gaussian
+        # integral's dimension: the result is the live steps' partition function exactly.
+        neg_h = neg_h + jnp.diag(1.0 - expansion.live)
+    live_dim = d if expansion.live is None else jnp.sum(expansion.live)
     chol = jnp.linalg.cholesky(neg_h)
     ok = jnp.all(jnp.isfinite(chol))
     # The second Cholesky sees a safe matrix where the first failed, so no NaN reaches grad.
     chol = jnp.linalg.cholesky(jnp.where(ok, neg_h, jnp.eye(d, dtype=neg_h.dtype)))
     shift = jax.scipy.linalg.cho_solve((chol, True), g)
     logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol)))
-    log_z = r0 + 0.5 * jnp.dot(g, shift) + 0.5 * d * math.log(2 * math.pi) - 0.5 * logdet
+    log_z = (r0 + 0.5 * jnp.dot(g, shift) + 0.5 * live_dim * math.log(2 * math.pi)
+             - 0.5 * logdet)
     return LaplaceResult(jnp.where(ok, log_z, jnp.inf), logdet, shift, ok)
 
 
@@ -153,10 +167,15 @@ def _any_mapped(predicate: jax.Array) -> jax.Array:
 
 
 def _flat_reward(model: TrajectoryModel, scene: Scene, weights: jax.Array, shape):
-    """`w . Phi` as a function of the flattened `(T * 2,)` controls."""
+    """`w . Phi` as a function of the flattened `(T * 2,)` controls, minus `|x|^2 / 2` over
+    the padding coordinates `x` past the scene's length: no feature depends on them, and the
+    unit quadratic keeps the Newton search convex there and at 0, and makes the Laplace
+    draws of padding standard normal, which `sample_laplace` then zeroes."""
+    dead = 1.0 - live_controls(scene)
 
     def reward(flat):
-        return jnp.dot(weights, trajectory_features(model, scene, flat.reshape(shape)))
+        value = jnp.dot(weights, trajectory_features(model, scene, flat.reshape(shape)))
+        return value - 0.5 * jnp.sum(dead * flat**2)
 
     return reward
 
@@ -181,10 +200,11 @@ def optimal_controls(model: TrajectoryModel, scene: Scene, weights: jax.Array,
         min_curvature: smallest eigenvalue kept in `-H`.
 
     Returns:
-        `(T, 2)` controls.
+        `(T, 2)` controls; 0 at the padding steps past `scene.length`.
     """
     shape = init.shape
     reward = _flat_reward(model, scene, weights, shape)
+    live = live_controls(scene)
     steps = 0.5 ** jnp.arange(12.0)
 
     def body(flat, _):
@@ -214,7 +234,7 @@ def optimal_controls(model: TrajectoryModel, scene: Scene, weights: jax.Array,
         better = values[best] > reward(flat)
         return jnp.where(better, candidates[best], flat), None
 
-    flat, _ = jax.lax.scan(body, init.reshape(-1), None, length=iterations)
+    flat, _ = jax.lax.scan(body, init.reshape(-1) * live, None, length=iterations)
     return flat.reshape(shape)
 
 
@@ -241,7 +261,8 @@ def sample_laplace(key: jax.Array, model: TrajectoryModel, scene: Scene, weights
         iterations: Newton steps.
 
     Returns:
-        `(K, T, 2)` control sequences (NaN if `-H(u*)` is not positive definite).
+        `(K, T, 2)` control sequences (NaN if `-H(u*)` is not positive definite); 0 at the
+        padding steps past `scene.length`.
     """
     u_star = optimal_controls(model, scene, weights, init, iterations=iterations)
     # The Hessian of w . Phi itself: the per-feature Hessians of `expand` cost D times more.
@@ -250,6 +271,9 @@ def sample_laplace(key: jax.Array, model: TrajectoryModel, scene: Scene, weights
     eps = jax.random.normal(key, (num_samples, u_star.size), u_star.dtype)
     # x = L^-T eps has covariance (L L^T)^-1 = (-H)^-1.
     x = jax.scipy.linalg.solve_triangular(chol, eps.T, lower=True, trans="T").T
+    # -H is block-diagonal between live and padding coordinates, so the live ones are exact
+    # draws of the truncated trajectory's distribution.
+    x = x * live_controls(scene)
     return u_star[None] + x.reshape((num_samples,) + u_star.shape)
 
 
@@ -267,14 +291,15 @@ def importance_log_partition(key: jax.Array, model: TrajectoryModel, scene: Scen
         num_samples: K (static).
 
     Returns:
-        `ISEstimate`.
+        `ISEstimate` of the partition function over the live controls (the steps before
+        `scene.length`; the proposal does not perturb the padding).
     """
     scale = jnp.broadcast_to(jnp.asarray(scale, mean.dtype), mean.shape)
-    eps = jax.random.normal(key, (num_samples,) + mean.shape, mean.dtype)
+    live = live_controls(scene).reshape(mean.shape)
+    eps = jax.random.normal(key, (num_samples,) + mean.shape, mean.dtype) * live
     samples = mean[None] + scale[None] * eps
-    d = mean.size
-    log_q = (-0.5 * jnp.sum(eps**2, axis=(1, 2)) - jnp.sum(jnp.log(scale))
-             - 0.5 * d * math.log(2 * math.pi))
+    log_q = (-0.5 * jnp.sum(eps**2, axis=(1, 2)) - jnp.sum(live * jnp.log(scale))
+             - 0.5 * jnp.sum(live) * math.log(2 * math.pi))
     phi = jax.vmap(lambda u: trajectory_features(model, scene, u))(samples)
     return importance_estimate(phi @ weights - log_q)
 

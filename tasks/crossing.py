@@ -215,7 +215,7 @@ def demonstrate(key: jax.Array, model: TrajectoryModel, scenes: Scene, weights, 
 def crossing_task(key: jax.Array, num_scenes: int, *, weights=TRUE_WEIGHTS,
                   model: TrajectoryModel | None = None, num_agents: int = 2,
                   max_agents: int | None = None, horizon: int = 50,
-                  half_width: float = 5.0) -> CrossingTask:
+                  half_width: float = 5.0, lengths=None) -> CrossingTask:
     """Random crossing scenes and one demonstration per scene from `weights`.
 
     Args:
@@ -224,6 +224,9 @@ def crossing_task(key: jax.Array, num_scenes: int, *, weights=TRUE_WEIGHTS,
         weights: `(D,)` demonstrator weights (default `TRUE_WEIGHTS` for the default model).
         model: default `TrajectoryModel()` (the study's four features, unicycle, 0.1 s).
         num_agents, max_agents, horizon, half_width: as `crossing_scene`.
+        lengths: optional `(N,)` whole numbers in `[1, horizon]`, the steps of each scene's
+            trajectory (`Scene.length`): the scenes are those of the full-length task, cut,
+            and each demonstration is soft-optimal for its own length (0 past it).
 
     Returns:
         `CrossingTask`.
@@ -233,5 +236,7 @@ def crossing_task(key: jax.Array, num_scenes: int, *, weights=TRUE_WEIGHTS,
     scenes = crossing_scenes(k_scenes, num_scenes, num_agents=num_agents,
                              max_agents=max_agents, horizon=horizon, dt=model.dt,
                              half_width=half_width, dynamics=model.dynamics)
+    if lengths is not None:
+        scenes = check_scenes(scenes._replace(length=lengths), length_name="lengths")
     w = check_weights(weights, model)
     return CrossingTask(model, scenes, demonstrate(k_demo, model, scenes, w), w)

@@ -55,6 +55,33 @@ def test_fit_recovers_the_demonstrators_weights(generated, tmp_path, capsys):
     assert history[-1] == pytest.approx(-summary["log_likelihood"] / 12, rel=1e-4)
 
 
+def test_generate_with_a_minimum_length_writes_padded_trajectories_that_fit(tmp_path, capsys):
+    folder = tmp_path / "short"
+    argv = [*GENERATE, "--min-length", "12", "--out", str(folder)]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    with np.load(folder / "trajectories.npz") as f:
+        lengths, controls = f["lengths"], f["controls"]
+    assert f"{lengths.min()}-{lengths.max()} steps (padded to 20)" in printed
+    assert lengths.min() >= 12 and lengths.max() <= 20 and len(set(lengths)) > 1
+    assert np.all(controls[np.arange(20)[None] >= lengths[:, None]] == 0.0)
+    # the same seed gives the same lengths
+    assert cli.main([*GENERATE, "--min-length", "12", "--out", str(tmp_path / "again")]) == 0
+    with np.load(tmp_path / "again" / "trajectories.npz") as f:
+        np.testing.assert_array_equal(f["lengths"], lengths)
+    out = tmp_path / "fit"
+    assert cli.main(["fit", "--trajectories", str(folder / "trajectories.npz"), "--method",
+                     "trajectory", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["converged"] and len(summary["per_demo_log_likelihood"]) == 12
+
+
+def test_a_minimum_length_above_the_horizon_is_refused(tmp_path, one_line_error):
+    line = one_line_error([*GENERATE, "--min-length", "21", "--out", str(tmp_path / "x")],
+                          "tasks crossing generate")
+    assert line.endswith("--min-length 21 exceeds --horizon 20")
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--mdp", "m.npz"], "--mdp is not an input of --method trajectory, which reads "
                          "--trajectories (see bcirl fit --help)"),

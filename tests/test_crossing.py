@@ -24,7 +24,7 @@ def test_scenes_are_a_vmap_of_one_scene():
     key = jax.random.key(3)
     batch = crossing_scenes(key, 5, num_agents=3)
     one = jax.vmap(functools.partial(crossing_scene, num_agents=3))(jax.random.split(key, 5))
-    for got, want in zip(batch, one, strict=True):
+    for got, want in zip(jax.tree.leaves(batch), jax.tree.leaves(one), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
     assert batch.start.shape == (5, 4) and batch.goal.shape == (5, 2)
     assert batch.others.shape == (5, 2, 51, 2) and batch.horizon == 50

@@ -192,7 +192,7 @@ def test_gradient_identity_under_the_laplace_gaussian():
         ex = jax.jit(expand, static_argnums=0)(model, scene, demo)
         assert bool(laplace_log_partition(jnp.asarray(w), ex).ok)
         grad = np.asarray(jax.grad(laplace_log_likelihood)(jnp.asarray(w), ex))
-        phi, jac, hess = (np.asarray(x) for x in ex)
+        phi, jac, hess = (np.asarray(x) for x in ex[:3])
         neg_h = -np.einsum("k,kij->ij", w, hess)
         cov = np.linalg.inv(neg_h)
         mu = cov @ (jac.T @ w)
@@ -203,7 +203,7 @@ def test_gradient_identity_under_the_laplace_gaussian():
 
 def test_not_positive_definite_gives_infinite_log_z_and_finite_gradient():
     scene = _lq_scene(4)
-    scene = Scene(*(jnp.asarray(x, jnp.float32) for x in scene))
+    scene = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), scene)
     model = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator")
     ex = expand(model, scene, jnp.zeros((4, 2)))
     w = jnp.array([1.0, -5.0])  # rewards effort: no finite normaliser

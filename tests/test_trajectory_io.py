@@ -79,8 +79,14 @@ BREAKS = [
     ("replace", "others_mask", lambda a: a.astype(str), "others_mask must hold real numbers, "
                                                         "got strings"),
     ("replace", "others_mask", lambda a: a * 0.5, "others_mask must hold 0 or 1"),
-    ("replace", "lengths", lambda a: np.array([T, T - 1, T]), r"lengths\[1\] is 5, but every "
-                                                              "trajectory must have T = 6"),
+    ("replace", "lengths", lambda a: np.array([T, T + 1, T]), r"lengths must hold whole "
+     r"numbers of steps in \[1, T\] = \[1, 6\] .* got 7 at index \(1,\)"),
+    ("replace", "lengths", lambda a: np.array([T, 0, T]), r"lengths must hold whole numbers "
+     r"of steps in \[1, T\] .* got 0 at index \(1,\)"),
+    ("replace", "lengths", lambda a: np.array([T, 2.5, T]), r"lengths .* got 2.5 at index"),
+    ("replace", "lengths", lambda a: np.array([True, True, True]), "lengths must hold whole "
+     "numbers of steps, not booleans"),
+    ("replace", "lengths", lambda a: a[:2], r"lengths must have shape \(3,\)"),
     ("replace", "states", lambda a: a + 0.5, r"states\[0, 0, 0\] is .* but the controls "
                                              "rolled out"),
     ("replace", "states", lambda a: a[:, :-1], r"states must have shape \(N, T \+ 1, 4\)"),
