@@ -33,6 +33,8 @@ def fit_trajectories(args, method) -> int:
     result.check_finite()
     summary = {**result.summary(), "runtime_s": runtime, "seed": args.seed,
                "num_demos": data.num_demos, "horizon": data.scenes.horizon}
+    if data.scenes.length is not None:  # padded trajectories: each one's steps
+        summary["lengths"] = np.asarray(data.scenes.length).tolist()
     with staged_output(args.out, "fit") as folder:
         write_json(os.path.join(folder, "summary.json"), summary)
     weights = ", ".join(f"{name} {w:.3g}" for name, w in zip(

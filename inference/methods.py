@@ -28,7 +28,7 @@ from .nuts import fit_nuts
 from .relent import fit_relent
 from .results import IRLResult
 from .svi import fit_svi
-from .trajectory_maxent import fit_trajectory_maxent
+from .trajectory_maxent import fit_trajectory_maxent, live_step_mask
 
 __all__ = ["Method", "METHODS"]
 
@@ -153,7 +153,8 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
                          "it applies to partition 'importance' only")
     if partition == "importance":  # before any fit: a negligible proposal means nothing
         check_proposal_scale("proposal_scale (--proposal-scale)",
-                             1.0 if proposal_scale is None else proposal_scale, data.controls)
+                             1.0 if proposal_scale is None else proposal_scale, data.controls,
+                             live_step_mask(data.scenes))
     # The Laplace fit also tells whether the MaxEnt distribution is proper at all; an
     # importance-sampled estimate is finite even where it is not, so it is checked first.
     laplace = fit_trajectory_maxent(data.model, data.scenes, data.controls, l2=l2,

@@ -29,6 +29,7 @@ from bcirl.models.trajectory import (
     Scene,
     TrajectoryModel,
     check_scenes,
+    live_steps,
     positions,
     rollout,
     trajectory_features,
@@ -43,9 +44,11 @@ class PredictionScore(NamedTuple):
 
     Attributes:
         regret: reward lost by planning against the prediction (>= 0).
-        ade: average displacement error over the real agents and steps 1..T (m).
-        fde: final displacement error at step T, averaged over the real agents (m).
-        min_distance: the smallest distance between the ego's plan and the true others (m).
+        ade: average displacement error over the real agents and steps 1..L (m; L the
+            scene's length, T by default).
+        fde: final displacement error at step L, averaged over the real agents (m).
+        min_distance: the smallest distance between the ego's plan and the true others over
+            steps 0..L (m).
         plan: `(T, 2)` the controls planned against the prediction.
         best_plan: `(T, 2)` the plan against the truth the regret is measured from.
     """
@@ -58,16 +61,22 @@ class PredictionScore(NamedTuple):
     best_plan: jax.Array
 
 
-def ade(predicted: jax.Array, truth: jax.Array, mask: jax.Array) -> jax.Array:
+def ade(predicted: jax.Array, truth: jax.Array, mask: jax.Array,
+        live: jax.Array | None = None) -> jax.Array:
     """Average displacement error of `(M, T + 1, 2)` trajectories over the agents with
-    `mask (M,)` 1 and steps 1..T (step 0 is observed)."""
+    `mask (M,)` 1 and steps 1..T (step 0 is observed); with `live (T,)` (`live_steps`: 1
+    for steps 1..L) over steps 1..L only."""
     err = jnp.linalg.norm(predicted[:, 1:] - truth[:, 1:], axis=-1)  # (M, T)
-    return jnp.sum(mask[:, None] * err) / (jnp.sum(mask) * err.shape[1])
+    live = jnp.ones(err.shape[1], err.dtype) if live is None else live
+    return jnp.sum(mask[:, None] * live[None] * err) / (jnp.sum(mask) * jnp.sum(live))
 
 
-def fde(predicted: jax.Array, truth: jax.Array, mask: jax.Array) -> jax.Array:
-    """Final displacement error (step T), averaged over the agents with mask 1."""
-    err = jnp.linalg.norm(predicted[:, -1] - truth[:, -1], axis=-1)
+def fde(predicted: jax.Array, truth: jax.Array, mask: jax.Array,
+        live: jax.Array | None = None) -> jax.Array:
+    """Final displacement error (step T; with `live (T,)`, step L = `sum(live)`), averaged
+    over the agents with mask 1."""
+    last = -1 if live is None else jnp.sum(live).astype(jnp.int32)
+    err = jnp.linalg.norm(predicted[:, last] - truth[:, last], axis=-1)
     return jnp.sum(mask * err) / jnp.sum(mask)
 
 
@@ -106,10 +115,13 @@ def planning_regret(model: TrajectoryModel, scene: Scene, weights: jax.Array,
                          0.0)
     ego, _ = positions(model, rollout(model, scene.start, u_pred))
     dist = jnp.linalg.norm(ego[None] - scene.others, axis=-1)  # (M, T + 1)
-    min_distance = jnp.min(jnp.where(scene.others_mask[:, None] > 0, dist, jnp.inf))
+    live = live_steps(scene)  # (T,): steps 1..L; the padding past the length is not scored
+    counted = (scene.others_mask[:, None] > 0) & (jnp.concatenate([jnp.ones(1), live]) > 0)
+    min_distance = jnp.min(jnp.where(counted, dist, jnp.inf))
     mask = scene.others_mask
-    return PredictionScore(regret, ade(predicted, scene.others, mask),
-                           fde(predicted, scene.others, mask), min_distance, u_pred, best_plan)
+    return PredictionScore(regret, ade(predicted, scene.others, mask, live),
+                           fde(predicted, scene.others, mask, live), min_distance, u_pred,
+                           best_plan)
 
 
 @functools.partial(jax.jit, static_argnames=("model", "iterations"))

@@ -81,6 +81,15 @@ def _sample(key, start, problem, *, config: TrajectoryNUTSConfig):
     return jnp.swapaxes(weights, 0, 1), jnp.swapaxes(ll, 0, 1), jnp.swapaxes(diverging, 0, 1)
 
 
+def _observed(problem, n: int) -> dict:
+    """The demonstrations as ArviZ's `observed_data`: the controls (padding past a length as
+    0, as the fit read them) and, for padded scenes, each trajectory's length."""
+    observed = {"controls": np.asarray(problem.controls)[:n]}
+    if problem.scenes.length is not None:
+        observed["lengths"] = np.asarray(problem.scenes.length)[:n]
+    return observed
+
+
 def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, controls, *,
                         num_chains: int = 4, num_warmup: int = 300, num_samples: int = 300,
                         prior_mean: float = 0.0, prior_scale: float = 10.0,
@@ -151,6 +160,6 @@ def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, c
                 "num_samples": num_samples},
         posterior=posterior_tree(
             weights=weights[:, :, None, :], log_likelihood=ll, feature_names=model.features,
-            demos={"controls": np.asarray(controls)[:n]}, inference="mcmc",
+            demos=_observed(problem, n), inference="mcmc",
             sample_stats={"diverging": diverging}, attrs={"method": "trajectory_nuts"}),
     )

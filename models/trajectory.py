@@ -82,10 +82,17 @@ class Scene(NamedTuple):
 
 def live_steps(scene: Scene) -> jax.Array:
     """`(T,)` float, 1 for the steps `t < scene.length` (all of them when `length` is None)
-    and 0 for padding; one scene, no batch axis."""
+    and 0 for padding; one scene, no batch axis.
+
+    Raises:
+        InputError: a concrete `length` that is not a whole number in `[1, T]` (traced
+            lengths are the callers' to check: `check_scenes` does it for every fit).
+    """
     t = scene.horizon
     if scene.length is None:
         return jnp.ones(t, scene.start.dtype)
+    if v.is_concrete(scene.length):
+        _check_length("length", np.asarray(scene.length), np.shape(scene.length), t)
     return (jnp.arange(t) < scene.length).astype(scene.start.dtype)
 
 
@@ -210,7 +217,7 @@ def trajectory_features(model: TrajectoryModel, scene: Scene, controls: jax.Arra
     live = live_steps(scene)  # (T,): padding steps count in no feature
     # Padded controls are zeroed, not only their steps unweighted: the effort features sum the
     # controls themselves (the dynamics are causal, so no live step's state depends on them).
-    controls = controls * live[:, None]
+    controls = jnp.where(live[:, None] > 0, controls, 0.0)
     states = rollout(model, scene.start, controls)
     pos, vel = positions(model, states[1:])  # (T, 2) after each control
     others = scene.others[:, 1:]  # (M, T, 2)

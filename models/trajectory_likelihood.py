@@ -297,8 +297,10 @@ def importance_log_partition(key: jax.Array, model: TrajectoryModel, scene: Scen
     scale = jnp.broadcast_to(jnp.asarray(scale, mean.dtype), mean.shape)
     live = live_controls(scene).reshape(mean.shape)
     eps = jax.random.normal(key, (num_samples,) + mean.shape, mean.dtype) * live
-    samples = mean[None] + scale[None] * eps
-    log_q = (-0.5 * jnp.sum(eps**2, axis=(1, 2)) - jnp.sum(live * jnp.log(scale))
+    # `where`, not products: a zero or infinite sd on the padding must not make NaNs.
+    samples = mean[None] + jnp.where(live > 0, scale * eps, 0.0)
+    log_q = (-0.5 * jnp.sum(eps**2, axis=(1, 2)) - jnp.sum(jnp.where(live > 0, jnp.log(scale),
+                                                                       0.0))
              - 0.5 * jnp.sum(live) * math.log(2 * math.pi))
     phi = jax.vmap(lambda u: trajectory_features(model, scene, u))(samples)
     return importance_estimate(phi @ weights - log_q)

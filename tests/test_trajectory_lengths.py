@@ -15,6 +15,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from bcirl.inference._trajectory_checks import check_proposal_scale
+from bcirl.inference.planning_metric import score_predictions
 from bcirl.inference.relent import fit_relent
 from bcirl.inference.trajectory_maxent import (
     fit_trajectory_maxent,
@@ -220,3 +222,49 @@ def test_bad_lengths_are_refused_naming_them(length, message):
     scenes = crossing_scenes(jax.random.key(0), 2, horizon=4)
     with pytest.raises(InputError, match=message):
         check_scenes(scenes._replace(length=length))
+
+
+def test_prediction_scores_of_a_padded_scene_are_the_truncated_ones():
+    """ADE, FDE and the closest approach read steps 0..L only: a prediction exact up to the
+    length and wrong in the padding scores as exact (review finding)."""
+    task = crossing_task(jax.random.key(0), 1, horizon=8, lengths=[3])
+    scene = jax.tree.map(lambda x: x[0], task.scenes)
+    truncated = _truncate(scene, 3)
+    wrong_padding = scene.others.at[:, 4:].add(10.0)
+    late = scene.others.at[:, 1:].add(0.5)
+    padded = score_predictions(task.model, scene, task.weights,
+                               jnp.stack([wrong_padding, late]))
+    cut = score_predictions(task.model, truncated, task.weights,
+                            jnp.stack([wrong_padding, late])[:, :, :4])
+    for name in ("ade", "fde", "min_distance", "regret"):
+        np.testing.assert_allclose(getattr(padded, name), getattr(cut, name), rtol=1e-4,
+                                   atol=1e-4, err_msg=name)
+    assert float(padded.ade[0]) == 0.0 and float(padded.fde[0]) == 0.0
+
+
+def test_a_zero_or_infinite_proposal_sd_on_the_padding_is_harmless():
+    scene = _random_scene(0)._replace(length=jnp.asarray(3))
+    w = jnp.asarray([1.0, 2.0, 2.0, 1.0, 0.5, 0.5])
+    u = jnp.zeros((T, 2))
+    ones = importance_log_partition(jax.random.key(0), ALL, scene, w, u, jnp.ones((T, 2)), 256)
+    for pad in (0.0, jnp.inf):
+        got = importance_log_partition(jax.random.key(0), ALL, scene, w, u,
+                                       jnp.ones((T, 2)).at[3:].set(pad), 256)
+        assert float(got.log_z) == pytest.approx(float(ones.log_z), rel=1e-6)
+
+
+def test_hand_built_lengths_are_checked_where_they_are_concrete():
+    scene = _random_scene(0)
+    for bad in (0, T + 1, 2.5):
+        with pytest.raises(InputError, match=r"length must hold whole numbers of steps in "):
+            trajectory_features(ALL, scene._replace(length=jnp.asarray(bad)), jnp.zeros((T, 2)))
+
+
+def test_the_proposal_check_counts_live_controls_only():
+    controls = np.zeros((4, 16, 2))
+    controls[:, :2] = 1.5  # two live steps of size 1.5, fourteen of padding
+    live = np.zeros((4, 16))
+    live[:, :2] = 1.0
+    check_proposal_scale("scale", 0.016, controls, live)
+    with pytest.raises(InputError, match=r"RMS 1.5 in the larger channel"):
+        check_proposal_scale("scale", 0.014, controls, live)
