@@ -71,14 +71,15 @@ def _sample(key, start, problem, *, config: TrajectoryNUTSConfig):
 
     def body(current, _):
         current = kernel.sample(current, (), {})
-        return current, (current.z["weights"], current.diverging)
+        return current, (current.z["weights"], current.diverging, current.num_steps)
 
-    _, (weights, diverging) = jax.lax.scan(body, state, None,
-                                           length=config.num_warmup + config.num_samples)
+    _, (weights, diverging, steps) = jax.lax.scan(body, state, None,
+                                                  length=config.num_warmup + config.num_samples)
     weights, diverging = weights[config.num_warmup:], diverging[config.num_warmup:]
+    steps = steps[config.num_warmup:]
     ll = jax.lax.map(jax.vmap(lambda w: per_demo_log_likelihood(w, problem.expansion)),
                      weights)  # (S, C, N_b)
-    return jnp.swapaxes(weights, 0, 1), jnp.swapaxes(ll, 0, 1), jnp.swapaxes(diverging, 0, 1)
+    return tuple(jnp.swapaxes(x, 0, 1) for x in (weights, ll, diverging, steps))
 
 
 def _observed(problem, n: int) -> dict:
@@ -110,7 +111,8 @@ def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, c
         per-demonstration log-likelihood at it, `posterior` (the `posterior_tree` DataTree:
         `weights (chain, draw, 1, D)`, `log_likelihood.demonstrations (chain, draw, N)`,
         `observed_data.controls (demo, step, controls_component)`), extras
-        `r_hat`, `ess`, `divergences`, `weights_sd`, `map_weights`; `converged` when every
+        `r_hat`, `ess`, `divergences`, `weights_sd`, `map_weights`, `leapfrog_steps_mean`
+        (per kept draw, over the chains: the trees' size); `converged` when every
         weight's r_hat is below 1.01.
 
     Raises:
@@ -138,7 +140,7 @@ def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, c
     jitter = np.asarray(jax.random.uniform(k_start, (num_chains, centre.size), minval=-1.0,
                                            maxval=1.0))
     start = centre * (1.0 + init_spread * jitter)
-    weights, ll, diverging = (np.asarray(x) for x in _sample(
+    weights, ll, diverging, steps = (np.asarray(x) for x in _sample(
         k_chains, jax.device_put(start.astype(centre.dtype)), problem, config=config))
     n = int(np.asarray(scenes.start).shape[0])
     ll = ll[..., :n]
@@ -157,6 +159,7 @@ def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, c
         extras={"r_hat": rhat, "ess": ess, "divergences": int(diverging.sum()),
                 "weights_sd": weights.reshape(-1, weights.shape[-1]).std(0).tolist(),
                 "map_weights": centre.tolist(), "num_chains": num_chains,
+                "leapfrog_steps_mean": float(steps.mean()),
                 "num_samples": num_samples},
         posterior=posterior_tree(
             weights=weights[:, :, None, :], log_likelihood=ll, feature_names=model.features,

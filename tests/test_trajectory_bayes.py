@@ -62,6 +62,7 @@ def test_arviz_form(fitted):
     assert list(tree.posterior["feature"].values) == list(fit.feature_names)
     assert tree.observed_data["controls"].dims[:2] == ("demo", "step")
     assert tree.attrs["inference"] == "mcmc"
+    assert 1 <= fit.extras["leapfrog_steps_mean"] <= 2**8 - 1  # the tree depth is capped at 8
 
 
 def test_bad_input_is_refused(task):

@@ -268,3 +268,15 @@ def test_the_proposal_check_counts_live_controls_only():
     check_proposal_scale("scale", 0.016, controls, live)
     with pytest.raises(InputError, match=r"RMS 1.5 in the larger channel"):
         check_proposal_scale("scale", 0.014, controls, live)
+
+
+def test_nuts_records_the_controls_as_fitted_and_the_lengths():
+    from bcirl.inference.trajectory_bayes import _observed
+
+    model = TrajectoryModel(features=("goal", "effort"), dynamics="double_integrator", dt=0.5)
+    scenes = crossing_scenes(jax.random.key(0), 3, horizon=4, dynamics="double_integrator")
+    scenes = scenes._replace(length=jnp.asarray([4, 2, 1]))
+    controls = np.ones((3, 4, 2))
+    observed = _observed(make_trajectory_problem(model, scenes, controls), 3)
+    np.testing.assert_array_equal(observed["lengths"], [4, 2, 1])
+    np.testing.assert_array_equal(observed["controls"].sum(axis=(1, 2)), [8.0, 4.0, 2.0])
