@@ -58,7 +58,7 @@ def _enable_compilation_cache(args) -> None:
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
 #: (flags such as --allow-impossible: default False, refused when set)
 _METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "refine_rounds",
-                   "prior_scale",
+                   "occam", "prior_scale",
                    "temperature", "num_chains", "num_warmup", "num_samples", "partition",
                    "proposal_scale", "allow_impossible")
 
@@ -257,6 +257,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="rounds of greedy refinement of EM's clustering under its own "
                           "objective (em; for svi and nuts, of their EM start), in [0, 100]; "
                           "0 turns it off (default 3)")
+    fit.add_argument("--occam", choices=("fisher", "hessian"), default=None,
+                     help="the Occam factor of the Laplace evidence EM's moves and refinement "
+                          "maximise (em; for svi and nuts, of their EM start): the empirical "
+                          "Fisher (default) or the exact Hessian of each cluster's "
+                          "log-likelihood (slower at many features)")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
                      help="sd of the Gaussian prior over each cluster's weights (bayes, nuts), "
                           "in (0, 1e6] (default 1)")

@@ -179,3 +179,26 @@ def test_a_demonstration_of_zero_responsibility_adds_no_curvature():
     alone = make_problem(mdp, features, first, bucket=False, allow_impossible=True)
     ref = hessian_curvature(alone, w, jnp.array([[1.0]]), jnp.array([True]), 1.0)
     np.testing.assert_allclose(one, ref, rtol=1e-5, atol=1e-6)
+
+
+def test_the_command_line_passes_occam_to_em(small_em, tmp_path):
+    """`bcirl fit --method em --occam hessian` fits what `fit_em(occam="hessian")` fits."""
+    import json
+
+    from bcirl import cli
+    from bcirl.models import save_demos, save_mdp
+
+    task, demos, labels = small_em.data(1)
+    save_mdp(tmp_path / "mdp.npz", task.mdp, task.features)
+    save_demos(tmp_path / "demos.npz", demos)
+    args = ["--max-clusters", "3", "--restarts", "1", "--max-iterations", "8",
+            "--refine-rounds", "0"]
+    assert cli.main(["--no-cache", "fit", "--mdp", str(tmp_path / "mdp.npz"), "--demos",
+                     str(tmp_path / "demos.npz"), "--method", "em", *args, "--occam", "hessian",
+                     "--out", str(tmp_path / "fit")]) == 0
+    summary = json.loads((tmp_path / "fit" / "summary.json").read_text())
+    assert summary["occam"] == "hessian"
+    direct = fit_em(jax.random.key(0), task.mdp, task.features, demos, max_clusters=3,
+                    restarts=1, max_iterations=8, refine_rounds=0, occam="hessian")
+    np.testing.assert_allclose(summary["weights"], direct.weights, rtol=1e-5, atol=1e-5)
+    assert summary["score"] == pytest.approx(direct.extras["score"], rel=1e-6)
