@@ -56,6 +56,7 @@ recompilations would be cache loads.
     python benchmarks/bench_nuts.py            # S = 100, the mixture, S = 2500
     python benchmarks/bench_nuts.py --rows small   # only S = 100 (also: mixture, large)
     python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test; no cold NumPyro mixture)
+    python benchmarks/bench_nuts.py --rows mixture --mixture 6 10 15   # a smaller mixture world
 
 Writes `benchmarks/results/nuts.json` (`--quick`: `benchmarks/results/nuts_quick.json`, so a
 smoke run never overwrites the measured results; or `--out`) and prints a table.
@@ -385,6 +386,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--demos", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0,
                         help="every sampler's keys: SEED (first call), SEED + 1 (timed)")
+    parser.add_argument("--mixture", nargs=3, type=int, metavar=("SIDE", "PER_EXPERT", "HORIZON"),
+                        default=None, help="the mixture row's block world: side (even), "
+                        "demonstrations per behaviour, horizon (default 8 20 30)")
     parser.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS),
                         help="which rows to run (default all; they run in this order)")
     parser.add_argument("--out", help="results file (default results/nuts.json; with --quick "
@@ -425,9 +429,13 @@ def main(argv: list[str] | None = None) -> dict:
             out["rows"].append(_size_row(side, horizon, num_demos, sampler, keys))
             save()
     if "mixture" in args.rows:
-        out["mixture"] = bench_mixture(sampler=sampler, keys=keys,
-                                       **(dict(size=4, per_expert=4, horizon=6, cold=False)
-                                          if args.quick else {}))
+        if args.quick:
+            world = dict(size=4, per_expert=4, horizon=6, cold=False)
+        elif args.mixture is not None:
+            world = dict(zip(("size", "per_expert", "horizon"), args.mixture, strict=True))
+        else:
+            world = {}
+        out["mixture"] = bench_mixture(sampler=sampler, keys=keys, **world)
         save()
         _print_row(f"mixture S={out['mixture']['states']} K=3:", out["mixture"])
     if "large" in args.rows:
