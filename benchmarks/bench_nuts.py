@@ -57,6 +57,7 @@ recompilations would be cache loads.
     python benchmarks/bench_nuts.py --rows small   # only S = 100 (also: mixture, large)
     python benchmarks/bench_nuts.py --quick    # tiny sizes (smoke test; no cold NumPyro mixture)
     python benchmarks/bench_nuts.py --rows mixture --mixture 6 10 15   # a smaller mixture world
+                                       # (writes results/nuts_mixture_6_10_15.json)
 
 Writes `benchmarks/results/nuts.json` (`--quick`: `benchmarks/results/nuts_quick.json`, so a
 smoke run never overwrites the measured results; or `--out`) and prints a table.
@@ -394,9 +395,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", help="results file (default results/nuts.json; with --quick "
                         "results/nuts_quick.json, never the measured results)")
     args = parser.parse_args(argv)
+    if args.mixture is not None:
+        side, per_expert, horizon = args.mixture
+        if side < 2 or side % 2 or per_expert < 1 or horizon < 1:
+            parser.error(f"--mixture {side} {per_expert} {horizon}: SIDE must be even and >= 2 "
+                         f"(blocks of 2), PER_EXPERT and HORIZON >= 1")
+        if args.quick or "mixture" not in args.rows:
+            parser.error("--mixture sizes the mixture row: use it with --rows mixture, "
+                         "without --quick")
     if args.out is None:
-        args.out = str(Path(__file__).parent / "results"
-                       / ("nuts_quick.json" if args.quick else "nuts.json"))
+        # A resized mixture row is not the default row: it never overwrites nuts.json.
+        name = ("nuts_quick.json" if args.quick else "nuts.json" if args.mixture is None else
+                "nuts_mixture_{}_{}_{}.json".format(*args.mixture))
+        args.out = str(Path(__file__).parent / "results" / name)
     return args
 
 

@@ -71,6 +71,11 @@ def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0
                   refine_rounds=refine_rounds, occam=occam, allow_impossible=allow_impossible)
 
 
+def _with_occam(result: IRLResult, occam: str) -> IRLResult:
+    """`result` with its EM start's Occam factor in the extras (`summary.json`'s `occam`)."""
+    return dataclasses.replace(result, extras={**result.extras, "occam": occam})
+
+
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
          refine_rounds: int = 3, occam: str = "fisher", allow_impossible: bool = False):
     """SVI from two starts, the annealed one and an EM fit with the same prior (refined by
@@ -79,8 +84,9 @@ def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.
     em = fit_em(jax.random.fold_in(jax.random.split(key)[0], 1), mdp, features, demos,
                 max_clusters=max_clusters, alpha=alpha, refine_rounds=refine_rounds,
                 occam=occam, allow_impossible=allow_impossible)
-    return fit_svi(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
-                   init=("anneal", em), allow_impossible=allow_impossible)
+    return _with_occam(fit_svi(key, mdp, features, demos, max_clusters=max_clusters,
+                               alpha=alpha, init=("anneal", em),
+                               allow_impossible=allow_impossible), occam)
 
 
 def _bayes(key, mdp, features, demos, *, prior_scale: float = 1.0, temperature: float = 1.0,
@@ -101,10 +107,12 @@ def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1
     em = fit_em(jax.random.fold_in(key, 1), mdp, features, demos, max_clusters=max_clusters,
                 alpha=alpha, prior_scale=prior_scale, temperature=temperature,
                 refine_rounds=refine_rounds, occam=occam, allow_impossible=allow_impossible)
-    return fit_nuts(key, mdp, features, demos, model="dp", init=em, max_clusters=max_clusters,
-                    alpha=alpha, prior_scale=prior_scale, temperature=temperature,
-                    num_chains=num_chains, num_warmup=num_warmup, num_samples=num_samples,
-                    allow_impossible=allow_impossible)
+    return _with_occam(fit_nuts(key, mdp, features, demos, model="dp", init=em,
+                                max_clusters=max_clusters, alpha=alpha,
+                                prior_scale=prior_scale, temperature=temperature,
+                                num_chains=num_chains, num_warmup=num_warmup,
+                                num_samples=num_samples, allow_impossible=allow_impossible),
+                       occam)
 
 
 def _check_not_diverged(result, partition: str, num_samples: int) -> None:

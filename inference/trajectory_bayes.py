@@ -110,7 +110,8 @@ def fit_trajectory_nuts(key: jax.Array, model: TrajectoryModel, scenes: Scene, c
         `IRLResult` (method `"trajectory_nuts"`): `weights (1, D)` the posterior mean,
         per-demonstration log-likelihood at it, `posterior` (the `posterior_tree` DataTree:
         `weights (chain, draw, 1, D)`, `log_likelihood.demonstrations (chain, draw, N)`,
-        `observed_data.controls (demo, step, controls_component)`), extras
+        `observed_data.controls (demo, step, controls_component)`, padding as 0, and
+        `observed_data.lengths (demo,)` for padded scenes), extras
         `r_hat`, `ess`, `divergences`, `weights_sd`, `map_weights`, `leapfrog_steps_mean`
         (per kept draw, over the chains: the trees' size); `converged` when every
         weight's r_hat is below 1.01.

@@ -1,6 +1,6 @@
 """Reading and writing `trajectories.npz`, the file contract of continuous demonstrations.
 
-One file holds N scenes with one demonstration each, all of T steps, and what is needed to
+One file holds N scenes with one demonstration each, of up to T steps, and what is needed to
 rebuild the features and the dynamics (`TrajectoryModel`):
 
 - scenes: `start (N, 4)` the ego's initial state, `goal (N, 2)`, `others (N, M, T + 1, 2)`

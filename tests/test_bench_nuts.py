@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 #: what every sampler's entry holds (a mixture's adds `kept_clusters`)
 ENTRY = {"keys", "first_call_s", "second_call", "seconds", "ess_bulk_min", "ess_per_s",
@@ -124,3 +125,15 @@ def test_the_mixture_target_check_passes_and_can_fail(load_benchmark):
     wrong = (args[0], 2.0 * args[1], *args[2:])  # a reward of twice the features
     with pytest.raises(AssertionError, match="dense mixture log-likelihoods differ"):
         bench.check_mixture_target(task, demos, wrong, seeds=(200,))
+
+
+def test_a_resized_mixture_row_is_checked_and_never_overwrites_the_results(load_benchmark):
+    bench = load_benchmark("bench_nuts")
+    args = bench.parse_args(["--rows", "mixture", "--mixture", "6", "10", "15"])
+    assert Path(args.out).name == "nuts_mixture_6_10_15.json"
+    for bad in (["--rows", "mixture", "--mixture", "7", "10", "15"],
+                ["--rows", "mixture", "--mixture", "6", "0", "15"],
+                ["--rows", "small", "--mixture", "6", "10", "15"],
+                ["--quick", "--mixture", "6", "10", "15"]):
+        with pytest.raises(SystemExit):
+            bench.parse_args(bad)

@@ -202,3 +202,21 @@ def test_the_command_line_passes_occam_to_em(small_em, tmp_path):
                     restarts=1, max_iterations=8, refine_rounds=0, occam="hessian")
     np.testing.assert_allclose(summary["weights"], direct.weights, rtol=1e-5, atol=1e-5)
     assert summary["score"] == pytest.approx(direct.extras["score"], rel=1e-6)
+
+
+@pytest.mark.parametrize("name, fitter", [("svi", "fit_svi"), ("nuts", "fit_nuts")])
+def test_svi_and_nuts_pass_occam_to_their_em_start_and_record_it(monkeypatch, name, fitter):
+    """The plumbing only (the fits are stand-ins): `occam` reaches the EM start and the
+    result's extras; the em method itself is tested end to end above."""
+    from bcirl.inference import methods
+    from bcirl.inference.results import IRLResult
+
+    seen = {}
+    dummy = IRLResult(method=name, weights=np.zeros((1, 2)), mixing=np.ones(1),
+                      responsibilities=np.ones((1, 1)), per_demo_log_likelihood=np.zeros(1),
+                      feature_names=("a", "b"), extras={"kept": 1})
+    monkeypatch.setattr(methods, "fit_em", lambda *a, **kw: seen.update(kw) or "em start")
+    monkeypatch.setattr(methods, fitter, lambda *a, **kw: dummy)
+    result = methods.METHODS[name].fit(jax.random.key(0), None, None, None, occam="hessian")
+    assert seen["occam"] == "hessian"
+    assert result.extras == {"kept": 1, "occam": "hessian"}
