@@ -17,7 +17,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
@@ -34,6 +33,7 @@ from ._laplace import (
     occam_curvature,
     total_log_likelihood,
 )
+from ._lbfgs import minimize_lbfgs
 
 __all__ = ["Clustering", "MoveInfo", "accept", "first_occurrences", "propose_each",
            "demo_log_likelihood", "cluster_loglik", "cross_fit", "merge_pairs",
@@ -95,10 +95,9 @@ def propose_each(propose, current: Clustering, args, fresh) -> Clustering:
         *arg, new = xs
         return jax.lax.cond(new, lambda: propose(*arg), lambda: skipped)
 
-    # lax.map, not vmap: each refit is an L-BFGS whose zoom line search is a while loop, and
-    # batched while loops run every candidate to the slowest one's count, with selects
-    # (measured 3x slower for 4 candidates on CPU). The arithmetic is the same; the rounding
-    # may differ.
+    # lax.map, not vmap: unbatched, the branch skips the repeats, where vmap would refit
+    # every candidate (and, when the refits were L-BFGS with a zoom line search, a while
+    # loop, ran all of them to the slowest one's count: 3x slower for 4 candidates on CPU).
     return jax.lax.map(one, (*args, fresh))
 
 
@@ -140,26 +139,21 @@ def refresh(loglik, mass, active, mask):
 
 
 def refit_one(w0, resp_col, problem, config):
-    """L-BFGS on one cluster's responsibility-weighted log-posterior; returns `(D,)`."""
-    opt = optax.lbfgs()
+    """One cluster's MAP reward for the responsibilities `resp_col (N,)`: L-BFGS from `w0 (D,)`
+    on the responsibility-weighted log-posterior; returns `(D,)`.
 
+    `minimize_lbfgs` with `3 * config.merge_steps // 2` evaluations of the objective, about
+    what `merge_steps` iterations of `optax.lbfgs` with its zoom line search spend (a median
+    of 26 evaluations for 20 iterations on block-world refits), to an optimum at least as
+    close (`tests/test_lbfgs.py`); the likelihood's gradient is compiled once per refit, not
+    three times."""
     ll_of = demo_log_likelihood(problem, config.temperature)
 
     def loss(w):
-        ll = ll_of(w)
-        return -(jnp.sum(resp_col * ll) + log_gaussian_prior(w, config.prior_mean,
-                                                             config.prior_scale))
+        return -(jnp.sum(resp_col * ll_of(w)) + log_gaussian_prior(w, config.prior_mean,
+                                                                   config.prior_scale))
 
-    value_and_grad = optax.value_and_grad_from_state(loss)
-
-    def body(carry, _):
-        w, s = carry
-        value, grad = value_and_grad(w, state=s)
-        updates, s = opt.update(grad, s, w, value=value, grad=grad, value_fn=loss)
-        return (w + updates, s), None
-
-    (w, _), _ = jax.lax.scan(body, (w0, opt.init(w0)), None, length=config.merge_steps)
-    return w
+    return minimize_lbfgs(loss, w0, evaluations=max(3 * config.merge_steps // 2, 1))
 
 
 def propose_cluster(key, weights, mass, active, resp, problem, config):
@@ -332,7 +326,7 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     the CRP's rich-get-richer term, that was often a merge of two behaviours.) The smaller
     cluster k of a pair goes; j takes k's
     responsibilities, starts at the mass-weighted mean of both rewards and is refitted by
-    `merge_steps` L-BFGS iterations (a merged reward can lie far from both parts); the
+    L-BFGS (`refit_one`; a merged reward can lie far from both parts); the
     candidates are refitted one after another (`lax.map`). The best merge is kept iff the
     Laplace log evidence (`log_evidence`) of the merged clustering beats the current one.
 

@@ -47,7 +47,8 @@ class EMConfig:
         temperature: demonstrator temperature of the likelihood.
         learning_rate: Adam step size of the M-step.
         inner_steps: Adam steps per M-step.
-        merge_steps: L-BFGS iterations refitting a merged cluster.
+        merge_steps: the L-BFGS budget of every refit (a merged, split or new cluster, the
+            polish): `3 * merge_steps // 2` evaluations of the objective (`_em_moves.refit_one`).
         merge_candidates: pair merges proposed (and refitted in parallel) per test.
         merge_every: iterations between merge tests.
         reassign_every: iterations between split-and-merge tests (`reassign_test`; 0: none).

@@ -95,7 +95,7 @@ def partition_evidence(
     """The Laplace log evidence that `fit_em` maximises, of the partition `labels`.
 
     Each group's reward is its MAP under the base measure `N(prior_mean, prior_scale^2)`
-    (`merge_steps` L-BFGS iterations from the prior mean, as EM refits a merged cluster);
+    (L-BFGS from the prior mean with `merge_steps`'s budget, as EM refits a merged cluster);
     then `passes` polishes, each one E-step (the demonstrations' responsibilities under the
     groups' rewards and masses) and an L-BFGS refit of every group, as `fit_em` ends its
     fits with one. The score is of the soft clustering so reached, which starts at `labels`

@@ -15,14 +15,14 @@ the evidence rises:
 A round has about `(G - 1) N + G` candidates (G groups; `G (G - 1) / 2` more with merges).
 Scored exhaustively (`shortlist=None`) each costs a `partition_evidence` (every group refitted
 from the prior mean, then a polish), one compiled program for all, one after another: side by
-side under `vmap` they were 3-5x slower (the refits' L-BFGS line searches are while loops,
-which batch poorly). With `shortlist=B` the moves are first *screened*: only the two groups a
-move changes are refitted, warm-started from the current rewards for `screen_steps` L-BFGS
-iterations, and the move is ranked by the change of the hard partition's log posterior
-(refitted groups' log-likelihood and log prior, and the Ewens term); the B best moves and every
-dissolve (at most G, and they change the number of groups, whose Occam factors the screen
-leaves out) are then scored in full. The screen only ranks: what is accepted is always a full
-score.
+side under `vmap` they were 3-5x slower (the refits' L-BFGS line searches were while loops
+then, which batch poorly). With `shortlist=B` the moves are first *screened*: only the two groups a
+move changes are refitted, warm-started from the current rewards, by L-BFGS with the budget of
+`screen_steps` (`refit_one`: `3 * screen_steps // 2` evaluations), and the move is ranked by
+the change of the hard partition's log posterior (refitted groups' log-likelihood and log
+prior, and the Ewens term); the B best moves and every dissolve (at most G, and they change the
+number of groups, whose Occam factors the screen leaves out) are then scored in full. The
+screen only ranks: what is accepted is always a full score.
 """
 
 from __future__ import annotations
@@ -139,8 +139,8 @@ def moves(labels: np.ndarray, loglik: np.ndarray):
 @functools.partial(jax.jit, static_argnames=("config",))
 def _group_objectives(problem, labels, starts, changed, *, config: EMConfig):
     """`(K,)` each changed group's hard-partition log posterior `max_w sum_{n in g} ll_n(w) +
-    log prior(w)`, the max approximated by `config.merge_steps` L-BFGS iterations from
-    `starts (K, D)`; 0 for unchanged slots (a real branch: a move changes two of them).
+    log prior(w)`, the max approximated by L-BFGS (`refit_one` with `config.merge_steps`'s
+    budget) from `starts (K, D)`; 0 for unchanged slots (a real branch: a move changes two of them).
     `labels (N_b,)` ints in `[0, K)`, padding rows masked by `demo_mask`."""
     resp = jax.nn.one_hot(labels, starts.shape[0], dtype=starts.dtype)
     resp = resp * problem.demo_mask[:, None]
@@ -221,7 +221,7 @@ def refine_partition(
     about `(G - 1) N + G` evaluations of `partition_evidence`, or `G + B` with a shortlist of
     B, plus the merges). `shortlist=B` screens the
     moves and scores only the B best of them in full, beside every dissolve (see the module
-    docstring; `screen_steps` L-BFGS iterations per screened refit); `None` scores every
+    docstring; `screen_steps` is the L-BFGS budget of a screened refit); `None` scores every
     candidate in full. `merge=True` adds every pair of groups joined to the candidates (scored
     in full: `G (G - 1) / 2` of them, less those that repeat a dissolve). `occam` is the
     curvature of the Occam factors (as in `fit_em`; the screen has none).

@@ -89,3 +89,37 @@ def test_occam_rule_fails_on_each_clause_alone(load_benchmark):
     slow = [row(0.9, 1.0, seconds=(1.0, 1.6))]
     assert decide(slow)["clauses"] == {"more_within_tolerance": True,
                                         "at_most_one_lower": True, "time_ratio_ok": False}
+
+
+def test_quick_refit_run_compares_both_optimisers(tmp_path, load_benchmark):
+    """benchmarks/heldout_refit.py on the small EM problem: the default pipeline with the new
+    L-BFGS refit and with optax's, one process each, scored against the oracle."""
+    script = load_benchmark("heldout_refit")
+    out = tmp_path / "refit.json"
+    assert script.main(["--quick", "--out", str(out)]) == 0
+    saved = json.loads(out.read_text())
+    assert saved["quick"] is True and saved["held_out"] is False
+    for variant in ("lbfgs", "optax"):
+        (fit,) = saved["rows"][variant]
+        assert -1 <= fit["ari"] <= 1 and fit["num_clusters"] >= 1
+        assert fit["within_tolerance"] == (fit["ari"] >= fit["oracle_ari"] - 0.05)
+    assert not list(tmp_path.glob("*.part"))
+    with pytest.raises(SystemExit):
+        script.main(["--quick", "--eleventh"])
+
+
+def test_refit_rule_fails_on_each_clause_alone(load_benchmark):
+    """The pre-registered rule of heldout_refit.py: each clause can fail by itself."""
+    decide = load_benchmark("heldout_refit").decide
+
+    def rows(new, old, oracle=1.0):
+        return {v: [{"ari": a, "within_tolerance": a >= oracle - 0.05, "seconds": 1.0}
+                    for a in aris] for v, aris in (("lbfgs", new), ("optax", old))}
+
+    assert decide(rows([1.0, 0.9], [1.0, 0.9]))["keep_lbfgs"] is True
+    fewer = decide(rows([1.0, 0.94, 0.9], [1.0, 1.0, 0.9]))
+    assert fewer["clauses"] == {"at_least_as_many_within_tolerance": False,
+                                "at_most_one_lower": True}
+    two_lower = decide(rows([1.0, 1.0, 0.7, 0.7], [0.9, 0.9, 0.8, 0.8]))
+    assert two_lower["clauses"] == {"at_least_as_many_within_tolerance": True,
+                                    "at_most_one_lower": False}

@@ -1,0 +1,110 @@
+"""`minimize_lbfgs` against closed forms, SciPy and optax's L-BFGS on EM's own refit."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import scipy.optimize
+from hypothesis import given
+from hypothesis import strategies as st
+
+from bcirl.inference._em_moves import refit_one
+from bcirl.inference._em_step import EMConfig
+from bcirl.inference._laplace import demo_log_likelihood
+from bcirl.inference._lbfgs import minimize_lbfgs
+from bcirl.inference.base import make_problem
+from bcirl.models.mixture import log_gaussian_prior
+from bcirl.tasks import block_gridworld
+
+_quadratic = jax.jit(lambda a, b, x0: minimize_lbfgs(
+    lambda x: 0.5 * x @ a @ x - b @ x, x0, evaluations=80), )
+
+
+@given(st.integers(1, 6), st.integers(0, 2**31 - 1))
+def test_a_convex_quadratic_reaches_its_closed_form_minimum(dim, seed):
+    # A = Q diag(lam) Q^T with eigenvalues in [0.5, 5] (condition <= 10): the minimum A^-1 b.
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.normal(size=(dim, dim)))
+    a = (q * rng.uniform(0.5, 5.0, dim)) @ q.T
+    b = rng.normal(size=dim) * 3
+    x0 = rng.normal(size=dim)
+    # Padded to six dimensions with a decoupled unit block, so one program serves every draw.
+    a6, b6, x6 = np.eye(6), np.zeros(6), np.zeros(6)
+    a6[:dim, :dim], b6[:dim], x6[:dim] = a, b, x0
+    x = np.asarray(_quadratic(jnp.asarray(a6, jnp.float32), jnp.asarray(b6, jnp.float32),
+                              jnp.asarray(x6, jnp.float32)))
+    np.testing.assert_allclose(x[:dim], np.linalg.solve(a, b), atol=1e-3 * (1 + np.abs(b).max()))
+
+
+def test_regularised_logistic_regression_matches_scipy():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(200, 5))
+    y = (x @ np.array([1.5, -2.0, 0.5, 0.0, 1.0]) + rng.normal(size=200) > 0).astype(float)
+
+    def loss_np(w):
+        z = x @ w
+        return np.sum(np.logaddexp(0, z) - y * z) + 0.5 * w @ w
+
+    reference = scipy.optimize.minimize(loss_np, np.zeros(5), method="L-BFGS-B",
+                                        options={"gtol": 1e-10, "ftol": 1e-14})
+    xj, yj = jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)
+
+    def loss(w):
+        z = xj @ w
+        return jnp.sum(jnp.logaddexp(0.0, z) - yj * z) + 0.5 * w @ w
+
+    w = np.asarray(jax.jit(lambda w0: minimize_lbfgs(loss, w0, evaluations=30))(jnp.zeros(5)))
+    np.testing.assert_allclose(w, reference.x, atol=2e-4)
+    assert loss_np(w) <= reference.fun + 1e-4
+
+
+def test_the_gradient_is_traced_once_and_bad_points_are_never_accepted():
+    traces = []
+
+    def fun(x):  # +inf beyond x = 1: the minimum of (x - 3)^2 on the domain is at its edge
+        traces.append(1)
+        return jnp.where(x[0] > 1.0, jnp.inf, (x[0] - 3.0) ** 2)
+
+    x = jax.jit(lambda x0: minimize_lbfgs(fun, x0, evaluations=40))(jnp.zeros(1))
+    assert len(traces) == 1
+    assert 0.9 < float(x[0]) <= 1.0
+    nan_start = minimize_lbfgs(lambda x: jnp.sum(x ** 2) * jnp.nan, jnp.ones(2), evaluations=5)
+    np.testing.assert_array_equal(np.asarray(nan_start), np.ones(2))
+
+
+def test_em_refit_reaches_optax_lbfgs_optimum():
+    # The refit it replaced: 20 iterations of optax.lbfgs (zoom line search) on a cluster's
+    # responsibility-weighted log-posterior; 20 evaluations here reach the same objective.
+    task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0,
+                           horizon=10)
+    demos, _ = task.labelled_demonstrations(jax.random.key(7), 12)
+    problem = make_problem(task.mdp, task.features, demos)
+    config = EMConfig(merge_steps=20)
+    ll_of = demo_log_likelihood(problem, config.temperature)
+
+    def objective(w, r):
+        return -(jnp.sum(r * ll_of(w)) + log_gaussian_prior(w, 0.0, 1.0))
+
+    def optax_refit(w0, r):
+        opt = optax.lbfgs()
+        loss = lambda w: objective(w, r)  # noqa: E731
+        value_and_grad = optax.value_and_grad_from_state(loss)
+
+        def body(carry, _):
+            w, s = carry
+            value, grad = value_and_grad(w, state=s)
+            updates, s = opt.update(grad, s, w, value=value, grad=grad, value_fn=loss)
+            return (w + updates, s), None
+
+        (w, _), _ = jax.lax.scan(body, (w0, opt.init(w0)), None, length=20)
+        return w
+
+    ours = jax.jit(lambda w0, r: objective(refit_one(w0, r, problem, config), r))
+    theirs = jax.jit(lambda w0, r: objective(optax_refit(w0, r), r))
+    rng = np.random.default_rng(0)
+    d, n = task.features.num_features, problem.demo_mask.shape[0]
+    for _ in range(6):
+        w0 = jnp.asarray(rng.normal(size=d) * 2, jnp.float32)
+        r = jnp.asarray(rng.random(n) * (rng.random(n) < 0.6), jnp.float32) * problem.demo_mask
+        a, b = float(ours(w0, r)), float(theirs(w0, r))
+        assert a <= b + 1e-4 * abs(b), (a, b)
