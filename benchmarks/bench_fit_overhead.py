@@ -8,7 +8,8 @@ Three parts, each measured in this one process (the CLI part in subprocesses):
    call spends under 10% of its time compiling. Data: the 8x8 colour gridworld (N = 200,
    horizon 30) for the single-reward fits; the 8x8 block world with 3 experts, 15
    demonstrations each (N = 45) of 20 steps, for EM and SVI. EM also runs its 3 restarts side
-   by side (`parallel_restarts=True`) to measure what `vmap` buys on this machine.
+   by side (`parallel_restarts=True`) to measure what `vmap` buys on this machine, and both
+   again with `refit="lbfgs"` (the refits' L-BFGS traced at one evaluation site).
 2. MaxEnt side by side with the NumPy package irl-maxent (0.1.0, `pip install irl-maxent`; it
    uses `np.float`, removed in NumPy 1.24, which is aliased here) on its own example: the 5x5
    icy gridworld (slip 0.2), reward 1 at the terminal corner 24 and 0.65 at state 8, 200
@@ -103,6 +104,12 @@ def per_method(quick: bool) -> list[dict]:
             **em_kw)),
         _first_and_second("svi", lambda: fit_svi(jax.random.key(0), blocks.mdp,
                                                  blocks.features, mixed, **svi_kw)),
+        # The refits by `minimize_lbfgs` (one traced evaluation site) instead of optax's.
+        _first_and_second("em (refit='lbfgs')", lambda: fit_em(
+            jax.random.key(0), blocks.mdp, blocks.features, mixed, refit="lbfgs", **em_kw)),
+        _first_and_second("em (parallel restarts, refit='lbfgs')", lambda: fit_em(
+            jax.random.key(0), blocks.mdp, blocks.features, mixed, parallel_restarts=True,
+            refit="lbfgs", **em_kw)),
     ]
     return rows
 
@@ -222,9 +229,9 @@ def main(argv=None) -> int:
                                              "fit_overhead.json"))
     args = parser.parse_args(argv)
     methods = per_method(args.quick)
-    print("method                    first (compile)        second (compile)  share  compiles")
+    print(f"{'method':<38}  first (compile)        second (compile)  share  compiles")
     for r in methods:
-        print(f"{r['method']:<24} {r['first_wall_s']:7.2f}s ({r['first_compile_s']:6.2f}s)"
+        print(f"{r['method']:<38} {r['first_wall_s']:7.2f}s ({r['first_compile_s']:6.2f}s)"
               f"   {r['second_wall_s']:7.3f}s ({r['second_compile_s']:6.3f}s)"
               f"  {100 * r['second_compile_share']:4.1f}%  {r['second_compiles']}")
     versus = versus_irl_maxent(args.quick)

@@ -17,7 +17,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import optax
 
+from bcirl.models import InputError
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
@@ -40,7 +42,7 @@ __all__ = ["Clustering", "MoveInfo", "accept", "first_occurrences", "propose_eac
            "total_log_likelihood", "log_mixing", "refresh", "crp_log_prior", "demo_gradients",
            "log_evidence", "refit_one",
            "propose_cluster", "split_side", "split_by_gradients", "merge_test", "reassign_test",
-           "polish"]
+           "polish", "REFIT_OPTIMIZERS", "check_refit"]
 
 
 class Clustering(NamedTuple):
@@ -96,8 +98,8 @@ def propose_each(propose, current: Clustering, args, fresh) -> Clustering:
         return jax.lax.cond(new, lambda: propose(*arg), lambda: skipped)
 
     # lax.map, not vmap: unbatched, the branch skips the repeats, where vmap would refit
-    # every candidate (and, when the refits were L-BFGS with a zoom line search, a while
-    # loop, ran all of them to the slowest one's count: 3x slower for 4 candidates on CPU).
+    # every candidate (and, with optax's zoom line search, a while loop, run all of them to
+    # the slowest one's count: 3x slower for 4 candidates on CPU).
     return jax.lax.map(one, (*args, fresh))
 
 
@@ -138,22 +140,48 @@ def refresh(loglik, mass, active, mask):
     return resp, resp.sum(axis=0)
 
 
+REFIT_OPTIMIZERS = ("optax", "lbfgs")
+
+
+def check_refit(refit) -> str:
+    """`refit` (one of `REFIT_OPTIMIZERS`), or `InputError`."""
+    if not isinstance(refit, str) or refit not in REFIT_OPTIMIZERS:
+        raise InputError(f"refit must be one of {', '.join(map(repr, REFIT_OPTIMIZERS))}, "
+                         f"got {refit!r}")
+    return refit
+
+
 def refit_one(w0, resp_col, problem, config):
     """One cluster's MAP reward for the responsibilities `resp_col (N,)`: L-BFGS from `w0 (D,)`
     on the responsibility-weighted log-posterior; returns `(D,)`.
 
-    `minimize_lbfgs` with `3 * config.merge_steps // 2` evaluations of the objective, about
-    what `merge_steps` iterations of `optax.lbfgs` with its zoom line search spend (a median
-    of 26 evaluations for 20 iterations on block-world refits), to an optimum at least as
-    close (`tests/test_lbfgs.py`); the likelihood's gradient is compiled once per refit, not
-    three times."""
+    `config.refit` picks the optimiser: `"optax"` (the default), `config.merge_steps`
+    iterations of `optax.lbfgs` with its zoom line search, which traces the likelihood's
+    value and gradient three times; or `"lbfgs"`, `minimize_lbfgs` with at most
+    `2 * config.merge_steps` evaluations at one traced site, stopping once converged (optax
+    spent a median of 26 on 20 iterations). `"lbfgs"` compiles a refit in about half the time
+    and reaches an optimum at least as close on block-world and highway refits
+    (`tests/test_lbfgs.py`), but it changes EM's search path: see `benchmarks/heldout_refit.py`
+    and the README for why it is not the default."""
     ll_of = demo_log_likelihood(problem, config.temperature)
 
     def loss(w):
         return -(jnp.sum(resp_col * ll_of(w)) + log_gaussian_prior(w, config.prior_mean,
                                                                    config.prior_scale))
 
-    return minimize_lbfgs(loss, w0, evaluations=max(3 * config.merge_steps // 2, 1))
+    if check_refit(config.refit) == "lbfgs":
+        return minimize_lbfgs(loss, w0, evaluations=2 * config.merge_steps)
+    opt = optax.lbfgs()
+    value_and_grad = optax.value_and_grad_from_state(loss)
+
+    def body(carry, _):
+        w, s = carry
+        value, grad = value_and_grad(w, state=s)
+        updates, s = opt.update(grad, s, w, value=value, grad=grad, value_fn=loss)
+        return (w + updates, s), None
+
+    (w, _), _ = jax.lax.scan(body, (w0, opt.init(w0)), None, length=config.merge_steps)
+    return w
 
 
 def propose_cluster(key, weights, mass, active, resp, problem, config):
@@ -326,7 +354,7 @@ def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering
     the CRP's rich-get-richer term, that was often a merge of two behaviours.) The smaller
     cluster k of a pair goes; j takes k's
     responsibilities, starts at the mass-weighted mean of both rewards and is refitted by
-    L-BFGS (`refit_one`; a merged reward can lie far from both parts); the
+    `merge_steps` L-BFGS iterations (a merged reward can lie far from both parts); the
     candidates are refitted one after another (`lax.map`). The best merge is kept iff the
     Laplace log evidence (`log_evidence`) of the merged clustering beats the current one.
 

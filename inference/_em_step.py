@@ -47,8 +47,9 @@ class EMConfig:
         temperature: demonstrator temperature of the likelihood.
         learning_rate: Adam step size of the M-step.
         inner_steps: Adam steps per M-step.
-        merge_steps: the L-BFGS budget of every refit (a merged, split or new cluster, the
-            polish): `3 * merge_steps // 2` evaluations of the objective (`_em_moves.refit_one`).
+        merge_steps: L-BFGS iterations of every refit (a merged, split or new cluster, the
+            polish; with `refit="lbfgs"` at most `2 * merge_steps` evaluations).
+        refit: the refits' optimiser, `"optax"` or `"lbfgs"` (`_em_moves.refit_one`).
         merge_candidates: pair merges proposed (and refitted in parallel) per test.
         merge_every: iterations between merge tests.
         reassign_every: iterations between split-and-merge tests (`reassign_test`; 0: none).
@@ -81,6 +82,7 @@ class EMConfig:
     resample: bool = True
     merge: bool = True
     occam: str = "fisher"
+    refit: str = "optax"
     num_slots: int = 10
     init_clusters: int | None = None
     init_steps: int = 20

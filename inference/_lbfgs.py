@@ -1,24 +1,22 @@
-"""A fixed-budget L-BFGS that evaluates its objective's gradient in one place.
+"""An L-BFGS that evaluates its objective's gradient in one place.
 
 EM refits a cluster's reward by L-BFGS in every move it proposes (a new cluster, a merge, a
 split-and-merge), in the final polish and in the refinement's scores, so the refit is inlined
 in most of the programs a fit compiles. `optax.lbfgs` with its zoom line search traces the
 objective's value and gradient three times (the first iteration's, the line search's first
 trial, the zoom loop's), and for the soft-Bellman likelihood each copy is a forward and a
-backward pass over the horizon that XLA compiles anew: a refit compiled in about 2.7x the
-time of one value-and-gradient. Here every objective evaluation happens at one call site, a
-`lax.scan` step that either accepts its trial point (Armijo's sufficient decrease) and takes
-the next L-BFGS direction there, or halves the step: one traced copy, a fixed number of
-evaluations (static cost, no while loop, so `vmap` batches it without running every member
-to the slowest one's count).
+backward pass over the horizon that XLA compiles anew: a refit compiled in about twice the
+time of the one here. Here every objective evaluation happens at one call site, a
+`lax.while_loop` step that either accepts its trial point (Armijo's sufficient decrease) and
+takes the next L-BFGS direction there, or backs off: one traced copy, at most `evaluations`
+of them, stopping once an accepted step gains nothing above float32 rounding.
 
 No curvature (Wolfe) condition is enforced; a pair `(s, y)` enters the history only where
 `s . y > 0`, which keeps the inverse-Hessian estimate positive definite. A rejected trial is
 followed by the minimum of the quadratic through the values (clipped to [0.1, 0.5] of the
-step); an accepted one by the quasi-Newton step, at most twice the step just taken. On EM's
-refit objectives (a concave log-likelihood plus a Gaussian log prior) `3 * merge_steps // 2`
-evaluations reach an optimum at least as close as `merge_steps` iterations of `optax.lbfgs`
-(`tests/test_lbfgs.py`), which spent a median of 26 evaluations on 20 iterations.
+step); an accepted one by the quasi-Newton step, capped at twice the step taken after a step
+that had to back off. `tests/test_lbfgs.py` checks it against closed forms, SciPy, and the
+optimum that `optax.lbfgs` reaches on EM's refits.
 """
 
 from __future__ import annotations
@@ -44,6 +42,7 @@ class _Search(NamedTuple):
     y_hist: jax.Array       # (M, D) gradient differences
     rho: jax.Array          # (M,) 1 / (s . y); 0 marks an empty slot
     started: jax.Array      # bool: the start point has been evaluated
+    backed_off: jax.Array   # bool: the current step is shorter than its first trial
 
 
 def _two_loop(grad, s_hist, y_hist, rho):
@@ -79,32 +78,37 @@ def _backtrack(search: _Search, value, slope):
 
 
 def minimize_lbfgs(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
-                   evaluations: int, memory: int = 10) -> jax.Array:
-    """Minimise `fun` from `start` with `evaluations` evaluations of its value and gradient.
+                   evaluations: int, memory: int = 10, rtol: float = 1e-7) -> jax.Array:
+    """Minimise `fun` from `start` with at most `evaluations` evaluations of its value and
+    gradient.
 
     Args:
         fun: `(D,) -> ()` scalar objective, differentiable.
         start: `(D,)` start point.
         evaluations: the budget (static); the first evaluates `start`.
         memory: L-BFGS history length.
+        rtol: stop once an accepted step lowers `fun` by at most `rtol * |fun|` (the default
+            is float32's resolution: what is left is rounding).
 
     Returns:
         `(D,)` the last point accepted (`start` if no trial decreased `fun`, e.g. where it
         is not finite). Pure and jittable; traces `jax.value_and_grad(fun)` once.
     """
-    return lbfgs_trace(fun, start, evaluations=evaluations, memory=memory)[0]
+    return lbfgs_trace(fun, start, evaluations=evaluations, memory=memory, rtol=rtol)[0]
 
 
 def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
-                evaluations: int, memory: int = 10):
+                evaluations: int, memory: int = 10, rtol: float = 1e-7):
     """`minimize_lbfgs` with its record: `(point (D,), values (E,), accepted (E,))`, the
     objective at the point after each evaluation and whether that evaluation moved it (the
-    first, at `start`, counts as moved)."""
+    first, at `start`, counts as moved); entries after the stop repeat the last value and are
+    False."""
     value_and_grad = jax.value_and_grad(fun)
     dim = start.shape[0]
     dtype = start.dtype
 
-    def evaluate(search: _Search, _):
+    def evaluate(carry):
+        search, count, done, values, moves = carry
         trial = jnp.where(search.started, search.point + search.step * search.direction,
                           search.point)
         value, grad = value_and_grad(trial)
@@ -112,6 +116,7 @@ def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
         accepted = search.started & jnp.isfinite(value) & (
             value <= search.value + _ARMIJO * search.step * slope)
         moved = accepted | ~search.started  # the start point's evaluation is taken as is
+        done = accepted & (search.value - value <= rtol * jnp.abs(value))
         s, y = trial - search.point, grad - search.grad
         sy = s @ y
         learn = accepted & (sy > 0)
@@ -128,21 +133,31 @@ def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
         direction = _two_loop(grad, s_hist, y_hist, rho)
         # A direction that does not descend (rounding) falls back to the gradient's.
         direction = jnp.where(grad @ direction < 0, direction, -grad)
-        # The next trial: the full quasi-Newton step, but at most twice the step just taken,
-        # so a search that had to back off does not overshoot again at once (halves the
-        # evaluations lost to rejected trials on 8x8 block-world refits); without curvature
-        # pairs the direction is the bare gradient, stepped at most unit length.
-        unit = jnp.where(rho[0] > 0, jnp.minimum(1.0, 2.0 * jnp.where(accepted, search.step,
-                                                                      1.0)),
+        # The next trial: the full quasi-Newton step, but after a quasi-Newton step that had
+        # to back off, at most twice the step taken, so that it does not overshoot again at
+        # once. Without curvature pairs the direction is the bare gradient, stepped at most
+        # unit length.
+        capped = accepted & search.backed_off & (search.rho[0] > 0)
+        unit = jnp.where(rho[0] > 0, jnp.where(capped, jnp.minimum(1.0, 2.0 * search.step), 1.0),
                          jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.linalg.norm(grad), 1e-30)))
-        return _Search(jnp.where(moved, trial, search.point), value, grad,
-                       jnp.where(moved, direction, search.direction),
-                       jnp.where(moved, unit, _backtrack(search, value_at_trial, slope)),
-                       s_hist, y_hist, rho, jnp.array(True)), (value, moved)
+        step = jnp.where(moved, unit, _backtrack(search, value_at_trial, slope))
+        # Also stop where backing off has left no step to take (rounding-level trials).
+        done = done | (~moved & (step < 1e-6))
+        search = _Search(jnp.where(moved, trial, search.point), value, grad,
+                         jnp.where(moved, direction, search.direction), step,
+                         s_hist, y_hist, rho, jnp.array(True), ~moved)
+        return (search, count + 1, done, values.at[count].set(value),
+                moves.at[count].set(moved))
 
     zeros = jnp.zeros((memory, dim), dtype)
     init = _Search(start, jnp.array(jnp.inf, dtype), jnp.zeros_like(start),
                    jnp.zeros_like(start), jnp.ones((), dtype), zeros, zeros,
-                   jnp.zeros(memory, dtype), jnp.array(False))
-    search, (values, moved) = jax.lax.scan(evaluate, init, None, length=evaluations)
-    return search.point, values, moved
+                   jnp.zeros(memory, dtype), jnp.array(False), jnp.array(False))
+    # A while loop, not a scan: a refit that has converged stops (most of EM's do within
+    # the budget); under `vmap` it runs to the slowest member's count.
+    search, count, _, values, moves = jax.lax.while_loop(
+        lambda c: (c[1] < evaluations) & ~c[2], evaluate,
+        (init, jnp.array(0, jnp.int32), jnp.array(False),
+         jnp.full(evaluations, jnp.inf, dtype), jnp.zeros(evaluations, bool)))
+    values = jnp.where(jnp.arange(evaluations) < count, values, search.value)
+    return search.point, values, moves

@@ -59,7 +59,7 @@ from ._clustering import (
     default_min_mass,
     keep_clusters,
 )
-from ._em_moves import log_evidence, polish
+from ._em_moves import check_refit, log_evidence, polish
 from ._em_step import EMConfig, EMInfo, EMState, done, em_algorithm, init, step
 from .base import make_problem, run
 from .refine import refine_partition
@@ -144,6 +144,7 @@ def fit_em(
     refine_rounds: int = 3,
     refine_shortlist: int | None = 8,
     occam: str = "fisher",
+    refit: str = "optax",
     progress: bool | None = None,
     allow_impossible: bool = False,
     mesh: jax.sharding.Mesh | None = None,
@@ -213,6 +214,11 @@ def fit_em(
             D = 64; the cheaper version tied it on 200-219 (16 and 16, one seed lower), so
             the default stayed the Fisher. The Hessian repairs clusters split off one
             behaviour; at D = 64 it cost about 4x the Fisher's EM time (S = 1024, one run).
+        refit: the optimiser of every L-BFGS refit (moves, polish, refinement), `"optax"`
+            (default) or `"lbfgs"`, which compiles in about half the time and batches
+            restarts well but changes EM's search path (`_em_moves.refit_one`; on held-out
+            block-world seeds the two tie, on the highway demo `"lbfgs"` stopped in a worse
+            partition).
         progress: tqdm progress bar (default: when stderr is a terminal).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP
             (refused by default; see `Demonstrations.check_mdp`).
@@ -256,6 +262,7 @@ def fit_em(
         check_counts(refine_shortlist=refine_shortlist)
     check_positive("learning_rate", learning_rate)
     check_occam(occam)
+    check_refit(refit)
     if not np.isfinite(float(tol)) or tol < 0:
         raise InputError(f"tol must be a finite number >= 0, got {tol!r}")
     threshold = default_min_mass(demos.num_demos, min_mass)
@@ -265,7 +272,8 @@ def fit_em(
                       inner_steps=int(inner_steps), merge_steps=int(merge_steps),
                       merge_every=int(merge_every), reassign_every=int(reassign_every),
                       num_slots=k, init_clusters=init_k, check_every=int(check_every),
-                      min_iterations=int(min_iterations), tol=float(tol), occam=occam)
+                      min_iterations=int(min_iterations), tol=float(tol), occam=occam,
+                      refit=refit)
     # Padded to bucketed N and T (the padding weighs nothing), so data sets of similar sizes
     # share compiled programs.
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible, mesh=mesh)
@@ -299,7 +307,8 @@ def fit_em(
                                  prior_scale=prior_scale, temperature=temperature,
                                  merge_steps=merge_steps, max_clusters=k,
                                  allow_impossible=allow_impossible,
-                                 shortlist=refine_shortlist, merge=True, occam=occam)
+                                 shortlist=refine_shortlist, merge=True, occam=occam,
+                                 refit=refit)
         # Kept when it beats EM's own (soft) score. The search starts from EM's partition
         # re-scored from hard assignments, which can itself score above EM's (e.g. where a
         # reported cluster is nobody's most responsible one): then that clustering is kept.
@@ -318,7 +327,7 @@ def fit_em(
                 "alpha": float(alpha), "max_clusters": k, "score": score,
                 # the model's settings, so prediction (`prediction_model`) uses the same prior
                 "prior_mean": float(prior_mean), "prior_scale": float(prior_scale),
-                "temperature": float(temperature), "occam": occam,
+                "temperature": float(temperature), "occam": occam, "refit": refit,
                 "restart_scores": scores.tolist(),
                 "num_clusters_history": clusters.astype(int).tolist(),
                 "min_mass": threshold, **refinement},

@@ -19,7 +19,7 @@ import numpy as np
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
 from ._clustering import check_clustering_inputs, check_counts, check_occam
-from ._em_moves import cluster_loglik, polish, refit_one, refresh
+from ._em_moves import check_refit, cluster_loglik, polish, refit_one, refresh
 from ._em_step import EMConfig, EMState
 from .base import make_problem
 
@@ -91,11 +91,12 @@ def partition_evidence(
     max_clusters: int = 10,
     allow_impossible: bool = False,
     occam: str = "fisher",
+    refit: str = "optax",
 ) -> PartitionEvidence:
     """The Laplace log evidence that `fit_em` maximises, of the partition `labels`.
 
     Each group's reward is its MAP under the base measure `N(prior_mean, prior_scale^2)`
-    (L-BFGS from the prior mean with `merge_steps`'s budget, as EM refits a merged cluster);
+    (`merge_steps` L-BFGS iterations from the prior mean, as EM refits a merged cluster);
     then `passes` polishes, each one E-step (the demonstrations' responsibilities under the
     groups' rewards and masses) and an L-BFGS refit of every group, as `fit_em` ends its
     fits with one. The score is of the soft clustering so reached, which starts at `labels`
@@ -117,6 +118,7 @@ def partition_evidence(
             groups share it; capped at N).
         allow_impossible: accept demonstrations with moves of probability 0 (as `fit_em`).
         occam: the curvature of the Occam factors, as in `fit_em`.
+        refit: the refits' optimiser, as in `fit_em`.
 
     Returns:
         `PartitionEvidence(score, log_likelihood, assignments, weights, mass)`.
@@ -133,6 +135,7 @@ def partition_evidence(
     check_counts(merge_steps=merge_steps)
     check_counts(passes=passes)
     check_occam(occam)
+    check_refit(refit)
     raw = np.asarray(labels)
     n = demos.num_demos
     if raw.shape[-1:] != (n,) or raw.ndim not in (1, 2) or raw.size == 0:
@@ -148,7 +151,8 @@ def partition_evidence(
         raise InputError(f"labels hold {groups} groups, more than max_clusters={k}")
     config = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
                       prior_scale=float(prior_scale), temperature=float(temperature),
-                      merge_steps=int(merge_steps), num_slots=k, occam=occam)
+                      merge_steps=int(merge_steps), num_slots=k, occam=occam,
+                      refit=refit)
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
     padded = np.zeros((len(rows), problem.demo_mask.shape[0]), np.int32)
     padded[:, :n] = ids

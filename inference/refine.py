@@ -15,14 +15,14 @@ the evidence rises:
 A round has about `(G - 1) N + G` candidates (G groups; `G (G - 1) / 2` more with merges).
 Scored exhaustively (`shortlist=None`) each costs a `partition_evidence` (every group refitted
 from the prior mean, then a polish), one compiled program for all, one after another: side by
-side under `vmap` they were 3-5x slower (the refits' L-BFGS line searches were while loops
-then, which batch poorly). With `shortlist=B` the moves are first *screened*: only the two groups a
-move changes are refitted, warm-started from the current rewards, by L-BFGS with the budget of
-`screen_steps` (`refit_one`: `3 * screen_steps // 2` evaluations), and the move is ranked by
-the change of the hard partition's log posterior (refitted groups' log-likelihood and log
-prior, and the Ewens term); the B best moves and every dissolve (at most G, and they change the
-number of groups, whose Occam factors the screen leaves out) are then scored in full. The
-screen only ranks: what is accepted is always a full score.
+side under `vmap` they were 3-5x slower (the refits' L-BFGS line searches are while loops,
+which batch poorly). With `shortlist=B` the moves are first *screened*: only the two groups a
+move changes are refitted, warm-started from the current rewards for `screen_steps` L-BFGS
+iterations, and the move is ranked by the change of the hard partition's log posterior
+(refitted groups' log-likelihood and log prior, and the Ewens term); the B best moves and every
+dissolve (at most G, and they change the number of groups, whose Occam factors the screen
+leaves out) are then scored in full. The screen only ranks: what is accepted is always a full
+score.
 """
 
 from __future__ import annotations
@@ -139,8 +139,8 @@ def moves(labels: np.ndarray, loglik: np.ndarray):
 @functools.partial(jax.jit, static_argnames=("config",))
 def _group_objectives(problem, labels, starts, changed, *, config: EMConfig):
     """`(K,)` each changed group's hard-partition log posterior `max_w sum_{n in g} ll_n(w) +
-    log prior(w)`, the max approximated by L-BFGS (`refit_one` with `config.merge_steps`'s
-    budget) from `starts (K, D)`; 0 for unchanged slots (a real branch: a move changes two of them).
+    log prior(w)`, the max approximated by `config.merge_steps` L-BFGS iterations from
+    `starts (K, D)`; 0 for unchanged slots (a real branch: a move changes two of them).
     `labels (N_b,)` ints in `[0, K)`, padding rows masked by `demo_mask`."""
     resp = jax.nn.one_hot(labels, starts.shape[0], dtype=starts.dtype)
     resp = resp * problem.demo_mask[:, None]
@@ -212,6 +212,7 @@ def refine_partition(
     screen_steps: int = 5,
     merge: bool = False,
     occam: str = "fisher",
+    refit: str = "optax",
 ) -> Refinement:
     """Greedy dissolve, move (and merge) search from `labels (N,)` under EM's Laplace evidence.
 
@@ -221,10 +222,11 @@ def refine_partition(
     about `(G - 1) N + G` evaluations of `partition_evidence`, or `G + B` with a shortlist of
     B, plus the merges). `shortlist=B` screens the
     moves and scores only the B best of them in full, beside every dissolve (see the module
-    docstring; `screen_steps` is the L-BFGS budget of a screened refit); `None` scores every
+    docstring; `screen_steps` L-BFGS iterations per screened refit); `None` scores every
     candidate in full. `merge=True` adds every pair of groups joined to the candidates (scored
     in full: `G (G - 1) / 2` of them, less those that repeat a dissolve). `occam` is the
-    curvature of the Occam factors (as in `fit_em`; the screen has none).
+    curvature of the Occam factors and `refit` the refits' optimiser (as in `fit_em`; the
+    screen has no Occam factors).
 
     Returns:
         `Refinement`.
@@ -239,7 +241,7 @@ def refine_partition(
         check_counts(shortlist=shortlist)
     kw = dict(alpha=alpha, prior_mean=prior_mean, prior_scale=prior_scale,
               temperature=temperature, merge_steps=merge_steps, max_clusters=max_clusters,
-              allow_impossible=allow_impossible, occam=occam)
+              allow_impossible=allow_impossible, occam=occam, refit=refit)
     start = partition_evidence(mdp, features, demos, labels, **kw)
     # The fit's padded demonstrations and all K slots, so the log-likelihood matrix below is
     # one program for every round and every data set of the bucket (sliced in NumPy).
@@ -247,7 +249,8 @@ def refine_partition(
     padded = problem.demos
     screen = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
                       prior_scale=float(prior_scale), temperature=float(temperature),
-                      merge_steps=int(screen_steps), num_slots=start.weights.shape[0])
+                      merge_steps=int(screen_steps), num_slots=start.weights.shape[0],
+                      refit=refit)
     n = demos.num_demos
     current = np.unique(start.assignments, return_inverse=True)[1]
     best, steps, weights, mass = start.score, [], start.weights, start.mass

@@ -101,11 +101,12 @@ def test_quick_refit_run_compares_both_optimisers(tmp_path, load_benchmark):
     assert saved["quick"] is True and saved["held_out"] is False
     for variant in ("lbfgs", "optax"):
         (fit,) = saved["rows"][variant]
+        assert fit["refit"] == variant  # what the fit used, from its own extras
         assert -1 <= fit["ari"] <= 1 and fit["num_clusters"] >= 1
         assert fit["within_tolerance"] == (fit["ari"] >= fit["oracle_ari"] - 0.05)
     assert not list(tmp_path.glob("*.part"))
     with pytest.raises(SystemExit):
-        script.main(["--quick", "--eleventh"])
+        script.main(["--quick", "--twelfth"])
 
 
 def test_refit_rule_fails_on_each_clause_alone(load_benchmark):

@@ -1,17 +1,20 @@
-"""`minimize_lbfgs` against closed forms, SciPy and optax's L-BFGS on EM's own refit."""
+"""`minimize_lbfgs` against closed forms, SciPy and optax's L-BFGS on EM's own refit
+(`fit_em(refit="lbfgs")`)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
+import pytest
 import scipy.optimize
 from hypothesis import given
 from hypothesis import strategies as st
 
+from bcirl import InputError
+from bcirl.inference import fit_em, partition_evidence
 from bcirl.inference._em_moves import refit_one
 from bcirl.inference._em_step import EMConfig
 from bcirl.inference._laplace import demo_log_likelihood
-from bcirl.inference._lbfgs import minimize_lbfgs
+from bcirl.inference._lbfgs import lbfgs_trace, minimize_lbfgs
 from bcirl.inference.base import make_problem
 from bcirl.models.mixture import log_gaussian_prior
 from bcirl.tasks import block_gridworld
@@ -73,34 +76,23 @@ def test_the_gradient_is_traced_once_and_bad_points_are_never_accepted():
 
 
 def test_em_refit_reaches_optax_lbfgs_optimum():
-    # The refit it replaced: 20 iterations of optax.lbfgs (zoom line search) on a cluster's
-    # responsibility-weighted log-posterior; 20 evaluations here reach the same objective.
+    # refit="lbfgs" against the default refit="optax" (20 iterations of optax.lbfgs with its
+    # zoom line search) on a cluster's responsibility-weighted log-posterior: at most 40
+    # evaluations reach an objective at least as low.
     task = block_gridworld(jax.random.key(0), 2, size=4, block=2, reward_scale=3.0,
                            horizon=10)
     demos, _ = task.labelled_demonstrations(jax.random.key(7), 12)
     problem = make_problem(task.mdp, task.features, demos)
-    config = EMConfig(merge_steps=20)
-    ll_of = demo_log_likelihood(problem, config.temperature)
+    ll_of = demo_log_likelihood(problem, 1.0)
 
     def objective(w, r):
         return -(jnp.sum(r * ll_of(w)) + log_gaussian_prior(w, 0.0, 1.0))
 
-    def optax_refit(w0, r):
-        opt = optax.lbfgs()
-        loss = lambda w: objective(w, r)  # noqa: E731
-        value_and_grad = optax.value_and_grad_from_state(loss)
+    def refitted(refit):
+        config = EMConfig(merge_steps=20, refit=refit)
+        return jax.jit(lambda w0, r: objective(refit_one(w0, r, problem, config), r))
 
-        def body(carry, _):
-            w, s = carry
-            value, grad = value_and_grad(w, state=s)
-            updates, s = opt.update(grad, s, w, value=value, grad=grad, value_fn=loss)
-            return (w + updates, s), None
-
-        (w, _), _ = jax.lax.scan(body, (w0, opt.init(w0)), None, length=20)
-        return w
-
-    ours = jax.jit(lambda w0, r: objective(refit_one(w0, r, problem, config), r))
-    theirs = jax.jit(lambda w0, r: objective(optax_refit(w0, r), r))
+    ours, theirs = refitted("lbfgs"), refitted("optax")
     rng = np.random.default_rng(0)
     d, n = task.features.num_features, problem.demo_mask.shape[0]
     for _ in range(6):
@@ -108,3 +100,24 @@ def test_em_refit_reaches_optax_lbfgs_optimum():
         r = jnp.asarray(rng.random(n) * (rng.random(n) < 0.6), jnp.float32) * problem.demo_mask
         a, b = float(ours(w0, r)), float(theirs(w0, r))
         assert a <= b + 1e-4 * abs(b), (a, b)
+
+
+def test_an_unknown_refit_optimiser_is_refused():
+    task = block_gridworld(jax.random.key(0), 2, size=4, block=2, horizon=6)
+    demos, _ = task.labelled_demonstrations(jax.random.key(1), 3)
+    with pytest.raises(InputError, match="refit must be one of 'optax', 'lbfgs'"):
+        fit_em(jax.random.key(0), task.mdp, task.features, demos, refit="newton")
+    with pytest.raises(InputError, match="refit"):
+        partition_evidence(task.mdp, task.features, demos, np.zeros(6, int), refit=None)
+
+
+def test_a_converged_search_stops_before_its_budget():
+    # A well-conditioned quadratic converges in a few steps; the record after the stop
+    # repeats the final value and moves nothing.
+    fun = lambda x: jnp.sum((x - jnp.arange(3.0)) ** 2 * jnp.array([1.0, 2.0, 3.0]))  # noqa: E731
+    point, values, moved = jax.jit(lambda x0: lbfgs_trace(fun, x0, evaluations=50))(jnp.zeros(3))
+    used = int(np.nonzero(np.asarray(moved))[0].max()) + 1
+    assert used < 25
+    np.testing.assert_allclose(np.asarray(point), [0.0, 1.0, 2.0], atol=1e-3)
+    assert np.all(np.asarray(values)[used:] == np.asarray(values)[used - 1])
+    assert np.all(np.diff(np.asarray(values)[1:]) <= 0)  # accepted values never rise
