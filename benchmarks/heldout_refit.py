@@ -24,7 +24,13 @@ and the default went back to `"optax"`, `"lbfgs"` an option. The twelfth set, se
 (`--twelfth`), fixed before any of it was run, reports the same comparison for the current
 version (the step cap only after a quasi-Newton step that backed off, at most
 `2 * merge_steps` evaluations, stopping once converged); it informs the option and does not
-change the default.
+change the default. (A review afterwards changed what a stalled search does, from stopping
+to restarting along the gradient; these sets were not rerun for it.)
+
+The committed `heldout_refit_eleventh.json` holds the first version's run (made by swapping
+`optax.lbfgs` out of `refit_one` in the child process; its rows have no `refit` key): running
+`--eleventh` again overwrites it with the current version's. `keep_lbfgs` in a file's decision
+is the rule's verdict on that set, not the default.
 
     python benchmarks/heldout_refit.py --eleventh   # the held-out set, 220-239
     python benchmarks/heldout_refit.py --twelfth    # the held-out set, 240-259

@@ -98,8 +98,8 @@ def propose_each(propose, current: Clustering, args, fresh) -> Clustering:
         return jax.lax.cond(new, lambda: propose(*arg), lambda: skipped)
 
     # lax.map, not vmap: unbatched, the branch skips the repeats, where vmap would refit
-    # every candidate (and, with optax's zoom line search, a while loop, run all of them to
-    # the slowest one's count: 3x slower for 4 candidates on CPU).
+    # every candidate and run each refit's while loop (optax's zoom line search, or
+    # minimize_lbfgs's) to the slowest one's count: 3x slower for 4 candidates on CPU.
     return jax.lax.map(one, (*args, fresh))
 
 

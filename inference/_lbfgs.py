@@ -16,7 +16,14 @@ No curvature (Wolfe) condition is enforced; a pair `(s, y)` enters the history o
 followed by the minimum of the quadratic through the values (clipped to [0.1, 0.5] of the
 step); an accepted one by the quasi-Newton step, capped at twice the step taken after a step
 that had to back off. `tests/test_lbfgs.py` checks it against closed forms, SciPy, and the
-optimum that `optax.lbfgs` reaches on EM's refits.
+optimum that `optax.lbfgs` reaches on EM's block-world refits.
+
+Limitation: there is no extrapolation (a zoom line search's expansion), so a trial is never
+longer than the quasi-Newton step. On a badly conditioned objective with a large offset (e.g.
+`1e3 + 1e4 x0^2 + 1e-2 (x1 - 10)^2`, float32) the first curvature pair scales the slow direction
+so small that an accepted step gains nothing above rounding and the search stops short, where
+`optax.lbfgs` gets there. EM's refits (conditioning up to about 1e3 in the probes) did not hit
+this, but it is why `"optax"` is the safer default for other objectives.
 """
 
 from __future__ import annotations
@@ -78,7 +85,7 @@ def _backtrack(search: _Search, value, slope):
 
 
 def minimize_lbfgs(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
-                   evaluations: int, memory: int = 10, rtol: float = 1e-7) -> jax.Array:
+                   evaluations: int, memory: int = 10, rtol: float | None = None) -> jax.Array:
     """Minimise `fun` from `start` with at most `evaluations` evaluations of its value and
     gradient.
 
@@ -87,8 +94,8 @@ def minimize_lbfgs(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
         start: `(D,)` start point.
         evaluations: the budget (static); the first evaluates `start`.
         memory: L-BFGS history length.
-        rtol: stop once an accepted step lowers `fun` by at most `rtol * |fun|` (the default
-            is float32's resolution: what is left is rounding).
+        rtol: stop once an accepted step lowers `fun` by at most `rtol * |fun|` (default: the
+            machine epsilon of `start`'s dtype, where what is left is rounding).
 
     Returns:
         `(D,)` the last point accepted (`start` if no trial decreased `fun`, e.g. where it
@@ -98,25 +105,32 @@ def minimize_lbfgs(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
 
 
 def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
-                evaluations: int, memory: int = 10, rtol: float = 1e-7):
+                evaluations: int, memory: int = 10, rtol: float | None = None):
     """`minimize_lbfgs` with its record: `(point (D,), values (E,), accepted (E,))`, the
     objective at the point after each evaluation and whether that evaluation moved it (the
     first, at `start`, counts as moved); entries after the stop repeat the last value and are
     False."""
+    if evaluations < 1 or memory < 1:
+        raise ValueError(f"evaluations and memory must be >= 1, got {evaluations}, {memory}")
+    if not jnp.issubdtype(start.dtype, jnp.floating):
+        raise ValueError(f"start must be floating point, got {start.dtype}")
     value_and_grad = jax.value_and_grad(fun)
     dim = start.shape[0]
     dtype = start.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    tol = eps if rtol is None else rtol
 
     def evaluate(carry):
         search, count, done, values, moves = carry
         trial = jnp.where(search.started, search.point + search.step * search.direction,
                           search.point)
         value, grad = value_and_grad(trial)
+        value, grad = value.astype(dtype), grad.astype(dtype)  # the carry keeps start's dtype
         slope = search.grad @ search.direction
         accepted = search.started & jnp.isfinite(value) & (
             value <= search.value + _ARMIJO * search.step * slope)
         moved = accepted | ~search.started  # the start point's evaluation is taken as is
-        done = accepted & (search.value - value <= rtol * jnp.abs(value))
+        done = accepted & (search.value - value <= tol * jnp.abs(value))
         s, y = trial - search.point, grad - search.grad
         sy = s @ y
         learn = accepted & (sy > 0)
@@ -141,11 +155,21 @@ def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
         unit = jnp.where(rho[0] > 0, jnp.where(capped, jnp.minimum(1.0, 2.0 * search.step), 1.0),
                          jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.linalg.norm(grad), 1e-30)))
         step = jnp.where(moved, unit, _backtrack(search, value_at_trial, slope))
-        # Also stop where backing off has left no step to take (rounding-level trials).
-        done = done | (~moved & (step < 1e-6))
-        search = _Search(jnp.where(moved, trial, search.point), value, grad,
-                         jnp.where(moved, direction, search.direction), step,
-                         s_hist, y_hist, rho, jnp.array(True), ~moved)
+        # Backing off has left no step that moves the point (at rounding level): a
+        # quasi-Newton search restarts along the bare gradient with its history cleared; a
+        # gradient search that gets there has converged.
+        point = jnp.where(moved, trial, search.point)
+        direction = jnp.where(moved, direction, search.direction)
+        stuck = ~moved & (step * jnp.max(jnp.abs(direction))
+                          <= eps * (1.0 + jnp.max(jnp.abs(point))))
+        restart = stuck & (rho[0] > 0)
+        done = done | (stuck & ~restart)
+        rho = jnp.where(restart, 0.0, rho)
+        direction = jnp.where(restart, -grad, direction)
+        step = jnp.where(restart, jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.linalg.norm(grad),
+                                                                     1e-30)), step)
+        search = _Search(point, value, grad, direction, step.astype(dtype),
+                         s_hist, y_hist, rho, jnp.array(True), ~moved & ~restart)
         return (search, count + 1, done, values.at[count].set(value),
                 moves.at[count].set(moved))
 

@@ -232,7 +232,8 @@ def fit_em(
         (K', D)`, `mixing (K',)`, `responsibilities (N, K')`, per-demonstration marginal
         log-likelihood; `history` = log-likelihood per iteration of the chosen run; `extras`
         holds `score`, `restart_scores`, `num_clusters_history`, `iterations`, `alpha`,
-        `nonparametric`, `max_clusters`, `prior_mean`, `prior_scale`, `temperature` and,
+        `nonparametric`, `max_clusters`, `prior_mean`, `prior_scale`, `temperature`,
+        `occam`, `refit` and,
         when `refine_rounds > 0` and the fit is non-parametric, `refinement` (`em_score`, the
         search's `steps`, and `accepted`: whether its clustering, or EM's partition re-scored
         from hard assignments where the search found nothing better, scored more than

@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from bcirl import InputError
-from bcirl.inference import fit_em, partition_evidence
+from bcirl.inference import fit_em, partition_evidence, refine_partition
 from bcirl.inference._em_moves import refit_one
 from bcirl.inference._em_step import EMConfig
 from bcirl.inference._laplace import demo_log_likelihood
@@ -109,6 +109,8 @@ def test_an_unknown_refit_optimiser_is_refused():
         fit_em(jax.random.key(0), task.mdp, task.features, demos, refit="newton")
     with pytest.raises(InputError, match="refit"):
         partition_evidence(task.mdp, task.features, demos, np.zeros(6, int), refit=None)
+    with pytest.raises(InputError, match="refit"):
+        refine_partition(task.mdp, task.features, demos, np.zeros(6, int), refit="LBFGS")
 
 
 def test_a_converged_search_stops_before_its_budget():
@@ -121,3 +123,21 @@ def test_a_converged_search_stops_before_its_budget():
     np.testing.assert_allclose(np.asarray(point), [0.0, 1.0, 2.0], atol=1e-3)
     assert np.all(np.asarray(values)[used:] == np.asarray(values)[used - 1])
     assert np.all(np.diff(np.asarray(values)[1:]) <= 0)  # accepted values never rise
+
+
+def test_large_gradients_and_batches_still_converge():
+    # The bare-gradient first step is 1 / |g| long: with |g| = 1e5 its first trial overshoots
+    # and the backtracked step is tiny in absolute terms, which must not read as convergence.
+    stiff = jax.jit(lambda x0: minimize_lbfgs(lambda x: 1e6 * jnp.sum(x ** 2), x0,
+                                              evaluations=60))
+    assert abs(float(stiff(jnp.array([0.05]))[0])) < 1e-4
+    # vmap over starts gives the sequential answers.
+    fun = lambda x: jnp.sum((x - 1.0) ** 2 * jnp.array([1.0, 10.0])) + jnp.sum(x) ** 2  # noqa: E731
+    starts = jnp.array([[0.0, 0.0], [3.0, -2.0], [-5.0, 4.0]])
+    batched = jax.jit(jax.vmap(lambda x0: minimize_lbfgs(fun, x0, evaluations=40)))(starts)
+    for x0, x in zip(starts, batched, strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(minimize_lbfgs(fun, x0,
+                                                                            evaluations=40)),
+                                   atol=1e-5)
+    with pytest.raises(ValueError, match="evaluations and memory"):
+        minimize_lbfgs(fun, jnp.zeros(2), evaluations=0)
