@@ -58,7 +58,7 @@ def _enable_compilation_cache(args) -> None:
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
 #: (flags such as --allow-impossible: default False, refused when set)
 _METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "refine_rounds",
-                   "occam", "prior_scale",
+                   "occam", "refit", "prior_scale",
                    "temperature", "num_chains", "num_warmup", "num_samples", "partition",
                    "proposal_scale", "allow_impossible")
 
@@ -262,6 +262,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "maximise (em; for svi and nuts, of their EM start): the empirical "
                           "Fisher (default) or the exact Hessian of each cluster's "
                           "log-likelihood (slower at many features)")
+    fit.add_argument("--refit", choices=("optax", "lbfgs"), default=None,
+                     help="the optimiser of EM's L-BFGS refits (em; for svi and nuts, of their "
+                          "EM start): optax's with a zoom line search (default) or bcirl's "
+                          "one-evaluation-site L-BFGS, which compiles a fit about 30%% faster "
+                          "and can reach another partition")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
                      help="sd of the Gaussian prior over each cluster's weights (bayes, nuts), "
                           "in (0, 1e6] (default 1)")

@@ -65,28 +65,32 @@ def _margin(key, mdp, features, demos, *, allow_impossible: bool = False):
 
 def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
         max_iterations: int = 100, restarts: int = 4, refine_rounds: int = 3,
-        occam: str = "fisher", allow_impossible: bool = False):
+        occam: str = "fisher", refit: str = "optax", allow_impossible: bool = False):
     return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
                   max_iterations=max_iterations, restarts=restarts,
-                  refine_rounds=refine_rounds, occam=occam, allow_impossible=allow_impossible)
+                  refine_rounds=refine_rounds, occam=occam, refit=refit,
+                  allow_impossible=allow_impossible)
 
 
-def _with_occam(result: IRLResult, occam: str) -> IRLResult:
-    """`result` with its EM start's Occam factor in the extras (`summary.json`'s `occam`)."""
-    return dataclasses.replace(result, extras={**result.extras, "occam": occam})
+def _with_em_start(result: IRLResult, occam: str, refit: str) -> IRLResult:
+    """`result` with its EM start's Occam factor and refit optimiser in the extras
+    (`summary.json`'s `occam` and `refit`)."""
+    return dataclasses.replace(result, extras={**result.extras, "occam": occam,
+                                               "refit": refit})
 
 
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
-         refine_rounds: int = 3, occam: str = "fisher", allow_impossible: bool = False):
+         refine_rounds: int = 3, occam: str = "fisher", refit: str = "optax",
+         allow_impossible: bool = False):
     """SVI from two starts, the annealed one and an EM fit with the same prior (refined by
     `refine_rounds`, its evidence's Occam factor by `occam`); the higher AutoNormal ELBO wins
     (the annealed start alone over-splits on the block worlds)."""
     em = fit_em(jax.random.fold_in(jax.random.split(key)[0], 1), mdp, features, demos,
                 max_clusters=max_clusters, alpha=alpha, refine_rounds=refine_rounds,
-                occam=occam, allow_impossible=allow_impossible)
-    return _with_occam(fit_svi(key, mdp, features, demos, max_clusters=max_clusters,
+                occam=occam, refit=refit, allow_impossible=allow_impossible)
+    return _with_em_start(fit_svi(key, mdp, features, demos, max_clusters=max_clusters,
                                alpha=alpha, init=("anneal", em),
-                               allow_impossible=allow_impossible), occam)
+                               allow_impossible=allow_impossible), occam, refit)
 
 
 def _bayes(key, mdp, features, demos, *, prior_scale: float = 1.0, temperature: float = 1.0,
@@ -100,19 +104,20 @@ def _bayes(key, mdp, features, demos, *, prior_scale: float = 1.0, temperature: 
 def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
           prior_scale: float = 1.0, temperature: float = 1.0, num_chains: int = 4,
           num_warmup: int = 500, num_samples: int = 500, refine_rounds: int = 3,
-          occam: str = "fisher", allow_impossible: bool = False):
+          occam: str = "fisher", refit: str = "optax", allow_impossible: bool = False):
     """NUTS on the DP mixture, its chains started at an EM fit with the same prior (refined
     by `refine_rounds`; from the prior mean, chains of a DP mixture settle in different
     partitions, which no relabelling can reconcile)."""
     em = fit_em(jax.random.fold_in(key, 1), mdp, features, demos, max_clusters=max_clusters,
                 alpha=alpha, prior_scale=prior_scale, temperature=temperature,
-                refine_rounds=refine_rounds, occam=occam, allow_impossible=allow_impossible)
-    return _with_occam(fit_nuts(key, mdp, features, demos, model="dp", init=em,
+                refine_rounds=refine_rounds, occam=occam, refit=refit,
+                allow_impossible=allow_impossible)
+    return _with_em_start(fit_nuts(key, mdp, features, demos, model="dp", init=em,
                                 max_clusters=max_clusters, alpha=alpha,
                                 prior_scale=prior_scale, temperature=temperature,
                                 num_chains=num_chains, num_warmup=num_warmup,
                                 num_samples=num_samples, allow_impossible=allow_impossible),
-                       occam)
+                       occam, refit)
 
 
 def _check_not_diverged(result, partition: str, num_samples: int) -> None:
@@ -195,15 +200,16 @@ METHODS: dict[str, Method] = {
     "margin": Method(_margin, ("allow_impossible",),
                      "projection-method apprenticeship learning (baseline)"),
     "em": Method(_em, ("max_clusters", "alpha", "max_iterations", "restarts",
-                       "refine_rounds", "occam", "allow_impossible"),
+                       "refine_rounds", "occam", "refit", "allow_impossible"),
                  "behaviour clustering, Dirichlet-process mixture by EM"),
-    "svi": Method(_svi, ("max_clusters", "alpha", "refine_rounds", "occam", "allow_impossible"),
+    "svi": Method(_svi, ("max_clusters", "alpha", "refine_rounds", "occam", "refit",
+                         "allow_impossible"),
                   "behaviour clustering, Dirichlet-process mixture by SVI (posterior), started "
                   "from annealing and from an EM fit"),
     "bayes": Method(_bayes, _SAMPLER + ("allow_impossible",),
                     "Bayesian IRL, one reward, posterior by NUTS (writes posterior.nc)"),
     "nuts": Method(_nuts, ("max_clusters", "alpha") + _SAMPLER
-                   + ("refine_rounds", "occam", "allow_impossible"),
+                   + ("refine_rounds", "occam", "refit", "allow_impossible"),
                    "behaviour clustering, Dirichlet-process mixture, posterior by NUTS started "
                    "from an EM fit, draws relabelled (writes posterior.nc)"),
     "trajectory": Method(_trajectory, ("partition", "l2", "max_iterations", "proposal_scale"),

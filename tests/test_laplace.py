@@ -206,7 +206,7 @@ def test_the_command_line_passes_occam_to_em(small_em, tmp_path):
 
 @pytest.mark.parametrize("name, fitter", [("svi", "fit_svi"), ("nuts", "fit_nuts")])
 def test_svi_and_nuts_pass_occam_to_their_em_start_and_record_it(monkeypatch, name, fitter):
-    """The plumbing only (the fits are stand-ins): `occam` reaches the EM start and the
+    """The plumbing only (the fits are stand-ins): `occam` and `refit` reach the EM start and the
     result's extras; the em method itself is tested end to end above."""
     from bcirl.inference import methods
     from bcirl.inference.results import IRLResult
@@ -217,6 +217,7 @@ def test_svi_and_nuts_pass_occam_to_their_em_start_and_record_it(monkeypatch, na
                       feature_names=("a", "b"), extras={"kept": 1})
     monkeypatch.setattr(methods, "fit_em", lambda *a, **kw: seen.update(kw) or "em start")
     monkeypatch.setattr(methods, fitter, lambda *a, **kw: dummy)
-    result = methods.METHODS[name].fit(jax.random.key(0), None, None, None, occam="hessian")
-    assert seen["occam"] == "hessian"
-    assert result.extras == {"kept": 1, "occam": "hessian"}
+    result = methods.METHODS[name].fit(jax.random.key(0), None, None, None, occam="hessian",
+                                       refit="lbfgs")
+    assert seen["occam"] == "hessian" and seen["refit"] == "lbfgs"
+    assert result.extras == {"kept": 1, "occam": "hessian", "refit": "lbfgs"}
