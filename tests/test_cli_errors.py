@@ -161,12 +161,10 @@ def test_sampler_options_are_refused_for_methods_that_ignore_them(tmp_path, one_
     line = one_line_error([*FIT, "--refine-rounds", "0", "--out", str(tmp_path / "o")])
     assert line.endswith("--refine-rounds is not an option of --method maxent (it applies to: "
                          "em, svi, nuts)")
-    line = one_line_error([*FIT, "--occam", "hessian", "--out", str(tmp_path / "o")])
-    assert line.endswith("--occam is not an option of --method maxent (it applies to: em, svi, "
-                         "nuts)")
-    line = one_line_error([*FIT, "--refit", "lbfgs", "--out", str(tmp_path / "o")])
-    assert line.endswith("--refit is not an option of --method maxent (it applies to: em, svi, "
-                         "nuts)")
+    for flag, value in (("--occam", "hessian"), ("--refit", "lbfgs")):
+        line = one_line_error([*FIT, flag, value, "--out", str(tmp_path / "o")])
+        assert line.endswith(f"{flag} is not an option of --method maxent (it applies to: em, "
+                             "svi, nuts)")
     assert not (tmp_path / "o").exists()
     # The mixtures' options used to have defaults and were silently ignored by maxent.
     line = one_line_error([*FIT, "--alpha", "2", "--out", str(tmp_path / "o")])

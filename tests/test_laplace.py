@@ -181,8 +181,10 @@ def test_a_demonstration_of_zero_responsibility_adds_no_curvature():
     np.testing.assert_allclose(one, ref, rtol=1e-5, atol=1e-6)
 
 
-def test_the_command_line_passes_occam_to_em(small_em, tmp_path):
-    """`bcirl fit --method em --occam hessian` fits what `fit_em(occam="hessian")` fits."""
+@pytest.mark.parametrize("flag, value", [("occam", "hessian"), ("refit", "lbfgs")])
+def test_the_command_line_passes_em_options_to_em(small_em, tmp_path, flag, value):
+    """`bcirl fit --method em --occam hessian` fits what `fit_em(occam="hessian")` fits, and
+    `--refit lbfgs` what `fit_em(refit="lbfgs")` fits; summary.json records the option."""
     import json
 
     from bcirl import cli
@@ -194,12 +196,12 @@ def test_the_command_line_passes_occam_to_em(small_em, tmp_path):
     args = ["--max-clusters", "3", "--restarts", "1", "--max-iterations", "8",
             "--refine-rounds", "0"]
     assert cli.main(["--no-cache", "fit", "--mdp", str(tmp_path / "mdp.npz"), "--demos",
-                     str(tmp_path / "demos.npz"), "--method", "em", *args, "--occam", "hessian",
+                     str(tmp_path / "demos.npz"), "--method", "em", *args, f"--{flag}", value,
                      "--out", str(tmp_path / "fit")]) == 0
     summary = json.loads((tmp_path / "fit" / "summary.json").read_text())
-    assert summary["occam"] == "hessian"
+    assert summary[flag] == value
     direct = fit_em(jax.random.key(0), task.mdp, task.features, demos, max_clusters=3,
-                    restarts=1, max_iterations=8, refine_rounds=0, occam="hessian")
+                    restarts=1, max_iterations=8, refine_rounds=0, **{flag: value})
     np.testing.assert_allclose(summary["weights"], direct.weights, rtol=1e-5, atol=1e-5)
     assert summary["score"] == pytest.approx(direct.extras["score"], rel=1e-6)
 

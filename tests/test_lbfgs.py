@@ -142,25 +142,3 @@ def test_large_gradients_and_batches_still_converge():
     with pytest.raises(ValueError, match="evaluations and memory"):
         minimize_lbfgs(fun, jnp.zeros(2), evaluations=0)
 
-
-def test_the_command_line_passes_refit_to_em(small_em, tmp_path):
-    """`bcirl fit --method em --refit lbfgs` fits what `fit_em(refit="lbfgs")` fits."""
-    import json
-
-    from bcirl import cli
-    from bcirl.models import save_demos, save_mdp
-
-    task, demos, _ = small_em.data(1)
-    save_mdp(tmp_path / "mdp.npz", task.mdp, task.features)
-    save_demos(tmp_path / "demos.npz", demos)
-    args = ["--max-clusters", "3", "--restarts", "1", "--max-iterations", "8",
-            "--refine-rounds", "0"]
-    assert cli.main(["--no-cache", "fit", "--mdp", str(tmp_path / "mdp.npz"), "--demos",
-                     str(tmp_path / "demos.npz"), "--method", "em", *args, "--refit", "lbfgs",
-                     "--out", str(tmp_path / "fit")]) == 0
-    summary = json.loads((tmp_path / "fit" / "summary.json").read_text())
-    assert summary["refit"] == "lbfgs"
-    direct = fit_em(jax.random.key(0), task.mdp, task.features, demos, max_clusters=3,
-                    restarts=1, max_iterations=8, refine_rounds=0, refit="lbfgs")
-    np.testing.assert_allclose(summary["weights"], direct.weights, rtol=1e-5, atol=1e-5)
-    assert summary["score"] == pytest.approx(direct.extras["score"], rel=1e-6)
