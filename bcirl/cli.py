@@ -18,6 +18,8 @@ import numpy as np
 
 from bcirl.argtypes import number as _number
 from bcirl.argtypes import seed as _seed
+from bcirl.inference._em_moves import REFIT_OPTIMIZERS
+from bcirl.inference._laplace import OCCAM_CURVATURES
 from bcirl.inference.methods import METHODS
 from bcirl.models import InputError
 from bcirl.outputs import check_output, staged_output, write_json
@@ -257,12 +259,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="rounds of greedy refinement of EM's clustering under its own "
                           "objective (em; for svi and nuts, of their EM start), in [0, 100]; "
                           "0 turns it off (default 3)")
-    fit.add_argument("--occam", choices=("fisher", "hessian"), default=None,
+    fit.add_argument("--occam", choices=OCCAM_CURVATURES, default=None,
                      help="the Occam factor of the Laplace evidence EM's moves and refinement "
                           "maximise (em; for svi and nuts, of their EM start): the empirical "
                           "Fisher (default) or the exact Hessian of each cluster's "
                           "log-likelihood (slower at many features)")
-    fit.add_argument("--refit", choices=("optax", "lbfgs"), default=None,
+    fit.add_argument("--refit", choices=REFIT_OPTIMIZERS, default=None,
                      help="the optimiser of EM's L-BFGS refits (em; for svi and nuts, of their "
                           "EM start): optax's with a zoom line search (default) or bcirl's "
                           "one-evaluation-site L-BFGS, which compiles a fit about 30%% faster "

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from bcirl.models import InputError
+from bcirl.models._validation import one_of
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
@@ -145,10 +145,7 @@ REFIT_OPTIMIZERS = ("optax", "lbfgs")
 
 def check_refit(refit) -> str:
     """`refit` (one of `REFIT_OPTIMIZERS`), or `InputError`."""
-    if not isinstance(refit, str) or refit not in REFIT_OPTIMIZERS:
-        raise InputError(f"refit must be one of {', '.join(map(repr, REFIT_OPTIMIZERS))}, "
-                         f"got {refit!r}")
-    return refit
+    return one_of("refit", refit, REFIT_OPTIMIZERS)
 
 
 def refit_one(w0, resp_col, problem, config):

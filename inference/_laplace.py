@@ -32,7 +32,8 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln
 
-from bcirl.models import InputError, log_likelihood
+from bcirl.models import log_likelihood
+from bcirl.models._validation import one_of
 from bcirl.models.mixture import log_gaussian_prior, mixture_log_likelihood
 
 __all__ = ["OCCAM_CURVATURES", "check_occam", "demo_log_likelihood", "total_log_likelihood",
@@ -46,10 +47,7 @@ def check_occam(occam) -> str:
     """`occam` (one of `OCCAM_CURVATURES`), or `InputError`. `fit_em`, `refine_partition`
     and `partition_evidence` check it first; `occam_curvature` again at trace time, for an
     `EMConfig` built by hand."""
-    if not isinstance(occam, str) or occam not in OCCAM_CURVATURES:
-        raise InputError(f"occam must be one of {', '.join(map(repr, OCCAM_CURVATURES))}, "
-                         f"got {occam!r}")
-    return occam
+    return one_of("occam", occam, OCCAM_CURVATURES)
 
 
 def demo_log_likelihood(problem, temperature):

@@ -120,6 +120,9 @@ def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
     eps = float(jnp.finfo(dtype).eps)
     tol = eps if rtol is None else rtol
 
+    def gradient_step(grad):  # a bare-gradient trial moves at most unit length
+        return jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.linalg.norm(grad), 1e-30))
+
     def evaluate(carry):
         search, count, done, values, moves = carry
         trial = jnp.where(search.started, search.point + search.step * search.direction,
@@ -153,7 +156,7 @@ def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
         # unit length.
         capped = accepted & search.backed_off & (search.rho[0] > 0)
         unit = jnp.where(rho[0] > 0, jnp.where(capped, jnp.minimum(1.0, 2.0 * search.step), 1.0),
-                         jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.linalg.norm(grad), 1e-30)))
+                         gradient_step(grad))
         step = jnp.where(moved, unit, _backtrack(search, value_at_trial, slope))
         # Backing off has left no step that moves the point (at rounding level): a
         # quasi-Newton search restarts along the bare gradient with its history cleared; a
@@ -166,8 +169,7 @@ def lbfgs_trace(fun: Callable[[jax.Array], jax.Array], start: jax.Array, *,
         done = done | (stuck & ~restart)
         rho = jnp.where(restart, 0.0, rho)
         direction = jnp.where(restart, -grad, direction)
-        step = jnp.where(restart, jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.linalg.norm(grad),
-                                                                     1e-30)), step)
+        step = jnp.where(restart, gradient_step(grad), step)
         search = _Search(point, value, grad, direction, step.astype(dtype),
                          s_hist, y_hist, rho, jnp.array(True), ~moved & ~restart)
         return (search, count + 1, done, values.at[count].set(value),

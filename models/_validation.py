@@ -188,6 +188,14 @@ def positive_int(name: str, value, *, cap: int | None = None, hint: str = "") ->
     return value
 
 
+def one_of(name: str, value, choices: tuple[str, ...]) -> str:
+    """`value` if it is one of the strings `choices`, else `InputError` listing them."""
+    if not isinstance(value, str) or value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(map(repr, choices))}, "
+                         f"got {value!r}")
+    return value
+
+
 def integer_in(name: str, value, low: int, high: int | None = None) -> int:
     """`value` as an int in `[low, high]` (`>= low` without `high`). Strict: an int or NumPy
     integer only (no bools, no whole floats: a count of 2.0 lanes is a mistake to report)."""
