@@ -18,7 +18,7 @@ import numpy as np
 
 from bcirl.argtypes import number as _number
 from bcirl.argtypes import seed as _seed
-from bcirl.inference._em_moves import REFIT_OPTIMIZERS
+from bcirl.inference._em_refits import REFIT_OPTIMIZERS
 from bcirl.inference._laplace import OCCAM_CURVATURES
 from bcirl.inference.methods import METHODS
 from bcirl.models import InputError

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcirl.inference import adjusted_rand_index
-from bcirl.inference._em_moves import refit_one
+from bcirl.inference._em_refits import refit_one
 from bcirl.inference._em_step import EMConfig
 from bcirl.inference._laplace import (
     demo_gradients,

@@ -24,12 +24,21 @@ from ._em_moves import (
     cluster_loglik,
     crp_log_prior,
     log_mixing,
-    merge_test,
-    propose_cluster,
-    reassign_test,
     refresh,
     total_log_likelihood,
 )
+from ._em_proposals import (
+    Draws,
+    Scored,
+    merge_finish,
+    merge_jobs,
+    num_jobs,
+    open_jobs,
+    reassign_finish,
+    reassign_jobs,
+    score_current,
+)
+from ._em_refits import RefitJobs, run_refits
 from ._em_seed import demo_directions, fit_weights, kmeans_assign, make_adam
 from .base import Algorithm, IRLProblem, any_run, static_partial
 
@@ -222,23 +231,23 @@ def _fit_kw(config: EMConfig):
                 prior_scale=config.prior_scale, temperature=config.temperature)
 
 
-def _every(period, phase, iteration, move, key, clustering, problem, config):
-    """`move(key, clustering, problem, config)` at iterations `phase (mod period)`, else
-    nothing; returns `(clustering, accepted)`. A real branch (`lax.cond`): under the driver's
-    `vmap` over restarts the clock, and so the predicate, is shared."""
+class _Phase(NamedTuple):
+    """One move of a non-parametric iteration, in the stages `_nonparametric` runs around its
+    one refit site (see `_em_proposals`).
 
-    def run(c):
-        c, info = move(key, c, problem, config)
-        return c, info.accepted
+    due: scalar bool, whether the move runs this iteration (unbatched: a real branch).
+    scored: scalar bool, whether the move scores the current clustering first (the tests).
+    need_grads: scalar bool, whether that score also needs the per-demonstration gradients.
+    prepare: `(clustering, scored) -> (RefitJobs, Draws)`.
+    finish: `(clustering, opt_state, scored, draws, jobs, refits) -> (clustering, opt_state,
+        changed)`.
+    """
 
-    return jax.lax.cond(iteration % period == phase, run,
-                        lambda c: (c, jnp.array(False)), clustering)
-
-
-def _reassign(key, clustering, problem, config):
-    """`reassign_test` from one more E-step under the clustering's current mass."""
-    resp, _ = refresh(clustering.loglik, clustering.mass, clustering.active, problem.demo_mask)
-    return reassign_test(key, clustering._replace(resp=resp), problem, config)
+    due: jax.Array
+    scored: bool
+    need_grads: bool
+    prepare: object
+    finish: object
 
 
 def _parametric(key, state, problem, config):
@@ -256,6 +265,11 @@ def _parametric(key, state, problem, config):
 
 
 def _nonparametric(key, state, problem, config):
+    """The CRP E-step with a candidate cluster, resampling and the M-step, then the merge test
+    (every `merge_every` iterations) and the split-and-merge test (every `reassign_every`):
+    three phases of one `fori_loop` whose `lax.switch`es pick each phase's stages, so that
+    the refits of all three go through one `run_refits` (one traced L-BFGS, not three) and
+    the tests' gradients and evidence through one `score_current`."""
     opt = make_adam(config.learning_rate)
     mask = problem.demo_mask
     fit_kw = _fit_kw(config)
@@ -263,50 +277,106 @@ def _nonparametric(key, state, problem, config):
     num_slots, d = state.weights.shape
     slots = jnp.arange(num_slots)
     active = state.active
-    # 1. CRP E-step with one candidate new cluster in a free slot.
     can_open = ~jnp.all(active) & state.explore
     new_slot = (slots == jnp.argmin(active)) & can_open
     loglik = cluster_loglik(problem, state.weights, config.temperature)
     r_old = cluster_responsibilities(log_mixing(state.mass, active), loglik) * mask[:, None]
-    # A real branch under the driver's vmap: proposed when any restart can open a cluster,
-    # used only by those that can (`new_slot`).
-    w_new, ll_new = jax.lax.cond(
-        any_run(can_open),
-        lambda: propose_cluster(k_new, state.weights, state.mass, active, r_old, problem,
-                                config),
-        lambda: (state.weights[0], loglik[:, 0]))
-    weights = jnp.where(new_slot[:, None], w_new, state.weights)
-    loglik = jnp.where(new_slot[None, :], ll_new[:, None], loglik)
-    log_prior = crp_log_prior(state.mass, active, r_old, new_slot, config.alpha)
-    resp = cluster_responsibilities(log_prior, loglik)
-    # 2. Weighted resampling: keep the clusters that some demonstration draws (padding draws
-    # nothing).
-    alive = active | new_slot
-    if config.resample:
-        draws = jax.random.categorical(k_res, jnp.log(jnp.maximum(resp, 1e-38)), axis=1)
-        alive = alive & (jnp.zeros(num_slots, mask.dtype).at[draws].add(mask) > 0)
-    resp = jnp.where(alive[None, :], resp, 0.0)
-    resp = resp / jnp.maximum(resp.sum(axis=1, keepdims=True), 1e-30) * mask[:, None]
-    opened = jnp.any(new_slot & alive)
-    opt_state = _reset_rows(state.opt_state, new_slot, jax.vmap(opt.init)(weights))
-    # 3. M-step, all clusters together.
-    weights, opt_state = fit_weights(weights, opt_state, resp, alive, problem,
-                                     steps=config.inner_steps, **fit_kw)
-    loglik = cluster_loglik(problem, weights, config.temperature)
-    resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
-    ll = total_log_likelihood(mask, log_mixing(mass, alive), loglik)
-    clustering = Clustering(weights, mass, alive, loglik, resp, ll, state.score)
-    merged = moved = jnp.array(False)
+    no_draws = Draws(*(jnp.zeros(config.merge_candidates, t) for t in
+                       (jnp.int32, jnp.int32, bool, bool)))
+
+    def open_prepare(c, scored):
+        # Proposed when any restart can open a cluster (an unbatched predicate under the
+        # driver's vmap), used only by those that can (`new_slot`).
+        return open_jobs(k_new, c.weights, c.mass, c.active, c.resp, problem, config,
+                         proposing=any_run(can_open)), no_draws
+
+    def open_finish(c, opt_state, scored, draws, jobs, refits):
+        # 1. CRP E-step with the candidate new cluster in a free slot.
+        weights = jnp.where(new_slot[:, None], refits.weights[0], c.weights)
+        ll_new = jnp.where(new_slot[None, :], refits.loglik[0][:, None], c.loglik)
+        log_prior = crp_log_prior(c.mass, active, r_old, new_slot, config.alpha)
+        resp = cluster_responsibilities(log_prior, ll_new)
+        # 2. Weighted resampling: keep the clusters that some demonstration draws (padding
+        # draws nothing).
+        alive = active | new_slot
+        if config.resample:
+            draws = jax.random.categorical(k_res, jnp.log(jnp.maximum(resp, 1e-38)), axis=1)
+            alive = alive & (jnp.zeros(num_slots, mask.dtype).at[draws].add(mask) > 0)
+        resp = jnp.where(alive[None, :], resp, 0.0)
+        resp = resp / jnp.maximum(resp.sum(axis=1, keepdims=True), 1e-30) * mask[:, None]
+        opened = jnp.any(new_slot & alive)
+        opt_state = _reset_rows(opt_state, new_slot, jax.vmap(opt.init)(weights))
+        # 3. M-step, all clusters together.
+        weights, opt_state = fit_weights(weights, opt_state, resp, alive, problem,
+                                         steps=config.inner_steps, **fit_kw)
+        loglik = cluster_loglik(problem, weights, config.temperature)
+        resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
+        ll = total_log_likelihood(mask, log_mixing(mass, alive), loglik)
+        return Clustering(weights, mass, alive, loglik, resp, ll, c.score), opt_state, opened
+
+    def test_finish(finish):
+        def run(c, opt_state, scored, draws, jobs, refits):
+            c, info = finish(c, scored, draws, jobs, refits, problem, config)
+            return c, opt_state, info.accepted
+        return run
+
+    def reassign_prepare(c, scored):
+        return reassign_jobs(jax.random.fold_in(k_merge, 1), c, scored, problem, config)
+
+    phases = [_Phase(jnp.array(True), False, False, open_prepare, open_finish)]
     if config.merge:
         # 4. Merge test every `merge_every` iterations (Occam's razor). The clock is shared
-        # by vmapped restarts, so this stays a real branch under `vmap`.
-        clustering, merged = _every(config.merge_every, 0, state.iteration, merge_test,
-                                    k_merge, clustering, problem, config)
-    if config.merge and config.reassign_every > 0:
-        # 5. Split-and-merge test every `reassign_every` iterations.
-        clustering, moved = _every(config.reassign_every, config.reassign_every - 1,
-                                   state.iteration, _reassign, jax.random.fold_in(k_merge, 1),
-                                   clustering, problem, config)
+        # by vmapped restarts, so the test stays a real branch under `vmap`.
+        phases.append(_Phase(state.iteration % config.merge_every == 0, True,
+                             config.occam == "fisher",
+                             lambda c, scored: merge_jobs(k_merge, c, problem, config),
+                             test_finish(merge_finish)))
+        if config.reassign_every > 0:
+            # 5. Split-and-merge test every `reassign_every` iterations, from one more
+            # E-step under the clustering's current mass.
+            phases.append(_Phase(
+                state.iteration % config.reassign_every == config.reassign_every - 1, True,
+                True, reassign_prepare, test_finish(reassign_finish)))
+
+    n, r = mask.shape[0], num_jobs(config)
+    idle_jobs = RefitJobs(jnp.zeros((r, d), state.weights.dtype),
+                          jnp.zeros((r, n), state.weights.dtype), jnp.zeros(r, bool),
+                          jnp.array(0, jnp.int32), jnp.array(False))
+    idle_scored = Scored(jnp.zeros((num_slots, n, d), state.weights.dtype),
+                         jnp.zeros((num_slots, d, d), state.weights.dtype),
+                         jnp.zeros((), state.weights.dtype))
+
+    def phase(p, carry):
+        c, opt_state, changed = carry
+        due = jnp.stack([ph.due for ph in phases])[p]
+        if len(phases) > 2:  # the split-and-merge test starts from one more E-step
+            resp, _ = refresh(c.loglik, c.mass, c.active, mask)
+            c_in = c._replace(resp=jnp.where(p == 2, resp, c.resp))
+        else:
+            c_in = c
+        scored = jax.lax.cond(
+            due & jnp.array([ph.scored for ph in phases])[p],
+            lambda: score_current(c_in, problem, config,
+                                  jnp.array([ph.need_grads for ph in phases])[p]),
+            lambda: idle_scored)
+        jobs, draws = jax.lax.cond(
+            due, lambda: jax.lax.switch(p, [ph.prepare for ph in phases], c_in, scored),
+            lambda: (idle_jobs, no_draws))
+        refits = run_refits(jobs, problem, config)  # the iteration's one refit site
+
+        def finish():
+            return jax.lax.switch(p, [ph.finish for ph in phases], c_in, opt_state, scored,
+                                  draws, jobs, refits)
+
+        c2, opt_state, moved = jax.lax.cond(due, finish,
+                                            lambda: (c, opt_state, jnp.array(False)))
+        return c2, opt_state, changed.at[p].set(moved)
+
+    start = Clustering(state.weights, state.mass, active, loglik, r_old, state.log_likelihood,
+                       state.score)
+    clustering, opt_state, changed = jax.lax.fori_loop(
+        0, len(phases), phase, (start, state.opt_state, jnp.zeros(3, bool)))
+    opened, merged, moved = changed[0], changed[1], changed[2]
     weights, alive, ll, score = (clustering.weights, clustering.active,
                                  clustering.log_likelihood, clustering.score)
     mass = jnp.where(alive, clustering.mass, 0.0)

@@ -35,7 +35,9 @@ directions, see `_em_seed`), then settles with no new clusters, and polishes eac
 L-BFGS. EM finds local optima: `fit_em` runs `restarts` seeds and keeps the best evidence.
 
 The iteration itself (`init`, `step`, `done`: the algorithm protocol of `base`) lives in
-`_em_step`; this module runs it with the shared driver, restarts one after another (or side
+`_em_step`, which runs steps 1-5 as phases of one loop so that all their L-BFGS refits go
+through one traced site (`_em_refits.run_refits`; the moves are in `_em_proposals`); this
+module runs it with the shared driver, restarts one after another (or side
 by side under `vmap`), one compiled program per configuration and shape, reused by later
 fits.
 """
@@ -59,7 +61,8 @@ from ._clustering import (
     default_min_mass,
     keep_clusters,
 )
-from ._em_moves import check_refit, log_evidence, polish
+from ._em_moves import log_evidence, polish
+from ._em_refits import check_refit
 from ._em_step import EMConfig, EMInfo, EMState, done, em_algorithm, init, step
 from .base import make_problem, run
 from .refine import refine_partition

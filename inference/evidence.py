@@ -19,7 +19,8 @@ import numpy as np
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
 from ._clustering import check_clustering_inputs, check_counts, check_occam
-from ._em_moves import check_refit, cluster_loglik, polish, refit_one, refresh
+from ._em_moves import cluster_loglik, polish, refresh
+from ._em_refits import check_refit, refit_one
 from ._em_step import EMConfig, EMState
 from .base import make_problem
 

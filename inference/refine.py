@@ -39,7 +39,8 @@ from bcirl.models import Demonstrations, Features, TabularMDP
 from bcirl.models.mixture import cluster_log_likelihoods, log_gaussian_prior
 
 from ._clustering import check_counts
-from ._em_moves import demo_log_likelihood, refit_one
+from ._em_moves import demo_log_likelihood
+from ._em_refits import refit_one
 from ._em_step import EMConfig
 from .base import make_problem
 from .evidence import partition_evidence

@@ -27,10 +27,10 @@ from bcirl.inference._em_moves import (
     demo_gradients,
     log_evidence,
     log_mixing,
-    reassign_test,
-    refit_one,
     refresh,
 )
+from bcirl.inference._em_proposals import reassign_test
+from bcirl.inference._em_refits import refit_one
 from bcirl.inference._laplace import fisher_curvature, occam_curvature
 from bcirl.inference.base import make_problem
 from bcirl.inference.em import EMConfig, init, step

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from bcirl import InputError
 from bcirl.inference import fit_em, partition_evidence, refine_partition
-from bcirl.inference._em_moves import refit_one
+from bcirl.inference._em_refits import refit_one
 from bcirl.inference._em_step import EMConfig
 from bcirl.inference._laplace import demo_log_likelihood
 from bcirl.inference._lbfgs import lbfgs_trace, minimize_lbfgs
