@@ -2,7 +2,7 @@
 `refit="optax"` (the default).
 
 Every EM move, the final polish and the refinement's scores refit a cluster's reward by
-L-BFGS (`_em_moves.refit_one`): by default `optax.lbfgs` with its zoom line search,
+L-BFGS (`_em_refits.refit_one`): by default `optax.lbfgs` with its zoom line search,
 `merge_steps` iterations; with `fit_em(refit="lbfgs")` `_lbfgs.minimize_lbfgs`, at most
 `2 * merge_steps` evaluations, which compiles the likelihood's gradient once instead of three
 times (`bench_fit_overhead.py` has the compile times). Both reach the same optimum to float32

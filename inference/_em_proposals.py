@@ -6,7 +6,7 @@ A move draws its candidates, hands the rewards they need refitted to `_em_refits
 as `RefitJobs`, and scores the candidate clusterings from the refits. `_em_step` runs the
 moves of an iteration as phases of one loop whose single `run_refits` serves them all, so
 the iteration's program traces the refit (the costliest part to compile) once, not once per
-move. `merge_test` and `reassign_test` compose the stages of one move, for direct use.
+move. `merge_test` and `reassign_test` compose the stages of one test, for direct use.
 
 The tests are `(key, Clustering, problem, config) -> (Clustering, MoveInfo)`: they score
 candidate clusterings by the Laplace evidence and keep the best one iff it beats the current
@@ -35,8 +35,7 @@ from ._em_refits import RefitJobs, Refits, run_refits
 from ._laplace import demo_gradients, log_evidence, occam_curvature
 
 __all__ = ["Scored", "Draws", "num_jobs", "score_current", "open_jobs", "merge_jobs",
-           "merge_finish", "reassign_jobs", "reassign_finish", "merge_test", "reassign_test",
-           "propose_cluster"]
+           "merge_finish", "reassign_jobs", "reassign_finish", "merge_test", "reassign_test"]
 
 
 class Scored(NamedTuple):
@@ -120,13 +119,6 @@ def open_jobs(key, weights, mass, active, resp, problem, config, proposing=True)
                  jnp.where(proposing, 1, 0), config, derive=False)
 
 
-def propose_cluster(key, weights, mass, active, resp, problem, config):
-    """`open_jobs` refitted: `(weights (D,), log-likelihood of every demonstration (N,))`."""
-    refits = run_refits(open_jobs(key, weights, mass, active, resp, problem, config), problem,
-                        config)
-    return refits.weights[0], refits.loglik[0]
-
-
 def merge_jobs(key, clustering: Clustering, problem, config) -> tuple[RefitJobs, Draws]:
     """The merge test's candidates and their refits.
 
@@ -151,7 +143,8 @@ def merge_jobs(key, clustering: Clustering, problem, config) -> tuple[RefitJobs,
               ) / total[:, None]
     joined = (resp[:, second] + resp[:, first]).T
     return (_jobs(starts, joined, fresh, first.shape[0], config, derive=True),
-            Draws(first, second, jnp.zeros(first.shape, bool), fresh))
+            Draws(first.astype(jnp.int32), second.astype(jnp.int32),
+                  jnp.zeros(first.shape, bool), fresh))
 
 
 def merge_finish(clustering: Clustering, scored: Scored, draws: Draws, jobs: RefitJobs,
@@ -197,6 +190,8 @@ def reassign_jobs(key, clustering: Clustering, scored: Scored, problem,
         k_first, jnp.where(alive, jnp.log(jnp.maximum(mass, 1e-30)), -jnp.inf), shape=(num,))
     others = alive[None, :] & (slots[None, :] != first[:, None])
     second = jax.random.categorical(k_second, jnp.where(others, 0.0, -jnp.inf), axis=1)
+    # int32 as merge_pairs' and the idle phases' draws (categorical gives int64 under x64).
+    first, second = first.astype(jnp.int32), second.astype(jnp.int32)
     flip = jax.random.bernoulli(k_side, 0.5, (num,))
     fresh = first_occurrences((first * weights.shape[0] + second) * 2 + flip)
 

@@ -3,7 +3,7 @@
 Written to the algorithm protocol of `base`: `init(key, problem, *, config)` seeds the
 cluster slots, `step(key, state, problem, *, config) -> (EMState, EMInfo)` is one iteration,
 parametric (Babes-Vroman et al. 2011) or non-parametric (the CRP E-step, weighted resampling,
-the vmapped M-step and the moves of `_em_moves`), and `done(state)` is the convergence test,
+the vmapped M-step and the moves of `_em_proposals`), and `done(state)` is the convergence test,
 kept in the state so that restarts run side by side under `vmap`. `em_algorithm(config)`
 bundles them; `em.fit_em` runs them with the shared driver.
 """
@@ -58,7 +58,7 @@ class EMConfig:
         inner_steps: Adam steps per M-step.
         merge_steps: L-BFGS iterations of every refit (a merged, split or new cluster, the
             polish; with `refit="lbfgs"` at most `2 * merge_steps` evaluations).
-        refit: the refits' optimiser, `"optax"` or `"lbfgs"` (`_em_moves.refit_one`).
+        refit: the refits' optimiser, `"optax"` or `"lbfgs"` (`_em_refits.refit_one`).
         merge_candidates: pair merges proposed (and refitted in parallel) per test.
         merge_every: iterations between merge tests.
         reassign_every: iterations between split-and-merge tests (`reassign_test`; 0: none).
@@ -235,9 +235,9 @@ class _Phase(NamedTuple):
     """One move of a non-parametric iteration, in the stages `_nonparametric` runs around its
     one refit site (see `_em_proposals`).
 
-    due: scalar bool, whether the move runs this iteration (unbatched: a real branch).
-    scored: scalar bool, whether the move scores the current clustering first (the tests).
-    need_grads: scalar bool, whether that score also needs the per-demonstration gradients.
+    due: scalar bool array, whether the move runs this iteration (unbatched: a real branch).
+    scored: Python bool, whether the move scores the current clustering first (the tests).
+    need_grads: Python bool, whether that score also needs the per-demonstration gradients.
     prepare: `(clustering, scored) -> (RefitJobs, Draws)`.
     finish: `(clustering, opt_state, scored, draws, jobs, refits) -> (clustering, opt_state,
         changed)`.
@@ -314,7 +314,7 @@ def _nonparametric(key, state, problem, config):
         ll = total_log_likelihood(mask, log_mixing(mass, alive), loglik)
         return Clustering(weights, mass, alive, loglik, resp, ll, c.score), opt_state, opened
 
-    def test_finish(finish):
+    def move_finish(finish):
         def run(c, opt_state, scored, draws, jobs, refits):
             c, info = finish(c, scored, draws, jobs, refits, problem, config)
             return c, opt_state, info.accepted
@@ -330,13 +330,13 @@ def _nonparametric(key, state, problem, config):
         phases.append(_Phase(state.iteration % config.merge_every == 0, True,
                              config.occam == "fisher",
                              lambda c, scored: merge_jobs(k_merge, c, problem, config),
-                             test_finish(merge_finish)))
+                             move_finish(merge_finish)))
         if config.reassign_every > 0:
             # 5. Split-and-merge test every `reassign_every` iterations, from one more
             # E-step under the clustering's current mass.
             phases.append(_Phase(
                 state.iteration % config.reassign_every == config.reassign_every - 1, True,
-                True, reassign_prepare, test_finish(reassign_finish)))
+                True, reassign_prepare, move_finish(reassign_finish)))
 
     n, r = mask.shape[0], num_jobs(config)
     idle_jobs = RefitJobs(jnp.zeros((r, d), state.weights.dtype),
@@ -354,11 +354,14 @@ def _nonparametric(key, state, problem, config):
             c_in = c._replace(resp=jnp.where(p == 2, resp, c.resp))
         else:
             c_in = c
-        scored = jax.lax.cond(
-            due & jnp.array([ph.scored for ph in phases])[p],
-            lambda: score_current(c_in, problem, config,
-                                  jnp.array([ph.need_grads for ph in phases])[p]),
-            lambda: idle_scored)
+        if any(ph.scored for ph in phases):
+            scored = jax.lax.cond(
+                due & jnp.array([ph.scored for ph in phases])[p],
+                lambda: score_current(c_in, problem, config,
+                                      jnp.array([ph.need_grads for ph in phases])[p]),
+                lambda: idle_scored)
+        else:  # no test (merge=False): nothing to score
+            scored = idle_scored
         jobs, draws = jax.lax.cond(
             due, lambda: jax.lax.switch(p, [ph.prepare for ph in phases], c_in, scored),
             lambda: (idle_jobs, no_draws))

@@ -15,7 +15,7 @@ Non-parametric EM, per iteration:
    soft assignment mass of k without n) or a new cluster, in a free slot, with weight
    `alpha`, so there is always a non-zero probability of opening a cluster. The new
    cluster's reward is a data-driven auxiliary draw (Neal's algorithm 8): a random cluster
-   split along the principal direction of its demonstrations' gradients (`propose_cluster`).
+   split along the principal direction of its demonstrations' gradients (`open_jobs`).
 2. Weighted resampling, as in particle filters: each demonstration draws one cluster from its
    responsibilities; clusters no demonstration draws are dropped, their mass returns to the
    others.
@@ -219,7 +219,7 @@ def fit_em(
             behaviour; at D = 64 it cost about 4x the Fisher's EM time (S = 1024, one run).
         refit: the optimiser of every L-BFGS refit (moves, polish, refinement), `"optax"`
             (default) or `"lbfgs"`, which compiles in about half the time and batches
-            restarts well but changes EM's search path (`_em_moves.refit_one`; on held-out
+            restarts well but changes EM's search path (`_em_refits.refit_one`; on held-out
             block-world seeds the two tie, on the highway demo `"lbfgs"` stopped in a worse
             partition).
         progress: tqdm progress bar (default: when stderr is a terminal).

@@ -72,3 +72,18 @@ def test_an_em_iteration_traces_one_refit_for_all_its_moves(problem, monkeypatch
                      init_steps=1, merge=False)
     jax.make_jaxpr(lambda k, s: step(k, s, problem, config=alone))(jax.random.key(1), state)
     assert len(traced) == 1
+
+
+def test_an_iteration_with_every_move_traces_under_64_bit_types(x64):
+    # Under x64 `jax.random.categorical` draws int64 while the other phases' draws are int32:
+    # the phases' `lax.switch` needs one type (found by review).
+    task = colour_gridworld(4, 4, horizon=5)
+    demos = task.demonstrations(jax.random.key(0), 6)
+    problem = make_problem(task.mdp, task.features, demos, bucket=False)
+    config = EMConfig(num_slots=4, merge_candidates=2, merge_steps=3, inner_steps=1,
+                      init_steps=1, reassign_every=5)
+    state = init(jax.random.key(0), problem, config=config)._replace(
+        iteration=jnp.array(4, jnp.int32))
+    jaxpr = jax.make_jaxpr(lambda k, s: step(k, s, problem, config=config))(
+        jax.random.key(1), state)
+    assert any(v.aval.dtype == jnp.float64 for v in jaxpr.jaxpr.outvars)
