@@ -22,7 +22,7 @@ from bcirl.models.mixture import (
     log_gaussian_prior,
 )
 
-from ._em_refits import refit_one
+from ._em_refits import refit_where
 from ._laplace import (
     demo_gradients,
     demo_log_likelihood,
@@ -205,11 +205,7 @@ def polish(state, problem, config):
     mask = problem.demo_mask
     loglik = cluster_loglik(problem, state.weights, config.temperature)
     resp, _ = refresh(loglik, state.mass, state.active, mask)
-    def refit(args):  # active slots only (a real branch, as in `demo_gradients`)
-        w, r, on = args
-        return jax.lax.cond(on, lambda w: refit_one(w, r, problem, config), lambda w: w, w)
-
-    weights = jax.lax.map(refit, (state.weights, resp.T, state.active))
+    weights = refit_where(state.weights, resp, state.active, problem, config)
     fitted = resp  # the Hessian is taken where the rewards were fitted (see `_laplace`)
     loglik = cluster_loglik(problem, weights, config.temperature)
     resp, mass = refresh(loglik, state.mass, state.active, mask)

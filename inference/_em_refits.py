@@ -22,7 +22,8 @@ from bcirl.models.mixture import log_gaussian_prior
 from ._laplace import cluster_hessian, demo_log_likelihood
 from ._lbfgs import minimize_lbfgs
 
-__all__ = ["REFIT_OPTIMIZERS", "check_refit", "refit_one", "RefitJobs", "Refits", "run_refits"]
+__all__ = ["REFIT_OPTIMIZERS", "check_refit", "refit_one", "refit_where", "RefitJobs", "Refits",
+           "run_refits"]
 
 REFIT_OPTIMIZERS = ("optax", "lbfgs")
 
@@ -63,6 +64,19 @@ def refit_one(w0, resp_col, problem, config):
 
     (w, _), _ = jax.lax.scan(body, (w0, opt.init(w0)), None, length=config.merge_steps)
     return w
+
+
+def refit_where(starts, resp, on, problem, config):
+    """`refit_one` of every slot `k` with `on[k]` from `starts[k]` to the responsibilities
+    `resp[:, k]`; the other slots keep their starts. `starts (K, D)`, `resp (N, K)`, `on (K,)`
+    bool; returns `(K, D)`. One slot after another (`lax.map`) behind a real branch: most of
+    the K slots are empty, and the end-of-fit programs (polish, evidence, refinement) refit
+    only the occupied or changed ones."""
+    def one(args):
+        w0, r, run = args
+        return jax.lax.cond(run, lambda w: refit_one(w, r, problem, config), lambda w: w, w0)
+
+    return jax.lax.map(one, (starts, resp.T, on))
 
 
 class RefitJobs(NamedTuple):

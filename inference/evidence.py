@@ -20,7 +20,7 @@ from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
 from ._clustering import check_clustering_inputs, check_counts, check_occam
 from ._em_moves import cluster_loglik, polish, refresh
-from ._em_refits import check_refit, refit_one
+from ._em_refits import check_refit, refit_where
 from ._em_step import EMConfig, EMState
 from .base import make_problem
 
@@ -59,12 +59,9 @@ def _score(problem, labels, *, config: EMConfig, passes: int):
     resp = jax.nn.one_hot(labels, config.num_slots, dtype=mask.dtype) * mask[:, None]
     mass = resp.sum(axis=0)
     active = mass > 0
-    start = jnp.full(problem.features.num_features, config.prior_mean, mask.dtype)
-    def refit(args):  # occupied slots only (a real branch; most of the K are empty)
-        r, on = args
-        return jax.lax.cond(on, lambda: refit_one(start, r, problem, config), lambda: start)
-
-    weights = jax.lax.map(refit, (resp.T, active))
+    starts = jnp.full((config.num_slots, problem.features.num_features), config.prior_mean,
+                      mask.dtype)
+    weights = refit_where(starts, resp, active, problem, config)  # the occupied slots
     zero = jnp.zeros((), mask.dtype)
     # `polish` reads weights, mass and active and refreshes the rest it reports; the
     # iteration bookkeeping is a shell.

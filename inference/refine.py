@@ -40,7 +40,7 @@ from bcirl.models.mixture import cluster_log_likelihoods, log_gaussian_prior
 
 from ._clustering import check_counts
 from ._em_moves import demo_log_likelihood
-from ._em_refits import refit_one
+from ._em_refits import refit_where
 from ._em_step import EMConfig
 from .base import make_problem
 from .evidence import partition_evidence
@@ -146,18 +146,14 @@ def _group_objectives(problem, labels, starts, changed, *, config: EMConfig):
     resp = jax.nn.one_hot(labels, starts.shape[0], dtype=starts.dtype)
     resp = resp * problem.demo_mask[:, None]
     ll_of = demo_log_likelihood(problem, config.temperature)
+    weights = refit_where(starts, resp, changed, problem, config)
 
     def one(args):
-        w0, r, on = args
+        w, r, on = args
+        return jax.lax.cond(on, lambda: jnp.sum(r * ll_of(w)) + log_gaussian_prior(
+            w, config.prior_mean, config.prior_scale), lambda: jnp.zeros((), starts.dtype))
 
-        def fit():
-            w = refit_one(w0, r, problem, config)
-            return jnp.sum(r * ll_of(w)) + log_gaussian_prior(w, config.prior_mean,
-                                                              config.prior_scale)
-
-        return jax.lax.cond(on, fit, lambda: jnp.zeros((), starts.dtype))
-
-    return jax.lax.map(one, (starts, resp.T, changed))
+    return jax.lax.map(one, (weights, resp.T, changed))
 
 
 def screen_moves(problem, labels, weights, candidates, *, config: EMConfig, keep: int):
