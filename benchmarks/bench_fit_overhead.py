@@ -18,7 +18,9 @@ Three parts, each measured in this one process (the CLI part in subprocesses):
    its example's optimiser, against bcirl's `fit_maxent` (causal, finite horizon = the
    longest trajectory, the corner terminal). Reported: time and the Pearson correlation of
    each learned state reward with the true one. Targets: bcirl's second call at least 10x
-   faster than irl-maxent, its correlation at least irl-maxent's.
+   faster than irl-maxent, its correlation at least irl-maxent's. bcirl fits twice: maximum
+   likelihood (`l2=0`) and MAP under a Gaussian prior (`MAP_L2`, chosen on the development
+   seeds; the other seeds were fixed before they were run).
 3. The CLI: `bcirl fit --method maxent` and `--method em` twice each on small files, with a
    fresh persistent compilation cache (cold) and then with it warm. Target: the warm small
    run under 10 s in all.
@@ -124,9 +126,17 @@ def _import_irl_maxent():
     return gridworld, maxent, optimizer, solver, trajectory
 
 
-#: Data seeds of the comparison, fixed before it was first run at full size (0 and 1 were
-#: looked at during development; 2 was not).
-SEEDS = (0, 1, 2)
+#: Data seeds of the comparison: 0 and 1 were looked at during development (and `MAP_L2` was
+#: chosen on them), 2 was fixed before the first full run, 3-10 before the run that added the
+#: MAP fit (none of them had been run before).
+SEEDS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10)
+DEVELOPMENT_SEEDS = (0, 1)
+#: bcirl's second MaxEnt fit, MAP under a Gaussian prior `l2 |w|^2 / 2` (sd ~3.2): the
+#: maximum-likelihood fit leaves the weights of rarely visited states to the data alone
+#: (seed 2: correlation 0.803). Chosen by one rule before seeds 3-10 were run: the largest
+#: mean correlation over the development seeds among l2 in {0, 0.01, 0.03, 0.1, 0.3, 1, 3}
+#: (0.958 and 0.954 at 0.1; 0.956 and 0.927 at 0).
+MAP_L2 = 0.1
 
 
 def versus_irl_maxent(quick: bool) -> dict:
@@ -180,6 +190,14 @@ def versus_irl_maxent(quick: bool) -> dict:
             "seconds": second["wall_s"], "second_compile_s": second["compile_s"],
             "correlation": corr(learned), "horizon": horizon,
             "iterations": second["result"].extras["iterations"]}
+        fit_map = functools.partial(fit_maxent, mdp, phi, demos, l2=MAP_L2)
+        _measure(fit_map)  # l2 is part of the compiled program
+        again = _measure(fit_map)
+        row["bcirl.fit_maxent_map"] = {
+            "l2": MAP_L2, "seconds": again["wall_s"], "second_compile_s": again["compile_s"],
+            "correlation": corr(features @ again["result"].weights[0]),
+            "iterations": again["result"].extras["iterations"]}
+        row["development_seed"] = seed in DEVELOPMENT_SEEDS
         baseline = row["irl_maxent.irl"]["seconds"]
         row["speedup_second_call"] = baseline / second["wall_s"]
         row["speedup_first_call"] = baseline / first["wall_s"]
@@ -238,7 +256,8 @@ def main(argv=None) -> int:
     if "skipped" in versus:
         print(versus["skipped"])
     for row in versus.get("rows", []):
-        for name in ("irl_maxent.irl", "irl_maxent.irl_causal", "bcirl.fit_maxent"):
+        for name in ("irl_maxent.irl", "irl_maxent.irl_causal", "bcirl.fit_maxent",
+                     "bcirl.fit_maxent_map"):
             print(f"seed {row['seed']}  {name:<24} {row[name]['seconds']:8.3f}s  "
                   f"corr {row[name]['correlation']:.3f}")
         print(f"seed {row['seed']}  bcirl second call {row['speedup_second_call']:.1f}x faster "

@@ -23,3 +23,11 @@ def test_quick_benchmark_splits_compile_from_execute(tmp_path, load_benchmark):
     for name in methods:
         assert methods[name]["second_compiles"] == 0, name
     assert saved["cli"][0]["cold_s"] > 0 and saved["cli"][0]["warm_s"] > 0
+    # With irl-maxent installed (the bench extra), both bcirl fits are compared with it.
+    for row in saved["versus_irl_maxent"].get("rows", []):
+        assert row["seed"] == 0 and row["development_seed"] is True
+        for name in ("irl_maxent.irl", "irl_maxent.irl_causal", "bcirl.fit_maxent",
+                     "bcirl.fit_maxent_map"):
+            assert -1 <= row[name]["correlation"] <= 1, name
+        assert row["bcirl.fit_maxent_map"]["second_compile_s"] <= row[
+            "bcirl.fit_maxent_map"]["seconds"]
