@@ -18,9 +18,11 @@ Three parts, each measured in this one process (the CLI part in subprocesses):
    its example's optimiser, against bcirl's `fit_maxent` (causal, finite horizon = the
    longest trajectory, the corner terminal). Reported: time and the Pearson correlation of
    each learned state reward with the true one. Targets: bcirl's second call at least 10x
-   faster than irl-maxent, its correlation at least irl-maxent's. bcirl fits twice: maximum
-   likelihood (`l2=0`) and MAP under a Gaussian prior (`MAP_L2`, chosen on the development
-   seeds; the other seeds were fixed before they were run).
+   faster than irl-maxent's `irl` (`speedup_second_call`: the maximum-likelihood fit), and
+   its correlation at least that of both irl-maxent fits. bcirl fits twice: maximum
+   likelihood (`l2=0`, timed first and second) and MAP under a Gaussian prior (`MAP_L2`,
+   chosen on the development seeds; the other seeds were fixed before they were run; timed
+   second only), the fit the correlation target is read on.
 3. The CLI: `bcirl fit --method maxent` and `--method em` twice each on small files, with a
    fresh persistent compilation cache (cold) and then with it warm. Target: the warm small
    run under 10 s in all.

@@ -291,14 +291,15 @@ def _nonparametric(key, state, problem, config):
                          proposing=any_run(can_open)), no_draws
 
     def open_finish(c, opt_state, scored, draws, jobs, refits):
+        # The first phase: `c` is the iteration's start (`new_slot` was chosen from it).
         # 1. CRP E-step with the candidate new cluster in a free slot.
         weights = jnp.where(new_slot[:, None], refits.weights[0], c.weights)
         ll_new = jnp.where(new_slot[None, :], refits.loglik[0][:, None], c.loglik)
-        log_prior = crp_log_prior(c.mass, active, r_old, new_slot, config.alpha)
+        log_prior = crp_log_prior(c.mass, c.active, c.resp, new_slot, config.alpha)
         resp = cluster_responsibilities(log_prior, ll_new)
         # 2. Weighted resampling: keep the clusters that some demonstration draws (padding
         # draws nothing).
-        alive = active | new_slot
+        alive = c.active | new_slot
         if config.resample:
             draws = jax.random.categorical(k_res, jnp.log(jnp.maximum(resp, 1e-38)), axis=1)
             alive = alive & (jnp.zeros(num_slots, mask.dtype).at[draws].add(mask) > 0)

@@ -29,5 +29,6 @@ def test_quick_benchmark_splits_compile_from_execute(tmp_path, load_benchmark):
         for name in ("irl_maxent.irl", "irl_maxent.irl_causal", "bcirl.fit_maxent",
                      "bcirl.fit_maxent_map"):
             assert -1 <= row[name]["correlation"] <= 1, name
+        assert row["bcirl.fit_maxent_map"]["l2"] == bench.MAP_L2
         assert row["bcirl.fit_maxent_map"]["second_compile_s"] <= row[
             "bcirl.fit_maxent_map"]["seconds"]

@@ -1,0 +1,120 @@
+"""Probe: on fresh highway-env data, does EM's partition or the true one explain the drivers
+better under the demo's model (issue 10's fresh-seed ARI)?
+
+Per development seed (1-3 by default; the evaluation seeds of `bench_highway_env.py` are not
+used) and weights' prior sd: record `generate_highway(seed, (20, 20, 10), exploration=100)`
+and held-out drivers `generate_highway(seed + 10000, (10, 10, 5), exploration=0)`; fit
+
+- the true partition: one MAP MaxEnt reward per true group (`l2 = 1 / sd^2`), then one
+  E-step with the groups' shares (`predict_clusters`): its assignments and mixture
+  log-likelihood;
+- EM with the demo's budget (`bcirl.demo.HIGHWAY_EM`) at that prior sd: its clusters, their
+  members by true behaviour, its mixture log-likelihood, ARI over aggressive vs evasive on the
+  training data and on the held-out drivers (predicted under the fit).
+
+The two log-likelihoods do not charge for clusters (EM's Laplace score does; it is not
+compared here), so they compare like with like only where the cluster counts agree.
+
+    python benchmarks/highway_partition_probe.py                 # seeds 1-3, sd 5 and 20
+    python benchmarks/highway_partition_probe.py --seeds 1 --prior-scales 5
+    python benchmarks/highway_partition_probe.py --prior-scales 5 --speed-squared
+                        # a sixth feature, speed^2, so a reward can prefer a middle speed
+
+Writes `benchmarks/results/highway_partition_probe.json` (or `--out`), one record per
+(seed, sd), and prints each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from bcirl.demo import HIGHWAY_EM
+from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent
+from bcirl.inference.prediction import predict_clusters
+from bcirl.models import Features
+from bcirl.tasks.highway import generate_highway
+
+HELD_OUT = 10_000  # held-out drivers of seed s: seed s + HELD_OUT, as bench_highway_env.py
+
+
+def with_speed_squared(data):
+    """`data` (`HighwayData`) with a sixth feature, the squared `speed` feature (0 in the
+    crashed state, like `speed`): with it a reward can peak at a middle speed."""
+    values = np.asarray(data.features.values)
+    speed = values[..., data.features.names.index("speed")]
+    features = Features(np.concatenate([values, speed[..., None] ** 2], axis=-1),
+                        (*data.features.names, "speed_squared"))
+    return dataclasses.replace(data, features=features)
+
+
+def probe(data, held, prior_scale: float, seed: int, em_kw=None) -> dict:
+    """One (seed, prior sd) record; `data`, `held`: `HighwayData` (training, held out), or
+    anything with its `mdp`, `features`, `demos` and `labels` (three behaviours, aggressive
+    and evasive first); `em_kw`: EM's options (default `HIGHWAY_EM`), the prior sd set."""
+    labels = np.asarray(data.labels)
+    two = labels < 2  # aggressive (0) and evasive (1)
+    truth = np.stack([np.asarray(fit_maxent(
+        data.mdp, data.features, data.demos.take(np.flatnonzero(labels == g)),
+        l2=1.0 / prior_scale**2).weights).reshape(-1) for g in range(3)])
+    shares = np.bincount(labels, minlength=3) / labels.size
+    oracle = predict_clusters(data.mdp, data.features, data.demos, truth, shares)
+    start = time.perf_counter()
+    em = fit_em(jax.random.key(seed), data.mdp, data.features, data.demos,
+                **dict(HIGHWAY_EM if em_kw is None else em_kw, prior_scale=prior_scale))
+    seconds = time.perf_counter() - start
+    assigned = np.asarray(em.assignments)
+    held_labels = np.asarray(held.labels)
+    held_two = held_labels < 2
+    predicted = predict_clusters(data.mdp, data.features, held.demos, em.weights, em.mixing)
+    return {
+        "seed": seed, "prior_scale": prior_scale,
+        "truth_ari_aggressive_evasive": round(adjusted_rand_index(
+            labels[two], np.asarray(oracle["assignments"])[two]), 3),
+        "truth_log_likelihood": round(float(np.sum(oracle["log_likelihood"])), 1),
+        "em_clusters": int(em.num_clusters),
+        "em_log_likelihood": round(float(em.log_likelihood), 1),
+        "em_ari_aggressive_evasive": round(adjusted_rand_index(labels[two], assigned[two]), 3),
+        "em_ari": round(adjusted_rand_index(labels, assigned), 3),
+        "held_out_ari_aggressive_evasive": round(adjusted_rand_index(
+            held_labels[held_two], np.asarray(predicted["assignments"])[held_two]), 3),
+        "members": [np.bincount(labels[assigned == k], minlength=3).tolist()
+                    for k in range(int(em.num_clusters))],
+        "em_seconds": round(seconds, 1),
+    }
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--prior-scales", type=float, nargs="+", default=[5.0, 20.0])
+    parser.add_argument("--speed-squared", action="store_true",
+                        help="add the feature speed^2 (see with_speed_squared)")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
+                                             "highway_partition_probe.json"))
+    args = parser.parse_args(argv)
+    records = []
+    for seed in args.seeds:
+        data = generate_highway(seed, (20, 20, 10), exploration=100)
+        held = generate_highway(seed + HELD_OUT, (10, 10, 5), exploration=0)
+        if args.speed_squared:
+            data, held = with_speed_squared(data), with_speed_squared(held)
+        for scale in args.prior_scales:
+            records.append(probe(data, held, scale, seed)
+                           | {"features": list(data.features.names)})
+            print(json.dumps(records[-1]), flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps({"command": " ".join(sys.argv), "records": records},
+                                         indent=1))
+    return records
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""Smoke test for benchmarks/highway_partition_probe.py's record, on the small EM problem
+(its three experts stand in for the three driver behaviours; no simulator runs)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+
+@pytest.mark.xdist_group("small_em")  # its EM fit is the small_em fixture's program
+def test_a_record_compares_the_true_partition_with_em(small_em, load_benchmark):
+    probe = load_benchmark("highway_partition_probe")
+    def stand_in(seed):
+        task, demos, labels = small_em.data(seed, num_experts=3)
+        return SimpleNamespace(mdp=task.mdp, features=task.features, demos=demos,
+                               labels=labels)
+
+    data, held = stand_in(1), stand_in(2)
+    record = probe.probe(data, held, 3.0, 0, em_kw=small_em.em_kw)
+    assert record["seed"] == 0 and record["prior_scale"] == 3.0
+    assert record["em_clusters"] == len(record["members"]) >= 1
+    # Every demonstration is in one cluster, counted under its own behaviour.
+    np.testing.assert_array_equal(np.sum(record["members"], axis=0),
+                                  np.bincount(np.asarray(data.labels), minlength=3))
+    for name in ("truth_ari_aggressive_evasive", "em_ari_aggressive_evasive", "em_ari",
+                 "held_out_ari_aggressive_evasive"):
+        assert -1 <= record[name] <= 1, name
+    assert record["truth_log_likelihood"] < 0 and record["em_log_likelihood"] < 0
+
+
+
+def test_the_squared_speed_feature_is_the_speed_feature_squared(load_benchmark):
+    import dataclasses
+
+    from bcirl.models import Features
+
+    @dataclasses.dataclass(frozen=True)
+    class Data:  # stands in for HighwayData, a frozen dataclass
+        features: Features
+
+    probe = load_benchmark("highway_partition_probe")
+    values = np.random.default_rng(0).uniform(size=(7, 5, 2))
+    data = probe.with_speed_squared(Data(Features(values, ("headway", "speed"))))
+    assert data.features.names == ("headway", "speed", "speed_squared")
+    np.testing.assert_allclose(np.asarray(data.features.values)[..., :2], values)
+    np.testing.assert_allclose(np.asarray(data.features.values)[..., 2], values[..., 1] ** 2)
