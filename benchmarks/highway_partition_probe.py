@@ -19,6 +19,8 @@ compared here), so they compare like with like only where the cluster counts agr
     python benchmarks/highway_partition_probe.py --seeds 1 --prior-scales 5
     python benchmarks/highway_partition_probe.py --prior-scales 5 --speed-squared
                         # a sixth feature, speed^2, so a reward can prefer a middle speed
+    python benchmarks/highway_partition_probe.py --prior-scales 5 --speed-squared \
+        --blocked-crash 0.5 --alpha 0.1     # what-ifs: see with_dangerous_blocked_changes
 
 Writes `benchmarks/results/highway_partition_probe.json` (or `--out`), one record per
 (seed, sd), and prints each.
@@ -34,6 +36,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from bcirl.demo import HIGHWAY_EM
@@ -41,6 +44,7 @@ from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent
 from bcirl.inference.prediction import predict_clusters
 from bcirl.models import Features
 from bcirl.tasks.highway import generate_highway
+from bcirl.tasks.highway.simulator import LANE_LEFT, LANE_RIGHT
 
 HELD_OUT = 10_000  # held-out drivers of seed s: seed s + HELD_OUT, as bench_highway_env.py
 
@@ -53,6 +57,29 @@ def with_speed_squared(data):
     features = Features(np.concatenate([values, speed[..., None] ** 2], axis=-1),
                         (*data.features.names, "speed_squared"))
     return dataclasses.replace(data, features=features)
+
+
+def with_dangerous_blocked_changes(data, p_crash: float):
+    """`data` (`HighwayData`) whose MDP crashes with probability `p_crash` on a lane change
+    into a side that is not free (`left_free` / `right_free` of the state is 0), the other
+    outcomes scaled to the rest. A what-if, not a measurement: the scripted drivers never make
+    such a change, so the estimate there is mostly the Dirichlet base measure (P(crash) 0.106
+    on average on seed 3, against 0.054 for IDLE), under which waiting for a free lane is not
+    rational."""
+    succ = np.asarray(data.mdp.next_states)
+    probs = np.array(data.mdp.next_probs, dtype=np.float64)
+    crash = data.abstraction.num_states - 1
+    states = np.arange(crash)
+    _, _, _, left_free, right_free = data.abstraction.decode(states)
+    for action, free in ((LANE_LEFT, left_free), (LANE_RIGHT, right_free)):
+        for s in states[free == 0]:
+            row, crashes = probs[s, action], succ[s, action] == crash
+            rest = row[~crashes].sum()
+            if rest > 0:
+                row[~crashes] *= (1.0 - p_crash) / rest
+            row[crashes] = p_crash / crashes.sum()  # padding slots point at the crash too
+    mdp = data.mdp.replace(next_probs=jnp.asarray(probs, data.mdp.next_probs.dtype))
+    return dataclasses.replace(data, mdp=mdp)
 
 
 def probe(data, held, prior_scale: float, seed: int, em_kw=None) -> dict:
@@ -97,6 +124,11 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--prior-scales", type=float, nargs="+", default=[5.0, 20.0])
     parser.add_argument("--speed-squared", action="store_true",
                         help="add the feature speed^2 (see with_speed_squared)")
+    parser.add_argument("--blocked-crash", type=float, default=None, metavar="P",
+                        help="what-if: P(crash) of a lane change into a side that is not "
+                             "free (see with_dangerous_blocked_changes)")
+    parser.add_argument("--alpha", type=float, default=None,
+                        help="EM's DP concentration (default the demo's, 1)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_partition_probe.json"))
     args = parser.parse_args(argv)
@@ -106,9 +138,13 @@ def main(argv=None) -> list[dict]:
         held = generate_highway(seed + HELD_OUT, (10, 10, 5), exploration=0)
         if args.speed_squared:
             data, held = with_speed_squared(data), with_speed_squared(held)
+        if args.blocked_crash is not None:
+            data = with_dangerous_blocked_changes(data, args.blocked_crash)
+        em_kw = HIGHWAY_EM if args.alpha is None else dict(HIGHWAY_EM, alpha=args.alpha)
         for scale in args.prior_scales:
-            records.append(probe(data, held, scale, seed)
-                           | {"features": list(data.features.names)})
+            records.append(probe(data, held, scale, seed, em_kw=em_kw)
+                           | {"features": list(data.features.names),
+                              "blocked_crash": args.blocked_crash, "alpha": em_kw["alpha"]})
             print(json.dumps(records[-1]), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"command": " ".join(sys.argv), "records": records},

@@ -44,3 +44,37 @@ def test_the_squared_speed_feature_is_the_speed_feature_squared(load_benchmark):
     assert data.features.names == ("headway", "speed", "speed_squared")
     np.testing.assert_allclose(np.asarray(data.features.values)[..., :2], values)
     np.testing.assert_allclose(np.asarray(data.features.values)[..., 2], values[..., 1] ** 2)
+
+
+def test_blocked_lane_changes_crash_with_the_given_probability(load_benchmark):
+    import dataclasses
+
+    from bcirl.models import TabularMDP
+    from bcirl.tasks.highway import SimulatorConfig
+    from bcirl.tasks.highway.abstraction import Abstraction
+    from bcirl.tasks.highway.simulator import LANE_LEFT, LANE_RIGHT
+
+    @dataclasses.dataclass(frozen=True)
+    class Data:  # stands in for HighwayData
+        mdp: TabularMDP
+        abstraction: Abstraction
+
+    probe = load_benchmark("highway_partition_probe")
+    abstraction = Abstraction.for_config(SimulatorConfig())
+    succ, base = abstraction.neighbourhood()
+    n = abstraction.num_states
+    mdp = TabularMDP(succ, base.astype(np.float32), np.full(n, 1.0 / n, np.float32),
+                     np.zeros(n, bool), horizon=5)
+    out = probe.with_dangerous_blocked_changes(Data(mdp, abstraction), 0.5).mdp
+    probs, crash = np.asarray(out.next_probs), n - 1
+    np.testing.assert_allclose(probs.sum(-1), 1.0, atol=1e-6)
+    states = np.arange(crash)
+    _, _, _, left_free, right_free = abstraction.decode(states)
+    p_crash = np.where(succ == crash, probs, 0.0).sum(-1)
+    for action, free in ((LANE_LEFT, left_free), (LANE_RIGHT, right_free)):
+        np.testing.assert_allclose(p_crash[states[free == 0], action], 0.5, atol=1e-6)
+        # free sides and the other actions keep the base measure
+        np.testing.assert_array_equal(probs[states[free == 1], action],
+                                      base[states[free == 1], action].astype(np.float32))
+    others = [a for a in range(5) if a not in (LANE_LEFT, LANE_RIGHT)]
+    np.testing.assert_array_equal(probs[:, others], base[:, others].astype(np.float32))
