@@ -6,10 +6,10 @@ A move draws its candidates, hands the rewards they need refitted to `_em_refits
 as `RefitJobs`, and scores the candidate clusterings from the refits. `_em_step` runs the
 moves of an iteration as phases of one loop whose single `run_refits` serves them all, so
 the iteration's program traces the refit (the costliest part to compile) once, not once per
-move. `merge_test` and `reassign_test` compose the stages of one test, for direct use.
+move. `reassign_test` composes the split-and-merge test's stages, for direct use.
 
-The tests are `(key, Clustering, problem, config) -> (Clustering, MoveInfo)`: they score
-candidate clusterings by the Laplace evidence and keep the best one iff it beats the current
+A test's finish (and `reassign_test`) returns `(Clustering, MoveInfo)`: it scores
+candidate clusterings by the Laplace evidence and keeps the best one iff it beats the current
 one, with one `tree.map(where)` over the named state (`accept`).
 """
 
@@ -35,7 +35,7 @@ from ._em_refits import RefitJobs, Refits, run_refits
 from ._laplace import demo_gradients, log_evidence, occam_curvature
 
 __all__ = ["Scored", "Draws", "num_jobs", "score_current", "open_jobs", "merge_jobs",
-           "merge_finish", "reassign_jobs", "reassign_finish", "merge_test", "reassign_test"]
+           "merge_finish", "reassign_jobs", "reassign_finish", "reassign_test"]
 
 
 class Scored(NamedTuple):
@@ -236,16 +236,6 @@ def reassign_finish(clustering: Clustering, scored: Scored, draws: Draws, jobs: 
         draws.first, draws.second, pairs(jobs.resps), pairs(refits.weights),
         pairs(refits.loglik), pairs(refits.curvature_input)), draws.fresh)
     return accept(candidates, current)
-
-
-def merge_test(key, clustering: Clustering, problem, config) -> tuple[Clustering, MoveInfo]:
-    """Propose `merge_candidates` pair merges (`merge_jobs`); keep the best iff the evidence
-    rises (`merge_finish`). Returns the clustering kept (slot k inactive after a merge) and
-    whether a merge was accepted."""
-    scored = score_current(clustering, problem, config, config.occam == "fisher")
-    jobs, draws = merge_jobs(key, clustering, problem, config)
-    return merge_finish(clustering, scored, draws, jobs, run_refits(jobs, problem, config),
-                        problem, config)
 
 
 def reassign_test(key, clustering: Clustering, problem, config) -> tuple[Clustering, MoveInfo]:

@@ -20,9 +20,9 @@ Non-parametric EM, per iteration:
    responsibilities; clusters no demonstration draws are dropped, their mass returns to the
    others.
 3. M-step as above, all clusters at once.
-4. Merge test (Occam's razor, `merge_test`): pair merges, proposed where the clusters'
-   rewards explain each other's demonstrations (`cross_fit`), are refitted by L-BFGS and
-   the best is kept iff the Laplace log evidence (`log_evidence`: the Ewens partition
+4. Merge test (Occam's razor, `merge_jobs` / `merge_finish`): pair merges, proposed where
+   the clusters' rewards explain each other's demonstrations (`cross_fit`), are refitted by
+   L-BFGS and the best is kept iff the Laplace log evidence (`log_evidence`: the Ewens partition
    probability, the collapsed likelihood and each cluster's Occam factor) rises. Without it maximum
    likelihood keeps behaviours split into sub-clusters that over-fit a few demonstrations.
 5. Split-and-merge test every `reassign_every` iterations (`reassign_test`): one side of a
