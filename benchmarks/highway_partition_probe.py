@@ -132,6 +132,14 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_partition_probe.json"))
     args = parser.parse_args(argv)
+    if args.blocked_crash is not None and not 0.0 <= args.blocked_crash <= 1.0:
+        parser.error(f"--blocked-crash must be a probability in [0, 1], got {args.blocked_crash}")
+    if args.alpha is not None and not args.alpha > 0.0:  # also refuses NaN
+        parser.error(f"--alpha must be a positive number, got {args.alpha}")
+    if any(not scale > 0.0 for scale in args.prior_scales):
+        parser.error(f"--prior-scales must be positive numbers, got {args.prior_scales}")
+    if any(seed < 0 for seed in args.seeds):
+        parser.error(f"--seeds must be whole numbers >= 0, got {args.seeds}")
     records = []
     for seed in args.seeds:
         data = generate_highway(seed, (20, 20, 10), exploration=100)

@@ -78,3 +78,20 @@ def test_blocked_lane_changes_crash_with_the_given_probability(load_benchmark):
                                       base[states[free == 1], action].astype(np.float32))
     others = [a for a in range(5) if a not in (LANE_LEFT, LANE_RIGHT)]
     np.testing.assert_array_equal(probs[:, others], base[:, others].astype(np.float32))
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--blocked-crash", "1.5"], "--blocked-crash must be a probability"),
+    (["--blocked-crash", "nan"], "--blocked-crash must be a probability"),
+    (["--alpha", "0"], "--alpha must be a positive number"),
+    (["--alpha", "nan"], "--alpha must be a positive number"),
+    (["--prior-scales", "5", "-1"], "--prior-scales must be positive"),
+    (["--seeds", "-3"], "--seeds must be whole numbers"),
+])
+def test_bad_options_are_refused_with_one_line_before_any_simulation(argv, message, capsys,
+                                                                      load_benchmark):
+    probe = load_benchmark("highway_partition_probe")
+    with pytest.raises(SystemExit) as exit_info:
+        probe.main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and message in err and "Traceback" not in err
