@@ -36,8 +36,10 @@ __all__ = ["HIGHWAY_EM", "TASKS", "run_demo", "highway_demo", "gridworld_demo",
 #: the demo's EM budget: 2 restarts of 40 iterations with merges every 5 (the large-world
 #: budget), weights' prior sd 5 (collision weights are large), no refinement (on the embedded
 #: data its three rounds took 87 s after EM's 40 s, for one move worth 0.29 nats and the same
-#: ARI). On the embedded data it finds the three behaviours (see README, "The main job").
-HIGHWAY_EM = dict(max_clusters=6, alpha=1.0, prior_scale=5.0, restarts=2, max_iterations=40,
+#: ARI). DP concentration 0.1: of {1, 0.1}, the one with the higher mean aggressive-vs-evasive
+#: ARI on development seeds 0-3 (0.919 against 0.828; at 1 the evasive drivers split by
+#: whether they had to wait for the right lane). See README, "The main job".
+HIGHWAY_EM = dict(max_clusters=6, alpha=0.1, prior_scale=5.0, restarts=2, max_iterations=40,
                   min_iterations=30, merge_every=5, refine_rounds=0)
 
 
@@ -118,13 +120,14 @@ def _print_table(report: dict, label_names, feature_names) -> None:
     print(f"{'DP mixture (EM)':22s} {len(report['clusters']):8d} {ll['em']:15.1f} "
           f"{report['runtime_s']['em']:7.1f}s")
     head = " ".join(f"{n[:10]:>10s}" for n in label_names)
-    weights = " ".join(f"{n[:11]:>11s}" for n in feature_names)
+    width = max(11, *(len(n) for n in feature_names))  # whole feature names
+    weights = " ".join(f"{n:>{width}s}" for n in feature_names)
     print(f"\n{'cluster':>7s} {'size':>6s} {head} | {weights}")
     for k, c in enumerate(report["clusters"]):
         members = " ".join(f"{c['members'][n]:10d}" for n in label_names)
-        w = " ".join(f"{c['weights'][n]:11.2f}" for n in feature_names)
+        w = " ".join(f"{c['weights'][n]:{width}.2f}" for n in feature_names)
         print(f"{k:7d} {c['size']:6.1f} {members} | {w}")
-    w = " ".join(f"{report['maxent_weights'][n]:11.2f}" for n in feature_names)
+    w = " ".join(f"{report['maxent_weights'][n]:{width}.2f}" for n in feature_names)
     print(f"{'MaxEnt':>7s} {'':6s} {'':{len(head)}s} | {w}")
     print(f"\nadjusted Rand index against the true behaviours: {report['ari']:.3f} (all), "
           f"{report['ari_aggressive_evasive']:.3f} (aggressive vs evasive)")

@@ -2,8 +2,10 @@
 
 1. Generation throughput: the same episodes with 1 and with 2 simulator processes
    (`run_episodes(..., workers=w)`), steps per second.
-2. Per evaluation seed (101, 102, 103, fixed before the first run; the embedded data and the
-   development used seed 0): record fresh data, `generate_highway(seed, (20, 20, 10),
+2. Per evaluation seed (`SEEDS`, 301-310: fixed on 2026-12-24 before any was run, after the
+   pooled transition estimate, the speed^2 feature and the keep-right drivers were developed
+   on seeds 0-3; the earlier set 101-103, `EARLIER_SEEDS`, was run on earlier versions and is
+   no longer held out): record fresh data, `generate_highway(seed, (20, 20, 10),
    exploration=100)` (its own MDP estimate), fit single-reward MaxEnt and the DP mixture by
    EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget) on it, then score both on held-out
    demonstrations of the same seed's simulator (`generate_highway(seed + 10000, (10, 10, 5),
@@ -12,9 +14,11 @@
    drivers went, the aggressive and evasive clusters' speed and headway weights,
    log-likelihoods (training and held-out), and first- and second-call EM wall time (the
    second seed's fit reuses the compiled programs).
-3. SVI on the first seed's data (`fit_svi` from the EM fit), wall time and ARI.
+3. SVI on the first seed's data (`fit_svi` from the EM fit, with the EM budget's truncation
+   and prior sd and SVI's own DP concentration, 1), wall time and ARI.
 
-    python benchmarks/bench_highway_env.py            # seeds 101-103 (about 15 min here)
+    python benchmarks/bench_highway_env.py            # seeds 301-310 (about 35 min here)
+    python benchmarks/bench_highway_env.py --seeds 301 302 --no-svi
     python benchmarks/bench_highway_env.py --quick    # a tiny run, no SVI (smoke test)
 
 Writes `benchmarks/results/highway_env.json` (or `--out`) and prints a table.
@@ -37,7 +41,8 @@ from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, fit_svi
 from bcirl.inference.prediction import predict_clusters
 from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig, generate_highway, run_episodes
 
-SEEDS = (101, 102, 103)   # chosen before the first run
+SEEDS = tuple(range(301, 311))   # chosen before the first run (see the docstring)
+EARLIER_SEEDS = (101, 102, 103)  # the previous evaluation set
 HELD_OUT = 10_000         # held-out data of seed s: seed s + HELD_OUT
 
 
@@ -102,6 +107,9 @@ def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, explor
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help=f"evaluation seeds (default {SEEDS[0]}-{SEEDS[-1]})")
+    parser.add_argument("--no-svi", action="store_true", help="skip the SVI row")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_env.json"))
     args = parser.parse_args(argv)
@@ -116,6 +124,12 @@ def main(argv=None) -> dict:
         config, seeds, per, held, explore = SimulatorConfig(), SEEDS, (20, 20, 10), \
             (10, 10, 5), 100
         em_kw, svi_kw, episodes, workers = HIGHWAY_EM, {}, 12, 2
+    if args.seeds is not None:
+        if any(s < 0 for s in args.seeds):
+            parser.error(f"--seeds must be whole numbers >= 0, got {args.seeds}")
+        seeds = tuple(args.seeds)
+    if args.no_svi:
+        svi_kw = None
     speed = throughput(config, episodes, (1, 2) if workers == 2 else (1,))
     rows = [run_seed(s, config, per, held, explore, em_kw, workers) for s in seeds]
     first = rows[0]

@@ -17,10 +17,10 @@ compared here), so they compare like with like only where the cluster counts agr
 
     python benchmarks/highway_partition_probe.py                 # seeds 1-3, sd 5 and 20
     python benchmarks/highway_partition_probe.py --seeds 1 --prior-scales 5
-    python benchmarks/highway_partition_probe.py --prior-scales 5 --speed-squared
-                        # a sixth feature, speed^2, so a reward can prefer a middle speed
-    python benchmarks/highway_partition_probe.py --prior-scales 5 --speed-squared \
-        --blocked-crash 0.5 --alpha 0.1     # what-ifs: see with_dangerous_blocked_changes
+    python benchmarks/highway_partition_probe.py --prior-scales 5 --uniform-base
+                        # the earlier transition estimate: a uniform Dirichlet base, 1
+    python benchmarks/highway_partition_probe.py --prior-scales 5 --blocked-crash 0.5 \
+        --alpha 1           # what-ifs: see with_dangerous_blocked_changes
 
 Writes `benchmarks/results/highway_partition_probe.json` (or `--out`), one record per
 (seed, sd), and prints each.
@@ -42,30 +42,19 @@ import numpy as np
 from bcirl.demo import HIGHWAY_EM
 from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent
 from bcirl.inference.prediction import predict_clusters
-from bcirl.models import Features
 from bcirl.tasks.highway import generate_highway
 from bcirl.tasks.highway.simulator import LANE_LEFT, LANE_RIGHT
 
 HELD_OUT = 10_000  # held-out drivers of seed s: seed s + HELD_OUT, as bench_highway_env.py
 
 
-def with_speed_squared(data):
-    """`data` (`HighwayData`) with a sixth feature, the squared `speed` feature (0 in the
-    crashed state, like `speed`): with it a reward can peak at a middle speed."""
-    values = np.asarray(data.features.values)
-    speed = values[..., data.features.names.index("speed")]
-    features = Features(np.concatenate([values, speed[..., None] ** 2], axis=-1),
-                        (*data.features.names, "speed_squared"))
-    return dataclasses.replace(data, features=features)
-
-
 def with_dangerous_blocked_changes(data, p_crash: float):
     """`data` (`HighwayData`) whose MDP crashes with probability `p_crash` on a lane change
     into a side that is not free (`left_free` / `right_free` of the state is 0), the other
-    outcomes scaled to the rest. A what-if, not a measurement: the scripted drivers never make
-    such a change, so the estimate there is mostly the Dirichlet base measure (P(crash) 0.106
-    on average on seed 3, against 0.054 for IDLE), under which waiting for a free lane is not
-    rational."""
+    outcomes scaled to the rest. A what-if, not a measurement. (Measured on development seeds
+    1-3, 14 of 65, 13 of 57 and 16 of 64 such changes of the exploring drivers crashed; the
+    uniform base measure's estimate averaged P(crash) 0.089 over those pairs, 0.063 for changes
+    into a free side; the pooled estimate, now the default, gives 0.155 and 0.040.)"""
     succ = np.asarray(data.mdp.next_states)
     probs = np.array(data.mdp.next_probs, dtype=np.float64)
     crash = data.abstraction.num_states - 1
@@ -122,13 +111,14 @@ def main(argv=None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--prior-scales", type=float, nargs="+", default=[5.0, 20.0])
-    parser.add_argument("--speed-squared", action="store_true",
-                        help="add the feature speed^2 (see with_speed_squared)")
+    parser.add_argument("--uniform-base", action="store_true",
+                        help="estimate the transitions with the uniform Dirichlet base and "
+                             "pseudo-count 1 (the estimate before pooling)")
     parser.add_argument("--blocked-crash", type=float, default=None, metavar="P",
                         help="what-if: P(crash) of a lane change into a side that is not "
                              "free (see with_dangerous_blocked_changes)")
     parser.add_argument("--alpha", type=float, default=None,
-                        help="EM's DP concentration (default the demo's, 1)")
+                        help="EM's DP concentration (default the demo's, 0.1)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_partition_probe.json"))
     args = parser.parse_args(argv)
@@ -142,16 +132,16 @@ def main(argv=None) -> list[dict]:
         parser.error(f"--seeds must be whole numbers >= 0, got {args.seeds}")
     records = []
     for seed in args.seeds:
-        data = generate_highway(seed, (20, 20, 10), exploration=100)
+        estimate = dict(smoothing=1.0, pooled=False) if args.uniform_base else {}
+        data = generate_highway(seed, (20, 20, 10), exploration=100, **estimate)
         held = generate_highway(seed + HELD_OUT, (10, 10, 5), exploration=0)
-        if args.speed_squared:
-            data, held = with_speed_squared(data), with_speed_squared(held)
         if args.blocked_crash is not None:
             data = with_dangerous_blocked_changes(data, args.blocked_crash)
         em_kw = HIGHWAY_EM if args.alpha is None else dict(HIGHWAY_EM, alpha=args.alpha)
         for scale in args.prior_scales:
             records.append(probe(data, held, scale, seed, em_kw=em_kw)
                            | {"features": list(data.features.names),
+                              "pooled": bool(data.report["pooled"]),
                               "blocked_crash": args.blocked_crash, "alpha": em_kw["alpha"]})
             print(json.dumps(records[-1]), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

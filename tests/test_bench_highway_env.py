@@ -13,9 +13,9 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     assert saved["quick"] is True and saved["duration"] == 4
     assert saved["throughput"][0]["workers"] == 1 and saved["throughput"][0]["steps"] > 0
     row = saved["rows"][0]
-    assert row == result["rows"][0] and row["seed"] == 101 and row["demos"] == 5
+    assert row == result["rows"][0] and row["seed"] == bench.SEEDS[0] and row["demos"] == 5
     assert sum(row["cluster_sizes"]) == 5 and -1 <= row["ari"] <= 1
     assert np.isfinite(row["held_out_log_likelihood"]["em"])
-    assert set(row["aggressive_weights"]) == {"speed", "headway", "lane_change", "right_lane",
-                                              "collision"}
+    assert set(row["aggressive_weights"]) == {"speed", "speed_squared", "headway",
+                                              "lane_change", "right_lane", "collision"}
     assert saved["svi"] is None  # the quick run skips SVI

@@ -67,6 +67,10 @@ def test_bad_runs_are_refused():
         generate_highway(0, per_behaviour=(0, 0, 0))
     with pytest.raises(InputError, match="exploration"):
         generate_highway(0, exploration=-1)
+    with pytest.raises(InputError, match="smoothing"):
+        generate_highway(0, smoothing=float("nan"))
+    with pytest.raises(InputError, match="pooled must be True or False"):
+        generate_highway(0, pooled="no")
     with pytest.raises(InputError, match="lanes"):
         SimulatorConfig(lanes=1)
     with pytest.raises(InputError, match="target_speeds"):
@@ -80,8 +84,8 @@ def test_generated_data_fits_its_mdp():
     data.demos.check_mdp(data.mdp)  # every recorded step is possible under the estimate
     embedded, _ = load_mdp(_data_path("highway/mdp.npz"))
     data.demos.check_mdp(embedded)  # and under the embedded data's independent estimate
-    assert data.features.names == ("speed", "headway", "lane_change", "right_lane",
-                                   "collision")
+    assert data.features.names == ("speed", "speed_squared", "headway", "lane_change",
+                                   "right_lane", "collision")
     # every step of the 4 demonstrations and the 2 exploring episodes is one observed transition
     assert data.report["transitions"] == data.report["steps"] > int(data.episodes.steps.sum())
     assert data.report["outside_neighbourhood"] == 0 and data.mdp.horizon == SHORT.duration

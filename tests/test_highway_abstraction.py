@@ -77,7 +77,40 @@ def test_neighbourhood_is_a_distribution_over_distinct_reachable_states():
     assert (succ[AB.crashed] == AB.crashed).all() and (base[AB.crashed, :, -1] == 1).all()
 
 
-def dense_reference(counts: TransitionCounts, smoothing: float) -> np.ndarray:
+def outcome(s: int, t: int) -> tuple:
+    """The relative outcome of a transition s -> t: the crash, or t's traffic flags."""
+    return ("crash",) if t == AB.crashed else tuple(int(x) for x in AB.decode(t)[2:])
+
+
+def pooled_priors(table: dict, smoothing: float) -> dict:
+    """`{(s, a): {t: base mass}}` of the pooled estimate, by loops: each pair's class is
+    (action, headway, left_free, right_free, lane changes), the class's counts are pooled
+    per relative outcome, smoothed uniformly over the 21 outcomes, masked and renormalised."""
+    succ, base = AB.neighbourhood()
+
+    def key(s, a):
+        lane, _, h, left, right = (int(x) for x in AB.decode(s))
+        return a, h, left, right, int(AB.nominal(s, a)[0]) != lane
+
+    slots = {(s, a): {int(t) for t, b in zip(succ[s, a], base[s, a], strict=True) if b > 0}
+             for s, a in itertools.product(range(AB.num_states - 1), range(5))}
+    pooled = {}
+    for (s, a, t), c in table.items():
+        if t in slots[s, a]:
+            counter = pooled.setdefault(key(s, a), {})
+            counter[outcome(s, t)] = counter.get(outcome(s, t), 0) + c
+    priors = {}
+    for (s, a), live in slots.items():
+        counter = pooled.get(key(s, a), {})
+        total = sum(counter.values())
+        mass = {t: (counter.get(outcome(s, t), 0) + smoothing / 21) / (total + smoothing)
+                for t in live}
+        norm = sum(mass.values())
+        priors[s, a] = {t: m / norm for t, m in mass.items()}
+    return priors
+
+
+def dense_reference(counts: TransitionCounts, smoothing: float, pooled: bool) -> np.ndarray:
     """`(S, A, S)` Dirichlet posterior means, by loops over dictionaries."""
     succ, base = AB.neighbourhood()
     S = AB.num_states
@@ -85,9 +118,11 @@ def dense_reference(counts: TransitionCounts, smoothing: float) -> np.ndarray:
     for s, a, t in zip(counts.states, counts.actions, counts.next_states, strict=True):
         if s != AB.crashed:
             table[s, a, t] = table.get((s, a, t), 0) + 1
+    priors = pooled_priors(table, smoothing) if pooled else {}
     out = np.zeros((S, 5, S))
     for s, a in itertools.product(range(S), range(5)):
-        prior = {int(t): float(b) for t, b in zip(succ[s, a], base[s, a], strict=True) if b > 0}
+        prior = priors.get((s, a)) or {
+            int(t): float(b) for t, b in zip(succ[s, a], base[s, a], strict=True) if b > 0}
         if s == AB.crashed:
             out[s, a, AB.crashed] = 1.0
             continue
@@ -98,7 +133,8 @@ def dense_reference(counts: TransitionCounts, smoothing: float) -> np.ndarray:
     return out
 
 
-def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions():
+@pytest.mark.parametrize("pooled", [False, True])
+def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(pooled):
     rng = np.random.default_rng(0)
     succ, base = AB.neighbourhood()
     s = rng.integers(0, 300, 400)
@@ -108,33 +144,49 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions():
     a = np.append(a, [1, 1, 0])
     pick = np.append(pick, [299, 298, 5])  # two transitions no neighbourhood predicts
     counts = TransitionCounts(s, a, np.asarray(pick), np.array([3, 3, 10]))
-    mdp, report = AB.estimate_mdp(counts, horizon=20, smoothing=0.5)
-    np.testing.assert_allclose(np.asarray(mdp.to_dense()), dense_reference(counts, 0.5),
+    mdp, report = AB.estimate_mdp(counts, horizon=20, smoothing=0.5, pooled=pooled)
+    np.testing.assert_allclose(np.asarray(mdp.to_dense()), dense_reference(counts, 0.5, pooled),
                                atol=1e-6)
+    if pooled:  # the two estimates differ: the test can tell them apart
+        assert not np.allclose(np.asarray(mdp.to_dense()), dense_reference(counts, 0.5, False),
+                               atol=1e-3)
     pairs = len(set(zip(s[:-1], a[:-1], strict=True)))
-    assert report == {"transitions": 402, "pairs_observed": pairs, "outside_neighbourhood": 2}
+    assert report == {"transitions": 402, "pooled": pooled, "pairs_observed": pairs,
+                      "outside_neighbourhood": 2}
     assert mdp.horizon == 20 and bool(mdp.terminal[AB.crashed]) and mdp.terminal.sum() == 1
     assert float(mdp.initial[3]) > float(mdp.initial[4]) > 0 and float(mdp.initial[-1]) == 0
 
 
-def test_estimate_refuses_a_non_positive_smoothing():
+@pytest.mark.parametrize("options, message", [
+    (dict(smoothing=0.0), "smoothing must be a finite number > 0, got 0.0"),
+    (dict(smoothing=np.inf), "smoothing must be a finite number > 0"),
+    (dict(smoothing=np.nan), "smoothing must be a finite number > 0"),
+    (dict(smoothing="3"), "smoothing must be a finite number > 0, got '3'"),
+    (dict(pooled="False"), "pooled must be True or False, got 'False'"),
+    (dict(pooled=None), "pooled must be True or False, got None"),
+])
+def test_estimate_refuses_bad_options(options, message):
     counts = TransitionCounts(np.array([0]), np.array([0]), np.array([0]), np.array([0]))
-    with pytest.raises(InputError, match="smoothing"):
-        AB.estimate_mdp(counts, 20, smoothing=0.0)
+    with pytest.raises(InputError, match=message):
+        AB.estimate_mdp(counts, 20, **options)
 
 
 def test_features():
     f = AB.features()
-    assert f.names == FEATURE_NAMES and f.values.shape == (301, 5, 5)
+    assert f.names == FEATURE_NAMES and f.values.shape == (301, 5, 6)
+    col = {name: i for i, name in enumerate(FEATURE_NAMES)}
     values = np.asarray(f.values)
     assert values.min() == 0 and values.max() == 1
-    np.testing.assert_array_equal(values[-1], np.tile([0, 0, 0, 0, 1], (5, 1)))
-    assert values[:-1, :, 4].max() == 0
+    np.testing.assert_array_equal(values[-1], np.tile([0, 0, 0, 0, 0, 1], (5, 1)))
+    assert values[:-1, :, col["collision"]].max() == 0
     left_lane, middle = AB.encode(0, 4, 4, 0, 1), AB.encode(1, 0, 0, 1, 1)
-    np.testing.assert_array_equal(values[left_lane, :, 2], [0, 0, 1, 0, 0])  # no lane 0-1
-    np.testing.assert_array_equal(values[middle, :, 2], [1, 0, 1, 0, 0])
-    np.testing.assert_allclose(values[left_lane, 0, [0, 1, 3]], [1, 1, 0])
-    np.testing.assert_allclose(values[middle, 0, [0, 1, 3]], [0, 0, 0.5])
+    np.testing.assert_array_equal(values[left_lane, :, col["lane_change"]], [0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(values[middle, :, col["lane_change"]], [1, 0, 1, 0, 0])
+    some = [col["speed"], col["speed_squared"], col["headway"], col["right_lane"]]
+    np.testing.assert_allclose(values[left_lane, 0, some], [1, 1, 1, 0])
+    np.testing.assert_allclose(values[middle, 0, some], [0, 0, 0, 0.5])
+    half = AB.encode(2, 2, 1, 1, 0)  # the middle speed: speed 0.5, its square 0.25
+    np.testing.assert_allclose(values[half, 3, some], [0.5, 0.25, 0.25, 1])
 
 
 def test_state_of_a_view():
@@ -182,3 +234,19 @@ def test_drivers_differ_on_a_free_road():
 def test_unknown_behaviour():
     with pytest.raises(InputError, match="unknown behaviour 'calm'"):
         draw_style(np.random.default_rng(0), "calm", SPEEDS)
+
+
+def test_a_held_up_keep_right_driver_moves_right_where_it_can_and_brakes_where_not():
+    """Evasive drivers behind a slower car (headway 2 s, under their 3-3.5 s, but no danger)
+    move right when the right lane is safe (keep-right, 0.8 a step) and brake otherwise."""
+    rng = np.random.default_rng(3)
+    held_up = dict(speed=20.0, speed_index=1, front_gap=40.0, front_speed=20.0)
+
+    def frequencies(**fields):
+        acts = [drive(rng, view(**held_up, **fields), draw_style(rng, "evasive", SPEEDS))
+                for _ in range(400)]
+        return np.bincount(acts, minlength=5) / len(acts)
+
+    free_right, no_right = frequencies(), frequencies(right_exists=0)
+    assert 0.65 < free_right[LANE_RIGHT] < 0.9 and free_right[SLOWER] > 0.1
+    assert no_right[LANE_RIGHT] == 0 and no_right[SLOWER] > 0.85

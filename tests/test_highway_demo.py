@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -18,6 +19,8 @@ from bcirl.demo import _data_path
 from bcirl.inference.metrics import adjusted_rand_index
 from bcirl.inference.prediction import predict_clusters
 from bcirl.models import load_mdp
+from bcirl.models.soft_bellman import log_policy
+from bcirl.models.visitation import state_action_visitation
 from bcirl.tasks.highway import BEHAVIOURS, episode_states, generate_highway, transition_counts
 
 BCIRL = os.path.join(os.path.dirname(sys.executable), "bcirl")
@@ -68,8 +71,26 @@ def test_the_learned_weights_make_sense(demo):
     aggressive, evasive = by_majority["aggressive"], by_majority["evasive"]
     assert aggressive["weights"]["speed"] > evasive["weights"]["speed"]
     assert aggressive["weights"]["headway"] < evasive["weights"]["headway"]
+    # Every behaviour avoids crashing: its soft-optimal driver crashes within the horizon less
+    # than half as often as a uniformly random one, the evasive one least. (A crash ends the
+    # episode, so the forfeited per-step rewards deter it too, not only the collision weight:
+    # the evasive cluster's is small.) Measured: 0.23, 0.04, 0.11 (aggressive, evasive,
+    # neither) against 0.58.
+    mdp, features = load_mdp(_data_path("highway/mdp.npz"))
+    crash = np.asarray(mdp.to_dense())[:, :, -1].copy()
+    crash[-1] = 0.0  # the crashed state's self-loop is not a new crash
+
+    def crash_probability(policy):  # expected crash transitions = P(crash within T)
+        return float((np.asarray(state_action_visitation(mdp, policy)) * crash).sum())
+
+    random = crash_probability(jnp.full((mdp.num_states, mdp.num_actions), 0.2))
+    learned = {}
     for cluster in report["clusters"]:
-        assert cluster["weights"]["collision"] < -5  # every behaviour avoids crashing
+        weights = jnp.asarray([cluster["weights"][n] for n in features.names])
+        policy = jnp.exp(log_policy(mdp, features.reward(weights)))
+        learned[max(cluster["members"], key=cluster["members"].get)] = crash_probability(policy)
+    assert max(learned.values()) < 0.5 * random, (learned, random)
+    assert learned["evasive"] == min(learned.values()), learned
 
 
 def test_fresh_drivers_are_recognised_and_better_explained_by_the_mixture(demo, fresh):
@@ -80,12 +101,11 @@ def test_fresh_drivers_are_recognised_and_better_explained_by_the_mixture(demo, 
     single = predict_clusters(mdp, features, fresh.demos, maxent["weights"], [1.0])
     labels = fresh.labels
     two = np.isin(labels, [BEHAVIOURS.index("aggressive"), BEHAVIOURS.index("evasive")])
-    # Measured on seed 2027 (fixed before it was first run): 0.711, below the issue's 0.9:
-    # two of the ten aggressive drivers, held up in traffic without overtaking, go to the
-    # lane-keepers' cluster and one evasive driver is split. Development seeds 1 and 2 gave
-    # 1.000. This asserts what holds with a margin; the 0.9 target is reported as not met
-    # here (README, "Highway driving"; benchmarks/bench_highway_env.py for seeds 101-103).
-    assert adjusted_rand_index(labels[two], mixture["assignments"][two]) >= 0.6
+    # Measured on seed 2027 (fixed before it was first run): 1.000 (25 of 25 drivers in their
+    # behaviour's cluster; the previous release's data and fit gave 0.711). This is the
+    # embedded fit predicting fresh drivers; refitting from scratch on fresh data
+    # (benchmarks/bench_highway_env.py, seeds 301-310) reaches 0.9 on 2 of 10 seeds only.
+    assert adjusted_rand_index(labels[two], mixture["assignments"][two]) >= 0.9
     assert mixture["log_likelihood"].sum() > single["log_likelihood"].sum()  # held out
     # The "neither" drivers: in their own cluster (not the aggressive or the evasive one),
     # or with low membership of those two.
@@ -99,10 +119,11 @@ def test_fresh_drivers_are_recognised_and_better_explained_by_the_mixture(demo, 
 def test_estimated_transitions_match_an_independent_rollout_set(fresh):
     """The embedded MDP's transition estimate (from seed 0's rollouts) against the transitions
     of the fresh rollouts (seed 2027). Where the fresh set visits (s, a) at least 15 times the
-    total-variation distance stays within 0.35 (measured: 0.01-0.19 on 3 pairs). On every pair
+    total-variation distance stays within 0.35 (measured: 0.006-0.19 on 4 pairs). On every pair
     visited at least 5 times, a parametric bootstrap of the fresh counts under the estimate
-    gives a p-value; measured: 2 of 17 pairs below 0.01, states the embedded run rarely saw
-    (its estimate there is mostly the Dirichlet prior). At most a fifth may be."""
+    gives a p-value; measured with the pooled estimate: 0 of 19 pairs below 0.01 (the smallest
+    0.095; the uniform-base estimate had 2 of 17 there, states the embedded run rarely saw).
+    At most a fifth may be."""
     mdp, _ = load_mdp(_data_path("highway/mdp.npz"))
     counts = transition_counts(episode_states(fresh.abstraction, fresh.episodes),
                                fresh.episodes)

@@ -29,23 +29,6 @@ def test_a_record_compares_the_true_partition_with_em(small_em, load_benchmark):
 
 
 
-def test_the_squared_speed_feature_is_the_speed_feature_squared(load_benchmark):
-    import dataclasses
-
-    from bcirl.models import Features
-
-    @dataclasses.dataclass(frozen=True)
-    class Data:  # stands in for HighwayData, a frozen dataclass
-        features: Features
-
-    probe = load_benchmark("highway_partition_probe")
-    values = np.random.default_rng(0).uniform(size=(7, 5, 2))
-    data = probe.with_speed_squared(Data(Features(values, ("headway", "speed"))))
-    assert data.features.names == ("headway", "speed", "speed_squared")
-    np.testing.assert_allclose(np.asarray(data.features.values)[..., :2], values)
-    np.testing.assert_allclose(np.asarray(data.features.values)[..., 2], values[..., 1] ** 2)
-
-
 def test_blocked_lane_changes_crash_with_the_given_probability(load_benchmark):
     import dataclasses
 

@@ -15,14 +15,31 @@ S = lanes * speeds * (len(HEADWAY_EDGES) + 1) * 2 * 2 + 1 (301 for 3 lanes, 5 sp
 
 Transitions. The meta-action sets the next (lane, speed) (highway-env's FASTER / SLOWER step
 from the index nearest the *current* speed, which its speed controller brings within half a
-step of the target in the 1 s between decisions; measured: 0 of the 2,639 transitions of the
+step of the target in the 1 s between decisions; measured: 0 of the 2,622 transitions of the
 embedded run went elsewhere, `report["outside_neighbourhood"]`); the traffic part of the next state
 (headway, free sides, crashing) is what the simulator decides. It is estimated from
 observed transitions as the posterior mean of a Dirichlet over the *neighbourhood* of
 `(s, a)`: the nominal lane and speed with every traffic outcome, and the crash; the base
-measure is uniform over it, the total pseudo-count `smoothing`. Anything observed outside
+measure is pooled (below) or uniform over it (`pooled=False`), the total pseudo-count
+`smoothing`. Anything observed outside
 the neighbourhood is kept as an extra successor and counted in the estimate's report.
 Stored sparse: K = 21 (5 headway bins x 4 side flags + the crash) plus any extras.
+
+Pooling (`estimate_mdp(pooled=True)`, the default). Most `(s, a)` pairs are seen a few
+times or never, so a uniform base measure makes every untried action as likely to crash as
+any other (1/21): a lane change into a blocked side then looks no worse than one into a free
+side, and waiting for a gap is not rational. The pooled estimate is a two-level Dirichlet
+(a back-off): the base measure of `(s, a)` is the posterior mean of its *class*, the pairs
+that share the action, the headway bin, both side flags and whether the lane change moves
+(pooled over lanes and speeds), over the 21 relative outcomes, masked to the outcomes the
+pair can have. Measured in the rollouts of development seeds 1-3 (2,600 transitions each):
+a lane change into a blocked side crashed on 14 of 65, 13 of 57 and 16 of 64 tries, into a
+free side on 1 of 252, 2 of 309 and 0 of 316, IDLE in the shortest headway bin on 13 of 75.
+Estimated on one seed and scored on another (6 ordered pairs), the pooled estimate (pseudo-
+count 3) predicts the held-out transitions at -1.242 nats each against the uniform one's
+-1.380 (at its best pseudo-count, 1), and their crashes at -0.046 against -0.058 nats; its
+mean P(crash) over the blocked changes is 0.155 (uniform: 0.089), over the free ones 0.040
+(0.063).
 """
 
 from __future__ import annotations
@@ -45,7 +62,17 @@ __all__ = [
 
 #: headway bins (s): < 0.75, 0.75-1.5, 1.5-2.5, 2.5-4, >= 4 or free.
 HEADWAY_EDGES = (0.75, 1.5, 2.5, 4.0)
-FEATURE_NAMES = ("speed", "headway", "lane_change", "right_lane", "collision")
+FEATURE_NAMES = ("speed", "speed_squared", "headway", "lane_change", "right_lane", "collision")
+
+
+def check_estimate_options(smoothing, pooled) -> None:
+    """Refuse a smoothing that is not a finite number > 0 and a `pooled` that is not a bool
+    (a string such as "False" would read as true)."""
+    if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float, np.number)) or not (
+            np.isfinite(smoothing) and smoothing > 0):
+        raise InputError(f"smoothing must be a finite number > 0, got {smoothing!r}")
+    if not isinstance(pooled, (bool, np.bool_)):
+        raise InputError(f"pooled must be True or False, got {pooled!r}")
 
 
 class TransitionCounts(NamedTuple):
@@ -137,22 +164,26 @@ class Abstraction(NamedTuple):
         return lane, speed
 
     def features(self, num_actions: int = 5) -> Features:
-        """Reward features `(S, A, 5)`: `FEATURE_NAMES`, each in [0, 1].
+        """Reward features `(S, A, 6)`: `FEATURE_NAMES`, each in [0, 1].
 
-        speed: target-speed index / (speeds - 1); headway: bin / (bins - 1) (1 = free road);
+        speed: target-speed index / (speeds - 1); speed_squared: its square (with both, a
+        reward can peak at a middle speed, as the *neither* drivers' does); headway: bin /
+        (bins - 1) (1 = free road);
         lane_change: the action moves the target lane; right_lane: lane / (lanes - 1);
         collision: the crashed state. The crashed state has only the collision feature.
         """
         s = np.arange(self.num_states - 1)
         lane, speed, headway, _, _ = self.decode(s)
         values = np.zeros((self.num_states, num_actions, len(FEATURE_NAMES)))
-        values[:-1, :, 0] = (speed / (self.speeds - 1))[:, None]
-        values[:-1, :, 1] = (headway / (self.headways - 1))[:, None]
+        column = {name: i for i, name in enumerate(FEATURE_NAMES)}
+        values[:-1, :, column["speed"]] = (speed / (self.speeds - 1))[:, None]
+        values[:-1, :, column["speed_squared"]] = (speed / (self.speeds - 1))[:, None] ** 2
+        values[:-1, :, column["headway"]] = (headway / (self.headways - 1))[:, None]
         for a in range(num_actions):
             next_lane, _ = self.nominal(s, np.full_like(s, a))
-            values[:-1, a, 2] = next_lane != lane
-        values[:-1, :, 3] = (lane / (self.lanes - 1))[:, None]
-        values[-1, :, 4] = 1.0
+            values[:-1, a, column["lane_change"]] = next_lane != lane
+        values[:-1, :, column["right_lane"]] = (lane / (self.lanes - 1))[:, None]
+        values[-1, :, column["collision"]] = 1.0
         return Features(values, FEATURE_NAMES)
 
     def neighbourhood(self, num_actions: int = 5) -> tuple[np.ndarray, np.ndarray]:
@@ -183,30 +214,53 @@ class Abstraction(NamedTuple):
         return (np.concatenate([succ, crashed_succ]).astype(np.int32),
                 np.concatenate([base, crashed_base]))
 
-    def estimate_mdp(self, counts: TransitionCounts, horizon: int, *, smoothing: float = 1.0,
-                     num_actions: int = 5) -> tuple[TabularMDP, dict]:
+    def pooling_classes(self, num_actions: int = 5) -> np.ndarray:
+        """`(S - 1, A)` the pooling class of every non-crashed `(s, a)`: one id per
+        (action, headway, left_free, right_free, whether the target lane changes)."""
+        s = np.arange(self.num_states - 1)[:, None]
+        a = np.arange(num_actions)[None, :]
+        lane, _, headway, left, right = self.decode(s)
+        moved = self.nominal(np.broadcast_to(s, (s.size, num_actions)),
+                             np.broadcast_to(a, (s.size, num_actions)))[0] != lane
+        return (((a * self.headways + headway) * 2 + left) * 2 + right) * 2 + moved
+
+    def estimate_mdp(self, counts: TransitionCounts, horizon: int, *, smoothing: float = 3.0,
+                     pooled: bool = True, num_actions: int = 5) -> tuple[TabularMDP, dict]:
         """The MDP whose transitions are the Dirichlet posterior means given `counts`:
         `p(s' | s, a) = (n(s, a, s') + smoothing * base(s')) / (n(s, a) + smoothing)` over the
         neighbourhood (`neighbourhood`), plus any observed successor outside it.
 
+        The base measure is uniform over the neighbourhood (`pooled=False`) or, pooled, the
+        class posterior mean `q_g(o) = (m_g(o) + smoothing / K) / (m_g + smoothing)` of the
+        pair's class `g` (`pooling_classes`) over the K = 21 relative outcomes `o`, `m_g` the
+        class's counts in the neighbourhood's slots, restricted to the pair's possible
+        outcomes and renormalised (see the module docstring). An approximation: the class
+        estimate is plugged in (empirical Bayes), not integrated over, and a pair's own
+        counts are in its class's too (as in a back-off estimate).
+
         Args:
             counts: observed transitions (the crashed state's are ignored: absorbing).
             horizon: the episode length in steps.
-            smoothing: total Dirichlet pseudo-count per `(s, a)` (> 0).
+            smoothing: total Dirichlet pseudo-count per `(s, a)`, and per class (finite,
+                > 0; the default 3 is `generate_highway`'s, see there).
+            pooled: the class base measure (default) or the uniform one.
 
         Returns:
-            (mdp, report): `report` holds `transitions` (M), `pairs_observed` (how many
-            `(s, a)` were seen at least once), `outside_neighbourhood` (observed transitions
-            the neighbourhood did not predict; they are kept as extra successors).
+            (mdp, report): `report` holds `transitions` (M), `pooled`, `pairs_observed` (how
+            many `(s, a)` were seen at least once), `outside_neighbourhood` (observed
+            transitions the neighbourhood did not predict; they are kept as extra successors).
+
+        Raises:
+            InputError: a smoothing that is not a finite number > 0, `pooled` not a bool.
         """
-        if not smoothing > 0:
-            raise InputError(f"smoothing must be > 0, got {smoothing}")
+        check_estimate_options(smoothing, pooled)
         S, A = self.num_states, num_actions
         keep = counts.states != self.crashed
         table = np.zeros((S, A, S))
         np.add.at(table, (counts.states[keep], counts.actions[keep], counts.next_states[keep]),
                   1.0)
         succ, base = self.neighbourhood(num_actions)
+        slots = succ.shape[-1]
         in_slots = np.zeros((S, A, S), bool)
         rows, cols = np.indices(succ.shape[:2])
         np.logical_or.at(in_slots, (rows[..., None], cols[..., None], succ), base > 0)
@@ -220,6 +274,9 @@ class Abstraction(NamedTuple):
         n = np.take_along_axis(table, succ, -1) * (base > 0)
         if width:
             n[..., -width:] = np.take_along_axis(extra, succ[..., -width:], -1)
+        if pooled:
+            base = self._pooled_base(n[..., :slots], base[..., :slots] > 0, smoothing)
+            base = np.concatenate([base, np.zeros((S, A, width))], -1)
         total = table.sum(-1, keepdims=True)
         probs = (n + smoothing * base) / (total + smoothing)
         probs[self.crashed] = base[self.crashed]
@@ -230,7 +287,26 @@ class Abstraction(NamedTuple):
         terminal = np.zeros(S, bool)
         terminal[self.crashed] = True
         mdp = TabularMDP(succ, probs, initial, terminal, horizon=horizon)
-        report = {"transitions": int(keep.sum()),
+        report = {"transitions": int(keep.sum()), "pooled": bool(pooled),
                   "pairs_observed": int((total[:-1] > 0).sum()),
                   "outside_neighbourhood": int(extra.sum())}
         return mdp, report
+
+    def _pooled_base(self, slot_counts: np.ndarray, possible: np.ndarray,
+                     smoothing: float) -> np.ndarray:
+        """`(S, A, K)` each pair's class posterior mean over its possible slots.
+
+        Args:
+            slot_counts: `(S, A, K)` observed counts in the neighbourhood's slots.
+            possible: `(S, A, K)` the slots each pair can reach (base mass > 0).
+        """
+        S, A, K = slot_counts.shape
+        classes = self.pooling_classes(A)
+        pooled = np.zeros((int(classes.max()) + 1, K))
+        np.add.at(pooled, classes, slot_counts[:-1])
+        class_mean = (pooled + smoothing / K) / (pooled.sum(-1, keepdims=True) + smoothing)
+        base = np.zeros((S, A, K))
+        base[:-1] = class_mean[classes] * possible[:-1]
+        base[:-1] /= base[:-1].sum(-1, keepdims=True)
+        base[-1] = possible[-1]  # the crashed state's only successor: itself
+        return base

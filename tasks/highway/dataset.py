@@ -12,7 +12,7 @@ import numpy as np
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 from bcirl.models._validation import integer_in
 
-from .abstraction import Abstraction, TransitionCounts
+from .abstraction import Abstraction, TransitionCounts, check_estimate_options
 from .drivers import BEHAVIOURS
 from .rollouts import EXPLORER, Episodes, check_seed, run_episodes
 from .simulator import IDLE, VIEW_FIELDS, SimulatorConfig
@@ -95,7 +95,8 @@ class HighwayData:
 
 def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 100,
                      config: SimulatorConfig | None = None, *, workers: int = 1,
-                     smoothing: float = 1.0, progress: bool = False) -> HighwayData:
+                     smoothing: float = 3.0, pooled: bool = True,
+                     progress: bool = False) -> HighwayData:
     """Record labelled demonstrations of the scripted drivers and estimate the abstraction's
     MDP from them and from `exploration` exploring episodes.
 
@@ -108,11 +109,16 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
         config: the simulator set-up (default `SimulatorConfig()`); the horizon is its
             `duration`.
         workers: simulator processes (see `run_episodes`).
-        smoothing: the Dirichlet pseudo-count per `(s, a)` (see `Abstraction.estimate_mdp`).
+        smoothing, pooled: the transition estimate's Dirichlet pseudo-count (per `(s, a)` and
+            per pooling class) and whether the base measure is pooled (see
+            `Abstraction.estimate_mdp`). Pooled, the pseudo-count 3 predicted held-out
+            crashes best among {0.3, 1, 3, 10} on development seeds 1-3 (-0.046 nats per
+            transition) and held-out transitions at -1.242 nats (10: -1.209, its crashes
+            -0.049); the uniform base's best, at 1, gave -1.380.
         progress: progress bars.
 
     Raises:
-        InputError: a bad seed or count.
+        InputError: a bad seed, count, smoothing or `pooled` (before any simulation).
     """
     config = SimulatorConfig() if config is None else config
     seed = check_seed(seed)
@@ -127,9 +133,7 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
     if sum(per_behaviour) == 0:
         raise InputError("per_behaviour asks for no demonstrations")
     integer_in("exploration", exploration, 0)
-    if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float, np.number)) or not (
-            np.isfinite(smoothing) and smoothing > 0):
-        raise InputError(f"smoothing must be a finite number > 0, got {smoothing!r}")
+    check_estimate_options(smoothing, pooled)  # before the rollouts
     order = np.random.default_rng(np.random.SeedSequence([seed, 2**31])).permutation(
         sum(per_behaviour))
     labels = np.repeat(np.arange(len(BEHAVIOURS)), per_behaviour)[order]
@@ -138,7 +142,8 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
     abstraction = Abstraction.for_config(config)
     states = episode_states(abstraction, episodes)
     mdp, estimate = abstraction.estimate_mdp(transition_counts(states, episodes),
-                                             config.duration, smoothing=smoothing)
+                                             config.duration, smoothing=smoothing,
+                                             pooled=pooled)
     N = len(labels)
     demo_episodes = Episodes(episodes.views[:N], episodes.actions[:N], episodes.steps[:N],
                              episodes.drivers[:N], episodes.seconds)

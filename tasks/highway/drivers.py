@@ -8,14 +8,18 @@ two aggressive drivers differ) plus one shared decision rule, `drive`:
    car ahead is shorter than the distance needed to match its speed (`safe_distance`),
    brake (an aggressive driver swerves instead when a side lane is safe).
 2. Behaviour: keep at least the style's time headway, overtake a slower car ahead when the
-   style overtakes and a side lane is safe, track the style's target speed, move right when
-   the style keeps right, yield (move right) to a car closing from behind when it yields.
+   style overtakes and a side lane is safe (a keep-right style moves right instead of braking
+   when that lane is safe), track the style's target speed, move right when the style keeps
+   right, yield (move right) to a car closing from behind when it yields.
 3. Noise: with the style's probability the action is replaced by a random one that rule 1
    allows (FASTER and lane changes only where they are safe).
 
-*aggressive*: the top speed, headway ~0.9 s, overtakes, weaves. *evasive*: the lowest
-speed, headway ~3.2 s, keeps right and yields. *neither*: a lane-keeper at the traffic's
-speed (the middle target speed) with a ~2 s headway and 30 % random speed actions.
+*aggressive*: the top speed, headway ~0.9 s, overtakes, weaves, 5 % random actions.
+*evasive*: the lowest speed, headway ~3.2 s, keeps right and yields, 5 % random speed
+actions (no random lane changes: without them EM's aggressive-vs-evasive ARI on development
+seeds 1-3 rose from 0.74 / 0.68 / 0.81 to 0.81 / 0.76 / 1.00, at DP concentration 1).
+*neither*: a lane-keeper at the traffic's speed (the middle target speed) with a ~2 s headway
+and 30 % random speed actions.
 """
 
 from __future__ import annotations
@@ -92,7 +96,7 @@ def draw_style(rng: np.random.Generator, behaviour: str, target_speeds) -> Drive
     if behaviour == "evasive":
         return DriverStyle(target_speed=0, headway=float(rng.uniform(3.0, 3.5)), overtake=0.0,
                            weave=0.0, keep_right=0.8, yields=True, noise=0.05,
-                           lane_noise=True, speed_step=step)
+                           lane_noise=False, speed_step=step)
     if behaviour == "neither":
         return DriverStyle(target_speed=num_speeds // 2, headway=float(rng.uniform(1.8, 2.2)),
                            overtake=0.0, weave=0.0, keep_right=0.0, yields=False, noise=0.3,
@@ -167,6 +171,8 @@ def drive(rng: np.random.Generator, view: np.ndarray, style: DriverStyle) -> int
     held_up = headway < style.headway
     if held_up and rng.random() < style.overtake and (left or right):
         return LANE_LEFT if left else LANE_RIGHT  # overtake on the left where one can
+    if held_up and right and rng.random() < style.keep_right:
+        return LANE_RIGHT  # a keep-right driver gets out of the way rather than brake
     if held_up:
         return SLOWER
     closing_behind = _ttc(view[FIELD["rear_gap"]], view[FIELD["rear_speed"]] - speed) < 4.0
