@@ -276,6 +276,71 @@ def test_dfa_over_thirty_atoms_agrees_with_the_semantics_and_is_minimal(f, trace
     assert_minimal(dfa, projected_table(dfa, f.atoms()))
 
 
+def sequence_text(goals) -> str:
+    """`F(g1 & F(g2 & ... F gn))` over the given atoms."""
+    inner = goals[-1]
+    for goal in reversed(goals[:-1]):
+        inner = f"{goal} & F({inner})"
+    return f"F({inner})"
+
+
+@st.composite
+def many_atom_tasks(draw):
+    """One goal sequence of up to 28 atoms, or a conjunction of 2-3 of up to 5 (their
+    automaton is the product, capped at 120 states; a long sequence conjoined with another
+    builds in seconds, not milliseconds: 7 s for 25 and 3 goals), and 0-2 `G !x`, over
+    distinct atoms of `MANY` (up to 30 in one formula); and traces that follow it partly:
+    the goals in order with steps dropped, repeated, swapped or an avoided atom added, plus
+    random letters.
+
+    Returns:
+        (formula text, traces, the sequences' lengths)."""
+    atoms = list(draw(st.permutations(MANY)))
+    sequences, product = [], 1
+    count = draw(st.integers(1, 3))
+    for _ in range(count):
+        longest = min(28 if count == 1 else 5, 120 // product - 1)
+        if longest < 1:
+            break
+        length = draw(st.integers(1, longest))
+        sequences.append(atoms[:length])
+        atoms, product = atoms[length:], product * (length + 1)
+    avoided = atoms[:draw(st.integers(0, 2))]
+    text = " & ".join([sequence_text(s) for s in sequences] + [f"G !{a}" for a in avoided])
+    goals = [frozenset({g}) for s in sequences for g in s]
+    traces = []
+    for _ in range(draw(st.integers(1, 4))):
+        trace = list(goals)
+        for _ in range(draw(st.integers(0, 3))):
+            i = draw(st.integers(0, len(trace) - 1))
+            edit = draw(st.sampled_from(["drop", "repeat", "swap", "avoid", "random"]))
+            if edit == "drop" and len(trace) > 1:
+                trace.pop(i)
+            elif edit == "repeat":
+                trace.insert(i, trace[i])
+            elif edit == "swap" and i + 1 < len(trace):
+                trace[i], trace[i + 1] = trace[i + 1], trace[i]
+            elif edit == "avoid" and avoided:
+                trace.insert(i, frozenset({draw(st.sampled_from(avoided))}))
+            else:
+                trace.insert(i, draw(st.frozensets(st.sampled_from(MANY), max_size=4)))
+        traces.append(trace)
+    return text, traces, [len(s) for s in sequences]
+
+
+@settings(max_examples=40, deadline=None)
+@given(many_atom_tasks())
+def test_dfa_of_formulas_mentioning_up_to_thirty_atoms_agrees_with_the_semantics(task):
+    text, traces, lengths = task
+    f = parse(text)
+    dfa = to_dfa(f, atoms=MANY)
+    for trace in traces:
+        assert dfa.accepts(trace) == evaluate(f, trace), (text, trace)
+    # the states count the goals reached in each sequence (they interleave freely), plus a
+    # sink when something is avoided
+    assert dfa.num_states <= np.prod([n + 1 for n in lengths]) + 1
+
+
 @settings(max_examples=80, deadline=None)
 @given(formulas())
 def test_symbolic_and_explicit_constructions_give_the_same_automaton(f):
