@@ -270,10 +270,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "one-evaluation-site L-BFGS, which compiles a fit about 30%% faster "
                           "and can reach another partition")
     fit.add_argument("--prior-scale", type=_number(False, 0, 1e6, open_low=True),
-                     help="sd of the Gaussian prior over each cluster's weights (bayes, nuts), "
-                          "in (0, 1e6] (default 1)")
+                     help="sd of the Gaussian prior over each cluster's weights (em, svi, "
+                          "bayes, nuts), in (0, 1e6] (default 1)")
     fit.add_argument("--temperature", type=_number(False, 0, 1e6, open_low=True),
-                     help="demonstrator temperature (bayes, nuts), in (0, 1e6] (default 1)")
+                     help="demonstrator temperature (em, svi, bayes, nuts), in (0, 1e6] "
+                          "(default 1)")
     fit.add_argument("--num-chains", type=_number(True, 1, 256),
                      help="NUTS chains, side by side (bayes, nuts), in [1, 256] (default 4)")
     fit.add_argument("--num-warmup", type=_number(True, 0, 10**5),

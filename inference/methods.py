@@ -65,10 +65,12 @@ def _margin(key, mdp, features, demos, *, allow_impossible: bool = False):
 
 def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
         max_iterations: int = 100, restarts: int = 4, refine_rounds: int = 3,
-        occam: str = "fisher", refit: str = "optax", allow_impossible: bool = False):
+        occam: str = "fisher", refit: str = "optax", prior_scale: float = 1.0,
+        temperature: float = 1.0, allow_impossible: bool = False):
     return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
                   max_iterations=max_iterations, restarts=restarts,
                   refine_rounds=refine_rounds, occam=occam, refit=refit,
+                  prior_scale=prior_scale, temperature=temperature,
                   allow_impossible=allow_impossible)
 
 
@@ -81,16 +83,18 @@ def _with_em_start(result: IRLResult, occam: str, refit: str) -> IRLResult:
 
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
          refine_rounds: int = 3, occam: str = "fisher", refit: str = "optax",
-         allow_impossible: bool = False):
-    """SVI from two starts, the annealed one and an EM fit with the same prior (refined by
-    `refine_rounds`, its evidence's Occam factor by `occam`); the higher AutoNormal ELBO wins
-    (the annealed start alone over-splits on the block worlds)."""
+         prior_scale: float = 1.0, temperature: float = 1.0, allow_impossible: bool = False):
+    """SVI from two starts, the annealed one and an EM fit with the same prior and
+    temperature (refined by `refine_rounds`, its evidence's Occam factor by `occam`); the
+    higher AutoNormal ELBO wins (the annealed start alone over-splits on the block worlds)."""
     em = fit_em(jax.random.fold_in(jax.random.split(key)[0], 1), mdp, features, demos,
                 max_clusters=max_clusters, alpha=alpha, refine_rounds=refine_rounds,
-                occam=occam, refit=refit, allow_impossible=allow_impossible)
+                occam=occam, refit=refit, prior_scale=prior_scale, temperature=temperature,
+                allow_impossible=allow_impossible)
     return _with_em_start(fit_svi(key, mdp, features, demos, max_clusters=max_clusters,
-                               alpha=alpha, init=("anneal", em),
-                               allow_impossible=allow_impossible), occam, refit)
+                               alpha=alpha, prior_scale=prior_scale, temperature=temperature,
+                               init=("anneal", em), allow_impossible=allow_impossible),
+                          occam, refit)
 
 
 def _bayes(key, mdp, features, demos, *, prior_scale: float = 1.0, temperature: float = 1.0,
@@ -200,10 +204,11 @@ METHODS: dict[str, Method] = {
     "margin": Method(_margin, ("allow_impossible",),
                      "projection-method apprenticeship learning (baseline)"),
     "em": Method(_em, ("max_clusters", "alpha", "max_iterations", "restarts",
-                       "refine_rounds", "occam", "refit", "allow_impossible"),
+                       "refine_rounds", "occam", "refit", "prior_scale", "temperature",
+                       "allow_impossible"),
                  "behaviour clustering, Dirichlet-process mixture by EM"),
     "svi": Method(_svi, ("max_clusters", "alpha", "refine_rounds", "occam", "refit",
-                         "allow_impossible"),
+                         "prior_scale", "temperature", "allow_impossible"),
                   "behaviour clustering, Dirichlet-process mixture by SVI (posterior), started "
                   "from annealing and from an EM fit"),
     "bayes": Method(_bayes, _SAMPLER + ("allow_impossible",),

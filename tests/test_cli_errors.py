@@ -8,6 +8,7 @@ import re
 import shutil
 from importlib import resources
 
+import jax
 import numpy as np
 import pytest
 
@@ -222,3 +223,43 @@ def test_impossible_demonstrations_are_refused_unless_allowed(tmp_path, fit_fold
     assert "demonstration 0" in one_line_error(
         [*predict, "--out", str(tmp_path / "c")], "predict")
     assert cli.main([*predict, "--allow-impossible", "--out", str(tmp_path / "d")]) == 0
+
+
+def test_prior_scale_and_temperature_reach_em_and_svi(tmp_path, monkeypatch, capsys):
+    """`--prior-scale` and `--temperature` are EM's and SVI's options too (they were refused
+    for them): the CLI passes them to `fit_em`, and `--method svi` to its EM start and to
+    `fit_svi` alike."""
+    from bcirl.inference import methods
+
+    calls = []
+
+    def recorder(name):
+        def fit(key, mdp, features, demos, **options):
+            calls.append((name, options))
+            n = demos.num_demos
+            return IRLResult(name, np.zeros((1, features.num_features)), np.ones(1),
+                             np.ones((n, 1)), np.zeros(n), features.names)
+        return fit
+
+    monkeypatch.setattr(methods, "fit_em", recorder("em"))
+    monkeypatch.setattr(methods, "fit_svi", recorder("svi"))
+    argv = ["fit", "--mdp", MDP, "--demos", DEMOS, "--method", "em", "--prior-scale", "3",
+            "--temperature", "0.5", "--out", str(tmp_path / "em")]
+    assert cli.main(argv) == 0
+    assert [(n, o["prior_scale"], o["temperature"]) for n, o in calls] == [("em", 3.0, 0.5)]
+    calls.clear()
+    mdp, features, demos = cli_inputs()
+    methods.METHODS["svi"].fit(jax.random.key(0), mdp, features, demos, prior_scale=2.0,
+                               temperature=4.0)
+    assert [(n, o["prior_scale"], o["temperature"]) for n, o in calls] == [
+        ("em", 2.0, 4.0), ("svi", 2.0, 4.0)]
+    capsys.readouterr()
+
+
+def cli_inputs():
+    """The CLI test data as `(mdp, features, demos)`."""
+    from bcirl.models import load_demos, load_mdp
+
+    mdp, features = load_mdp(MDP)
+    demos, _ = load_demos(DEMOS)
+    return mdp, features, demos
