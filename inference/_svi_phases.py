@@ -15,8 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from numpyro import handlers
 from numpyro.infer import SVI, Trace_ELBO, init_to_value
 from numpyro.infer.autoguide import AutoDelta, AutoNormal
+from numpyro.infer.util import log_density
 
 from bcirl.models import InputError
 from bcirl.models.mixture import (
@@ -137,7 +139,11 @@ def starts_from_clusters(weights, mixing, settings: SVISettings):
 @functools.partial(jax.jit, static_argnames=("settings",))
 def vi_phase(key, point, mdp, features, demos, settings: SVISettings):
     """AutoNormal from the MAP `point`; returns medians, losses, expected responsibilities
-    `(N, K)` and per-draw weights, mixing and pointwise log-likelihoods."""
+    `(N, K)`, per-draw weights, mixing and pointwise log-likelihoods `(S, N)`, and per draw
+    the model's log joint density `log p(theta, demos)` and the guide's `log q(theta)` `(S,)`
+    (both over the constrained latent values: their difference is the importance log-ratio
+    of a draw, for `arviz.loo_approximate_posterior`), then the guide's parameters and the
+    draws of every latent site."""
     model = _model(mdp, features, demos, settings)
     normal = AutoNormal(model, init_loc_fn=init_to_value(values=point), init_scale=0.05)
     schedule = optax.exponential_decay(settings.vi_learning_rate, settings.vi_steps, 0.1)
@@ -158,7 +164,19 @@ def vi_phase(key, point, mdp, features, demos, settings: SVISettings):
         return mixture_log_likelihood(lm, ll)
 
     pointwise_ll = jax.lax.map(pointwise, (draw_w, draw_lm))
-    return normal.median(params), losses, resp, draw_w, jnp.exp(draw_lm), pointwise_ll
+    # The prior part of log p from the model with its likelihood site hidden (jit drops the
+    # hidden likelihood's computation); the likelihood part is the pointwise sum above.
+    prior_only = handlers.block(model, hide=["demonstrations"])
+
+    def densities(draw):
+        log_prior, _ = log_density(prior_only, (1.0,), {}, draw)
+        log_q, _ = log_density(normal, (1.0,), {}, {**params, **draw})
+        return log_prior, log_q
+
+    log_prior, log_q = jax.lax.map(densities, draws)
+    log_p = log_prior + pointwise_ll.sum(axis=-1)
+    return (normal.median(params), losses, resp, draw_w, jnp.exp(draw_lm), pointwise_ll,
+            log_p, log_q, params, draws)
 
 
 def annealing_schedule(num_steps: int, anneal_fraction: float, anneal_start: float):

@@ -10,8 +10,11 @@ Dimensions and coordinates are the same for every method:
 Groups: `posterior` (`weights (chain, draw, cluster, feature)`, and `mixing (chain, draw,
 cluster)` for mixtures), `log_likelihood` (`demonstrations (chain, draw, demo)`: the exact
 marginal log-likelihood of each demonstration, clusters summed out, which is what
-`arviz.loo` needs), `sample_stats` (MCMC only: `diverging`, `energy`, `lp`, `n_steps`,
-`tree_depth`, `step_size`, `acceptance_rate`, ...), and `observed_data` (the demonstrations:
+`arviz.loo` needs), `sample_stats` (MCMC: `diverging`, `energy`, `lp`, `n_steps`,
+`tree_depth`, `step_size`, `acceptance_rate`, ...; variational: `lp`, the model's log joint
+density at the draw, and `log_q`, the guide's log density there, so that
+`arviz.loo_approximate_posterior(tree, tree.sample_stats.lp, tree.sample_stats.log_q)` corrects
+PSIS-LOO for the approximation), and `observed_data` (the demonstrations:
 `states`, `actions (demo, step)`, `lengths (demo)`). The root and the posterior group carry
 the attribute `inference`: `"mcmc"` (exact, asymptotically) or `"variational"` (an
 approximation, e.g. AutoNormal: its intervals are typically too narrow).
@@ -64,7 +67,7 @@ def posterior_tree(
             `{name}_component`).
         inference: `"mcmc"` or `"variational"`.
         mixing: `(C, S, K)` draws, or None (one reward).
-        sample_stats: name -> `(C, S, ...)` per-draw statistics (MCMC).
+        sample_stats: name -> `(C, S, ...)` per-draw statistics.
         sample_stats_dims: name -> dimension names after `chain, draw`, for statistics with
             more axes (e.g. `["cluster"]`).
         attrs: more attributes for the root and the posterior group (JSON-like scalars).

@@ -130,7 +130,7 @@ def _run_candidate(k_map, k_vi, spec, mdp, features, demos, settings: SVISetting
         print(f"svi ({name}): MAP phase done, objective {score:.1f}", file=sys.stderr)
     posterior = None
     if guide == "normal" and settings.vi_steps > 0:
-        point, vi_losses, resp, draw_w, draw_mix, pointwise = vi_phase(
+        point, vi_losses, resp, draw_w, draw_mix, pointwise, log_p, log_q, *_ = vi_phase(
             k_vi, point, mdp, features, demos, settings)
         elbo = -np.asarray(vi_losses)
         history = np.concatenate([history, elbo])
@@ -138,7 +138,8 @@ def _run_candidate(k_map, k_vi, spec, mdp, features, demos, settings: SVISetting
         score = float(np.mean(elbo[-max(1, settings.vi_steps // 10):]))
         # Guide draws with a chain axis of one; `fit_svi` keeps the reported clusters.
         posterior = {"weights": np.asarray(draw_w)[None], "mixing": np.asarray(draw_mix)[None],
-                     "log_likelihood": np.asarray(pointwise)[None]}
+                     "log_likelihood": np.asarray(pointwise)[None],
+                     "lp": np.asarray(log_p)[None], "log_q": np.asarray(log_q)[None]}
         if progress:
             print(f"svi ({name}): AutoNormal phase done, ELBO {score:.1f}", file=sys.stderr)
     else:
@@ -268,6 +269,7 @@ def fit_svi(
             weights=draws["weights"][:, :, slots], log_likelihood=draws["log_likelihood"],
             feature_names=features.names, demos=demos, inference="variational",
             mixing=mix / mix.sum(axis=-1, keepdims=True),
+            sample_stats={"lp": draws["lp"], "log_q": draws["log_q"]},
             attrs={"method": "svi", "model": "dp", "guide": "AutoNormal"})
     history = run["history"]
     candidates = [{"init": r["init"], "elbo": r["score"],

@@ -91,6 +91,11 @@ def test_svi_posterior_goes_to_arviz(svi_fits):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert np.isfinite(float(arviz.loo(data).elpd))
+        # the guide's draws carry log p and log q, so PSIS-LOO can correct for the guide
+        stats = data["sample_stats"]
+        assert stats["lp"].dims == ("chain", "draw") and stats["log_q"].shape == stats["lp"].shape
+        corrected = arviz.loo_approximate_posterior(data, stats["lp"], stats["log_q"])
+        assert np.isfinite(float(corrected.elpd))
 
 
 @block_world_group
@@ -163,3 +168,35 @@ def test_bad_input_raises_named_errors(block_world):
                          demos.lengths)
     with pytest.raises(InputError, match="action index 7"):
         fit_svi(jax.random.key(0), task.mdp, task.features, bad)
+
+
+def test_guide_draws_carry_the_log_joint_and_the_guide_density(small_em):
+    """`vi_phase`'s per-draw `log p(theta, demos)` and `log q(theta)` against scipy: the prior
+    (Normal weights, Beta(1, alpha) stick fractions) plus the pointwise log-likelihoods, and
+    the AutoNormal densities (a Normal on the weights, a logit-Normal on the stick fractions,
+    with the logit's Jacobian). Their difference is what `arviz.loo_approximate_posterior`
+    needs; it runs on them."""
+    import scipy.stats
+
+    from bcirl.inference._svi_phases import SVISettings, starts_from_clusters, vi_phase
+
+    task, demos, _ = small_em.data(1)
+    settings = SVISettings(truncation=3, alpha=0.7, prior_scale=2.0, vi_steps=60,
+                           num_samples=16)
+    point = starts_from_clusters(np.array([[1.0, -1.0, 0.5, 0.0], [0.0, 1.0, -0.5, 1.0]]),
+                                 np.array([0.5, 0.5]), settings)
+    (_, _, _, _, _, pointwise, log_p, log_q, params, draws) = vi_phase(
+        jax.random.key(3), point, task.mdp, task.features, demos, settings)
+    w, beta = np.asarray(draws["weights"], float), np.asarray(draws["beta"], float)
+    prior = (scipy.stats.norm(0.0, 2.0).logpdf(w).sum(axis=(1, 2))
+             + scipy.stats.beta(1.0, 0.7).logpdf(beta).sum(axis=1))
+    np.testing.assert_allclose(np.asarray(log_p), prior + np.asarray(pointwise).sum(axis=1),
+                               rtol=1e-5)
+    p = {k: np.asarray(v, float) for k, v in params.items()}
+    logit = np.log(beta) - np.log1p(-beta)
+    guide = (scipy.stats.norm(p["weights_auto_loc"], p["weights_auto_scale"]).logpdf(w)
+             .sum(axis=(1, 2))
+             + (scipy.stats.norm(p["beta_auto_loc"], p["beta_auto_scale"]).logpdf(logit)
+                - np.log(beta) - np.log1p(-beta)).sum(axis=1))
+    np.testing.assert_allclose(np.asarray(log_q), guide, rtol=1e-5)
+    assert not np.allclose(np.asarray(log_p), np.asarray(log_q))  # they are not one number
