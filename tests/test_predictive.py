@@ -70,7 +70,7 @@ def test_held_out_demos_get_their_behaviour_and_unseen_ones_a_new_behaviour(fitt
     assert new[~known].min() > new[known].max(), (new[~known], new[known].max())
     # intervals bracket the mean and are proper quantiles
     assert np.all(pred.responsibilities_low <= pred.responsibilities + 1e-12)
-    assert np.all(pred.responsibilities + 1e-12 >= pred.responsibilities_low)
+    assert np.all(pred.responsibilities <= pred.responsibilities_high + 1e-12)
     assert np.all(pred.new_behaviour_low <= pred.new_behaviour_high)
     assert pred.interval == (0.05, 0.95) and pred.inference == "mcmc"
     assert pred.evidence.ess.min() > 20  # the importance sampler did not collapse
