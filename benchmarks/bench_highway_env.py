@@ -4,8 +4,8 @@
    (`run_episodes(..., workers=w)`), steps per second.
 2. Per evaluation seed (`SEEDS`, 301-310: fixed on 2026-12-24 before any was run, after the
    pooled transition estimate, the speed^2 feature and the keep-right drivers were developed
-   on seeds 0-3; the earlier set 101-103, `EARLIER_SEEDS`, was run on earlier versions and is
-   no longer held out): record fresh data, `generate_highway(seed, (20, 20, 10),
+   on seeds 0-3; the earlier set, 101-103, was run on earlier versions and is no longer
+   held out): record fresh data, `generate_highway(seed, (20, 20, 10),
    exploration=100)` (its own MDP estimate), fit single-reward MaxEnt and the DP mixture by
    EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget) on it, then score both on held-out
    demonstrations of the same seed's simulator (`generate_highway(seed + 10000, (10, 10, 5),
@@ -42,7 +42,6 @@ from bcirl.inference.prediction import predict_clusters
 from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig, generate_highway, run_episodes
 
 SEEDS = tuple(range(301, 311))   # chosen before the first run (see the docstring)
-EARLIER_SEEDS = (101, 102, 103)  # the previous evaluation set
 HELD_OUT = 10_000         # held-out data of seed s: seed s + HELD_OUT
 
 

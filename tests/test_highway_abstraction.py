@@ -161,7 +161,7 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(po
     (dict(smoothing=0.0), "smoothing must be a finite number > 0, got 0.0"),
     (dict(smoothing=np.inf), "smoothing must be a finite number > 0"),
     (dict(smoothing=np.nan), "smoothing must be a finite number > 0"),
-    (dict(smoothing="3"), "smoothing must be a finite number > 0, got '3'"),
+    (dict(smoothing="3"), "smoothing must be a finite number > 0, got the string '3'"),
     (dict(pooled="False"), "pooled must be True or False, got 'False'"),
     (dict(pooled=None), "pooled must be True or False, got None"),
 ])

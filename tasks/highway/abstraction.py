@@ -49,6 +49,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bcirl.models import Features, InputError, TabularMDP
+from bcirl.models._validation import real_scalar
 
 from .drivers import side_is_safe
 from .simulator import FASTER, FIELD, LANE_LEFT, LANE_RIGHT, SLOWER, SimulatorConfig
@@ -68,9 +69,7 @@ FEATURE_NAMES = ("speed", "speed_squared", "headway", "lane_change", "right_lane
 def check_estimate_options(smoothing, pooled) -> None:
     """Refuse a smoothing that is not a finite number > 0 and a `pooled` that is not a bool
     (a string such as "False" would read as true)."""
-    if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float, np.number)) or not (
-            np.isfinite(smoothing) and smoothing > 0):
-        raise InputError(f"smoothing must be a finite number > 0, got {smoothing!r}")
+    real_scalar("smoothing", smoothing, low=0.0, expected="be a finite number > 0")
     if not isinstance(pooled, (bool, np.bool_)):
         raise InputError(f"pooled must be True or False, got {pooled!r}")
 
@@ -176,8 +175,9 @@ class Abstraction(NamedTuple):
         lane, speed, headway, _, _ = self.decode(s)
         values = np.zeros((self.num_states, num_actions, len(FEATURE_NAMES)))
         column = {name: i for i, name in enumerate(FEATURE_NAMES)}
-        values[:-1, :, column["speed"]] = (speed / (self.speeds - 1))[:, None]
-        values[:-1, :, column["speed_squared"]] = (speed / (self.speeds - 1))[:, None] ** 2
+        normalised_speed = (speed / (self.speeds - 1))[:, None]
+        values[:-1, :, column["speed"]] = normalised_speed
+        values[:-1, :, column["speed_squared"]] = normalised_speed ** 2
         values[:-1, :, column["headway"]] = (headway / (self.headways - 1))[:, None]
         for a in range(num_actions):
             next_lane, _ = self.nominal(s, np.full_like(s, a))
