@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 
 def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
@@ -19,3 +20,12 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     assert set(row["aggressive_weights"]) == {"speed", "speed_squared", "headway",
                                               "lane_change", "right_lane", "collision"}
     assert saved["svi"] is None  # the quick run skips SVI
+
+
+def test_negative_seeds_are_refused_with_one_line_before_any_simulation(capsys, load_benchmark):
+    bench = load_benchmark("bench_highway_env")
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["--seeds", "301", "-3"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "--seeds must be whole numbers >= 0" in err
+    assert "Traceback" not in err
