@@ -9,11 +9,13 @@ import math
 __all__ = ["number", "seed", "SEED_MAX"]
 
 
-def number(integer: bool, low: float, high: float, *, open_low: bool = False):
-    """An argparse `type=`: a finite int or float in `[low, high]` (`(low, high]` with
-    `open_low`), so NaN, infinity and out-of-range values are refused at parse time."""
+def number(integer: bool, low: float, high: float, *, open_low: bool = False,
+           open_high: bool = False):
+    """An argparse `type=`: a finite int or float in `[low, high]` (`(low, ...` with
+    `open_low`, `..., high)` with `open_high`), so NaN, infinity and out-of-range values are
+    refused at parse time."""
     kind = "an integer" if integer else "a finite number"
-    interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
+    interval = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
 
     def parse(text: str):
         try:
@@ -22,7 +24,8 @@ def number(integer: bool, low: float, high: float, *, open_low: bool = False):
             value = None
         # ints are compared exactly (math.isfinite(10**400) would overflow)
         if value is None or (not integer and not math.isfinite(value)) or not (
-                low < value <= high if open_low else low <= value <= high):
+                (low < value if open_low else low <= value)
+                and (value < high if open_high else value <= high)):
             raise argparse.ArgumentTypeError(f"must be {kind} in {interval}, got {text!r:.40}")
         return value + 0  # -0.0 -> 0.0
 

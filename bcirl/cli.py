@@ -61,7 +61,7 @@ def _enable_compilation_cache(args) -> None:
 #: (flags such as --allow-impossible: default False, refused when set)
 _METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "refine_rounds",
                    "occam", "refit", "prior_scale",
-                   "temperature", "num_chains", "num_warmup", "num_samples", "partition",
+                   "temperature", "lapse", "num_chains", "num_warmup", "num_samples", "partition",
                    "proposal_scale", "allow_impossible")
 
 
@@ -275,6 +275,11 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--temperature", type=_number(False, 0, 1e6, open_low=True),
                      help="demonstrator temperature (em, svi, bayes, nuts), in (0, 1e6] "
                           "(default 1)")
+    fit.add_argument("--lapse", type=_number(False, 0, 1, open_high=True),
+                     help="probability that a demonstrated step is a uniformly random action, "
+                          "the epsilon-Boltzmann likelihood (maxent, em, svi, bayes, nuts), in "
+                          "[0, 1) "
+                          "(default 0)")
     fit.add_argument("--num-chains", type=_number(True, 1, 256),
                      help="NUTS chains, side by side (bayes, nuts), in [1, 256] (default 4)")
     fit.add_argument("--num-warmup", type=_number(True, 0, 10**5),

@@ -38,9 +38,13 @@ __all__ = ["HIGHWAY_EM", "TASKS", "run_demo", "highway_demo", "gridworld_demo",
 #: data its three rounds took 87 s after EM's 40 s, for one move worth 0.29 nats and the same
 #: ARI). DP concentration 0.1: of {1, 0.1}, the one with the higher mean aggressive-vs-evasive
 #: ARI on development seeds 0-3 (0.919 against 0.828; at 1 the evasive drivers split by
-#: whether they had to wait for the right lane). See README, "The main job".
+#: whether they had to wait for the right lane). Lapse 0 (the Boltzmann likelihood): of
+#: {0, 0.02, 0.05, 0.1}, 0.02 had the highest mean on development seeds 0-3 (0.941 against
+#: 0.919 at 0; 0.934, 0.940) but splits the embedded data's evasive drivers (ARI 0.765, by how
+#: long they waited in the middle lane), so the demo keeps 0 and `bench_highway_env.py
+#: --lapses 0 0.02` compares both on fresh seeds. See README, "The main job".
 HIGHWAY_EM = dict(max_clusters=6, alpha=0.1, prior_scale=5.0, restarts=2, max_iterations=40,
-                  min_iterations=30, merge_every=5, refine_rounds=0)
+                  min_iterations=30, merge_every=5, refine_rounds=0, lapse=0.0)
 
 
 def membership_table(labels, assignments, num_labels: int, num_clusters: int) -> np.ndarray:
@@ -83,7 +87,7 @@ def highway_demo(out: str, seed: int = 0) -> int:
           f"{made['seed']}); abstraction: {mdp.num_states} states, {mdp.num_actions} "
           f"meta-actions, features {', '.join(features.names)}")
     print("fitting single-reward MaxEnt ...", flush=True)
-    maxent = fit_maxent(mdp, features, demos)
+    maxent = fit_maxent(mdp, features, demos, lapse=HIGHWAY_EM["lapse"])
     print("fitting the Dirichlet-process mixture by EM ...", flush=True)
     em = fit_em(jax.random.key(seed), mdp, features, demos, **HIGHWAY_EM)
     table = membership_table(labels, em.assignments, len(names), em.num_clusters)

@@ -140,7 +140,7 @@ def time_iteration(task, demos, *, truncation: int, inner_steps: int, repeats: i
         resp = cluster_responsibilities(jnp.log(r.mean(axis=0)), loglik)
         w, _ = fit_weights(w, jax.vmap(opt.init)(w), resp, active, unpadded,
                            optimizer=opt, steps=inner_steps, prior_mean=0.0,
-                           prior_scale=SCALE, temperature=1.0)
+                           prior_scale=SCALE, temperature=1.0, lapse=0.0)
         return w, resp
 
     @jax.jit

@@ -2,12 +2,14 @@
 
 1. Generation throughput: the same episodes with 1 and with 2 simulator processes
    (`run_episodes(..., workers=w)`), steps per second.
-2. Per evaluation seed (`SEEDS`, 301-310: fixed on 2026-12-24 before any was run, after the
-   pooled transition estimate, the speed^2 feature and the keep-right drivers were developed
-   on seeds 0-3; the earlier set, 101-103, was run on earlier versions and is no longer
-   held out): record fresh data, `generate_highway(seed, (20, 20, 10),
+2. Per evaluation seed (`SEEDS`, 401-410: fixed on 2026-12-25 before any was run, after the
+   lapse likelihood was developed and its value chosen on seeds 0-3; the set before it,
+   301-310, was fixed on 2026-12-24 the same way for the pooled transition estimate, the
+   speed^2 feature and the keep-right drivers, and was run once with the lapse-free model;
+   101-103 were run on earlier versions): record fresh data, `generate_highway(seed, (20, 20, 10),
    exploration=100)` (its own MDP estimate), fit single-reward MaxEnt and the DP mixture by
-   EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget) on it, then score both on held-out
+   EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget and lapse; MaxEnt and the predictions use
+   the same lapse) on it, then score both on held-out
    demonstrations of the same seed's simulator (`generate_highway(seed + 10000, (10, 10, 5),
    exploration=0)`, scored under the training MDP). Reported: clusters, ARI over all and over
    aggressive vs evasive (training fit and held-out prediction), where the *neither*
@@ -17,7 +19,11 @@
 3. SVI on the first seed's data (`fit_svi` from the EM fit, with the EM budget's truncation
    and prior sd and SVI's own DP concentration, 1), wall time and ARI.
 
-    python benchmarks/bench_highway_env.py            # seeds 301-310 (about 35 min here)
+`--lapses 0 0.02` fits every seed's one data set under each lapse (MaxEnt, EM, predictions
+alike): a paired comparison of the likelihoods on the same drivers.
+
+    python benchmarks/bench_highway_env.py            # seeds 401-410 (about 35 min here)
+    python benchmarks/bench_highway_env.py --seeds 301 302 303 304 305 306 307 308 309 310
     python benchmarks/bench_highway_env.py --seeds 301 302 --no-svi
     python benchmarks/bench_highway_env.py --quick    # a tiny run, no SVI (smoke test)
 
@@ -41,7 +47,7 @@ from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, fit_svi
 from bcirl.inference.prediction import predict_clusters
 from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig, generate_highway, run_episodes
 
-SEEDS = tuple(range(301, 311))   # chosen before the first run (see the docstring)
+SEEDS = tuple(range(401, 411))   # chosen before the first run (see the docstring)
 HELD_OUT = 10_000         # held-out data of seed s: seed s + HELD_OUT
 
 
@@ -61,11 +67,18 @@ def _cluster_of(labels, assignments, behaviour: int) -> int:
 
 
 def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, exploration,
-             em_kw, workers: int = 2) -> dict:
+             em_kw, workers: int = 2, lapses=None) -> list[dict]:
+    """One row per lapse (default: `em_kw`'s), all on the seed's one data set."""
     data = generate_highway(seed, per_behaviour, exploration, config, workers=workers)
     test = generate_highway(seed + HELD_OUT, held_out, 0, config, workers=workers)
+    lapses = [em_kw.get("lapse", 0.0)] if lapses is None else lapses
+    return [fit_seed(seed, data, test, dict(em_kw, lapse=lapse)) for lapse in lapses]
+
+
+def fit_seed(seed: int, data, test, em_kw) -> dict:
     args = (data.mdp, data.features, data.demos)
-    maxent = fit_maxent(*args)
+    lapse = em_kw.get("lapse", 0.0)
+    maxent = fit_maxent(*args, lapse=lapse)
     start = time.perf_counter()
     em = fit_em(jax.random.key(seed), *args, **em_kw)
     em_s = time.perf_counter() - start
@@ -74,14 +87,15 @@ def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, explor
     agg = _cluster_of(labels, em.assignments, 0)
     eva = _cluster_of(labels, em.assignments, 1)
     mix = predict_clusters(data.mdp, data.features, test.demos, em.weights, em.mixing,
-                           allow_impossible=True)
+                           allow_impossible=True, lapse=lapse)
     one = predict_clusters(data.mdp, data.features, test.demos, maxent.weights, [1.0],
-                           allow_impossible=True)
+                           allow_impossible=True, lapse=lapse)
     t_two = np.isin(test.labels, pair)
     neither = em.responsibilities[labels == 2]
     names = list(data.features.names)
     return {
-        "seed": seed, "demos": data.demos.num_demos, "held_out": test.demos.num_demos,
+        "seed": seed, "lapse": lapse, "demos": data.demos.num_demos,
+        "held_out": test.demos.num_demos,
         "num_clusters": em.num_clusters,
         "cluster_sizes": np.bincount(em.assignments, minlength=em.num_clusters).tolist(),
         "ari": adjusted_rand_index(labels, em.assignments),
@@ -108,6 +122,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
                         help=f"evaluation seeds (default {SEEDS[0]}-{SEEDS[-1]})")
+    parser.add_argument("--lapses", type=float, nargs="+", default=None,
+                        help="fit each seed's data under each of these likelihood lapses "
+                             "(default the demo's, HIGHWAY_EM['lapse'])")
     parser.add_argument("--no-svi", action="store_true", help="skip the SVI row")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_env.json"))
@@ -127,17 +144,21 @@ def main(argv=None) -> dict:
         if any(s < 0 for s in args.seeds):
             parser.error(f"--seeds must be whole numbers >= 0, got {args.seeds}")
         seeds = tuple(args.seeds)
+    if args.lapses is not None and any(not 0.0 <= x < 1.0 for x in args.lapses):
+        parser.error(f"--lapses must be probabilities in [0, 1), got {args.lapses}")
     if args.no_svi:
         svi_kw = None
     speed = throughput(config, episodes, (1, 2) if workers == 2 else (1,))
-    rows = [run_seed(s, config, per, held, explore, em_kw, workers) for s in seeds]
+    rows = [row for s in seeds
+            for row in run_seed(s, config, per, held, explore, em_kw, workers, args.lapses)]
     first = rows[0]
     svi_row = None
     if svi_kw is not None:
         start = time.perf_counter()
         svi = fit_svi(jax.random.key(0), first["_data"].mdp, first["_data"].features,
                       first["_data"].demos, max_clusters=HIGHWAY_EM["max_clusters"],
-                      prior_scale=HIGHWAY_EM["prior_scale"], init=first["_em"], **svi_kw)
+                      prior_scale=HIGHWAY_EM["prior_scale"], init=first["_em"],
+                      lapse=first["lapse"], **svi_kw)
         svi_row = {"seed": first["seed"], "seconds": round(time.perf_counter() - start, 2),
                    "num_clusters": svi.num_clusters,
                    "ari": adjusted_rand_index(first["_data"].labels, svi.assignments)}
@@ -152,10 +173,10 @@ def main(argv=None) -> dict:
     for s in speed:
         print(f"generation, {s['workers']} worker(s): {s['steps']} steps in {s['seconds']} s "
               f"= {s['steps_per_second']} steps/s")
-    print(f"{'seed':>5s} {'K':>3s} {'ARI':>6s} {'ARI a/e':>8s} {'held a/e':>9s} "
+    print(f"{'seed':>5s} {'lapse':>6s} {'K':>3s} {'ARI':>6s} {'ARI a/e':>8s} {'held a/e':>9s} "
           f"{'LL maxent':>10s} {'LL em':>9s} {'held maxent':>12s} {'held em':>9s} {'EM s':>6s}")
     for r in rows:
-        print(f"{r['seed']:5d} {r['num_clusters']:3d} {r['ari']:6.3f} "
+        print(f"{r['seed']:5d} {r['lapse']:6.3f} {r['num_clusters']:3d} {r['ari']:6.3f} "
               f"{r['ari_aggressive_evasive']:8.3f} {r['held_out_ari_aggressive_evasive']:9.3f} "
               f"{r['log_likelihood']['maxent']:10.1f} {r['log_likelihood']['em']:9.1f} "
               f"{r['held_out_log_likelihood']['maxent']:12.1f} "

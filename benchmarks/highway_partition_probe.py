@@ -74,22 +74,25 @@ def with_dangerous_blocked_changes(data, p_crash: float):
 def probe(data, held, prior_scale: float, seed: int, em_kw=None) -> dict:
     """One (seed, prior sd) record; `data`, `held`: `HighwayData` (training, held out), or
     anything with its `mdp`, `features`, `demos` and `labels` (three behaviours, aggressive
-    and evasive first); `em_kw`: EM's options (default `HIGHWAY_EM`), the prior sd set."""
+    and evasive first); `em_kw`: EM's options (default `HIGHWAY_EM`), the prior sd set; its
+    `lapse` is also the truth's and the predictions' (one likelihood for all three)."""
+    em_kw = dict(HIGHWAY_EM if em_kw is None else em_kw, prior_scale=prior_scale)
+    lapse = em_kw.get("lapse", 0.0)
     labels = np.asarray(data.labels)
     two = labels < 2  # aggressive (0) and evasive (1)
     truth = np.stack([np.asarray(fit_maxent(
         data.mdp, data.features, data.demos.take(np.flatnonzero(labels == g)),
-        l2=1.0 / prior_scale**2).weights).reshape(-1) for g in range(3)])
+        l2=1.0 / prior_scale**2, lapse=lapse).weights).reshape(-1) for g in range(3)])
     shares = np.bincount(labels, minlength=3) / labels.size
-    oracle = predict_clusters(data.mdp, data.features, data.demos, truth, shares)
+    oracle = predict_clusters(data.mdp, data.features, data.demos, truth, shares, lapse=lapse)
     start = time.perf_counter()
-    em = fit_em(jax.random.key(seed), data.mdp, data.features, data.demos,
-                **dict(HIGHWAY_EM if em_kw is None else em_kw, prior_scale=prior_scale))
+    em = fit_em(jax.random.key(seed), data.mdp, data.features, data.demos, **em_kw)
     seconds = time.perf_counter() - start
     assigned = np.asarray(em.assignments)
     held_labels = np.asarray(held.labels)
     held_two = held_labels < 2
-    predicted = predict_clusters(data.mdp, data.features, held.demos, em.weights, em.mixing)
+    predicted = predict_clusters(data.mdp, data.features, held.demos, em.weights, em.mixing,
+                                 lapse=lapse)
     return {
         "seed": seed, "prior_scale": prior_scale,
         "truth_ari_aggressive_evasive": round(adjusted_rand_index(
@@ -119,6 +122,8 @@ def main(argv=None) -> list[dict]:
                              "free (see with_dangerous_blocked_changes)")
     parser.add_argument("--alpha", type=float, default=None,
                         help="EM's DP concentration (default the demo's, 0.1)")
+    parser.add_argument("--lapse", type=float, default=None,
+                        help="the likelihood's epsilon-Boltzmann lapse (default the demo's)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_partition_probe.json"))
     args = parser.parse_args(argv)
@@ -126,6 +131,8 @@ def main(argv=None) -> list[dict]:
         parser.error(f"--blocked-crash must be a probability in [0, 1], got {args.blocked_crash}")
     if args.alpha is not None and not args.alpha > 0.0:  # also refuses NaN
         parser.error(f"--alpha must be a positive number, got {args.alpha}")
+    if args.lapse is not None and not 0.0 <= args.lapse < 1.0:  # also refuses NaN
+        parser.error(f"--lapse must be a probability in [0, 1), got {args.lapse}")
     if any(not scale > 0.0 for scale in args.prior_scales):
         parser.error(f"--prior-scales must be positive numbers, got {args.prior_scales}")
     if any(seed < 0 for seed in args.seeds):
@@ -138,11 +145,14 @@ def main(argv=None) -> list[dict]:
         if args.blocked_crash is not None:
             data = with_dangerous_blocked_changes(data, args.blocked_crash)
         em_kw = HIGHWAY_EM if args.alpha is None else dict(HIGHWAY_EM, alpha=args.alpha)
+        if args.lapse is not None:
+            em_kw = dict(em_kw, lapse=args.lapse)
         for scale in args.prior_scales:
             records.append(probe(data, held, scale, seed, em_kw=em_kw)
                            | {"features": list(data.features.names),
                               "pooled": bool(data.report["pooled"]),
-                              "blocked_crash": args.blocked_crash, "alpha": em_kw["alpha"]})
+                              "blocked_crash": args.blocked_crash, "alpha": em_kw["alpha"],
+                              "lapse": em_kw.get("lapse", 0.0)})
             print(json.dumps(records[-1]), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"command": " ".join(sys.argv), "records": records},

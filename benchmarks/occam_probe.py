@@ -46,7 +46,7 @@ from heldout_clustering import SCALE, seed_fit  # noqa: E402
 def hard_scores(problem, labels: np.ndarray, config: EMConfig) -> dict:
     """`{"fisher": ..., "exact": ...}`: the hard partition `labels (N,)`'s Laplace evidence
     with the empirical-Fisher and with the exact-Hessian Occam factor."""
-    ll_of, t = demo_log_likelihood(problem, config.temperature), config.temperature
+    ll_of, t = demo_log_likelihood(problem, config.temperature, config.lapse), config.temperature
     d, s2 = problem.features.num_features, config.prior_scale**2
     out = {"fisher": 0.0, "exact": 0.0}
     for g in np.unique(labels):
@@ -58,8 +58,8 @@ def hard_scores(problem, labels: np.ndarray, config: EMConfig) -> dict:
         fit = (float(jnp.sum(r * ll_of(w))) + prior + log(config.alpha)
                + lgamma(int((labels == g).sum())))
         one = jnp.array([True])
-        fisher = fisher_curvature(r[:, None], demo_gradients(problem, w[None], t, one))
-        hessian = hessian_curvature(problem, w[None], r[:, None], one, t)
+        fisher = fisher_curvature(r[:, None], demo_gradients(problem, w[None], t, 0.0, one))
+        hessian = hessian_curvature(problem, w[None], r[:, None], one, t, 0.0)
         # The fits' log-determinants (the Hessian's from clamped eigenvalues).
         out["fisher"] += fit - 0.5 * float(occam_log_det(fisher, s2, exact=False)[0])
         out["exact"] += fit - 0.5 * float(occam_log_det(hessian, s2, exact=True)[0])

@@ -10,6 +10,7 @@ import numpy as np
 import scipy.special
 
 from bcirl.models import InputError
+from bcirl.models._arguments import check_lapse
 from bcirl.models._validation import real_scalar
 from bcirl.models.mixture import check_problem, cluster_log_likelihoods
 
@@ -28,14 +29,14 @@ __all__ = [
 
 
 def check_clustering_inputs(mdp, features, demos, *, max_clusters, alpha=None,
-                            prior_scale=1.0, temperature=1.0,
+                            prior_scale=1.0, temperature=1.0, lapse=0.0,
                             allow_impossible: bool = False) -> int:
     """Validate a clustering problem; returns `max_clusters` as an int, capped at the
     number of demonstrations (see `cap_clusters`).
 
     Raises:
         InputError: `max_clusters < 1`, `alpha <= 0`, a non-positive `prior_scale` or
-            `temperature`, or data that do not fit the MDP.
+            `temperature`, a `lapse` outside [0, 1), or data that do not fit the MDP.
     """
     if isinstance(max_clusters, bool) or int(max_clusters) != max_clusters \
             or int(max_clusters) < 1:
@@ -47,6 +48,7 @@ def check_clustering_inputs(mdp, features, demos, *, max_clusters, alpha=None,
         if not np.isfinite(float(value)) or float(value) <= 0:
             hint = " (the DP/CRP concentration; try alpha=1.0)" if name == "alpha" else ""
             raise InputError(f"{name} must be a positive number, got {value!r}{hint}")
+    check_lapse(lapse)
     check_problem(mdp, features, demos, allow_impossible=allow_impossible)
     return cap_clusters(int(max_clusters), demos.num_demos)
 
@@ -100,7 +102,7 @@ def kept_slots(mass, min_mass: float, slots=None) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
-def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float,
+def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float, lapse: float,
                   min_mass: float, slots=None, num_demos: int | None = None):
     """Drop clusters whose mass is below `min_mass` and re-evaluate the rest.
 
@@ -124,7 +126,7 @@ def keep_clusters(mdp, features, demos, weights, mass, *, temperature: float,
     keep = kept_slots(mass, min_mass, slots)
     loglik = np.asarray(cluster_log_likelihoods(
         mdp, features, demos, jnp.asarray(weights, jnp.result_type(float)),
-        temperature=temperature), float)
+        temperature=temperature, lapse=lapse), float)
     n = demos.num_demos if num_demos is None else int(num_demos)
     loglik, weights, mass = loglik[:n, keep], weights[keep], mass[keep]
     joint = np.log(mass / mass.sum()) + loglik

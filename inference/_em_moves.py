@@ -103,10 +103,10 @@ def accept(candidates: Clustering, current: Clustering) -> tuple[Clustering, Mov
     return kept, MoveInfo(accepted, candidates.score[best])
 
 
-def cluster_loglik(problem, weights, temperature) -> jax.Array:
+def cluster_loglik(problem, weights, temperature, lapse) -> jax.Array:
     """`(N, K)` log-likelihood of every demonstration under every cluster's weights."""
     return cluster_log_likelihoods(problem.mdp, problem.features, problem.demos, weights,
-                                   temperature=temperature)
+                                   temperature=temperature, lapse=lapse)
 
 
 def crp_log_prior(mass, active, resp, new_slot, alpha) -> jax.Array:
@@ -135,8 +135,8 @@ def split_side(w, r, problem, config) -> jax.Array:
     log-likelihood gradients at `w`, weighted by the responsibilities `r (N,)` (the top
     eigenvector of the cluster's centred empirical Fisher information)."""
 
-    return split_by_gradients(jax.jacfwd(demo_log_likelihood(problem, config.temperature))(w),
-                              r)
+    ll_of = demo_log_likelihood(problem, config.temperature, config.lapse)
+    return split_by_gradients(jax.jacfwd(ll_of)(w), r)
 
 
 def split_by_gradients(g, r) -> jax.Array:
@@ -203,16 +203,17 @@ def polish(state, problem, config):
     """Refit every active cluster of an `EMState` by L-BFGS on its responsibilities, then
     one E-step; the state's mass, log-likelihood and score are refreshed."""
     mask = problem.demo_mask
-    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    loglik = cluster_loglik(problem, state.weights, config.temperature, config.lapse)
     resp, _ = refresh(loglik, state.mass, state.active, mask)
     weights = refit_where(state.weights, resp, state.active, problem, config)
     fitted = resp  # the Hessian is taken where the rewards were fitted (see `_laplace`)
-    loglik = cluster_loglik(problem, weights, config.temperature)
+    loglik = cluster_loglik(problem, weights, config.temperature, config.lapse)
     resp, mass = refresh(loglik, state.mass, state.active, mask)
     mass = jnp.where(state.active, mass, 0.0)
     if config.nonparametric:
         if config.occam == "fisher":
-            grads = demo_gradients(problem, weights, config.temperature, state.active)
+            grads = demo_gradients(problem, weights, config.temperature, config.lapse,
+                                   state.active)
             curvature = occam_curvature(problem, config, weights, resp, state.active, grads)
         else:
             curvature = occam_curvature(problem, config, weights, fitted, state.active)

@@ -76,7 +76,7 @@ def score_current(clustering: Clustering, problem, config, need_grads) -> Scored
     shape = (weights.shape[0], problem.demo_mask.shape[0], weights.shape[1])
 
     def gradients():
-        return demo_gradients(problem, weights, config.temperature, alive)
+        return demo_gradients(problem, weights, config.temperature, config.lapse, alive)
 
     if isinstance(need_grads, bool):
         grads = gradients() if need_grads else jnp.zeros(shape, weights.dtype)

@@ -45,7 +45,7 @@ def refit_one(w0, resp_col, problem, config):
     and reaches an optimum at least as close on block-world and highway refits
     (`tests/test_lbfgs.py`), but it changes EM's search path: see `benchmarks/heldout_refit.py`
     and the README for why it is not the default."""
-    ll_of = demo_log_likelihood(problem, config.temperature)
+    ll_of = demo_log_likelihood(problem, config.temperature, config.lapse)
 
     def loss(w):
         return -(jnp.sum(resp_col * ll_of(w)) + log_gaussian_prior(w, config.prior_mean,
@@ -121,7 +121,7 @@ def run_refits(jobs: RefitJobs, problem, config) -> Refits:
     when unbatched; under `vmap` the skip becomes a select and every job of the move is
     fitted, as `lax.map` over candidates did before), with each refit's log-likelihoods and,
     if `jobs.derive`, its curvature input."""
-    ll_of = demo_log_likelihood(problem, config.temperature)
+    ll_of = demo_log_likelihood(problem, config.temperature, config.lapse)
     fisher = config.occam == "fisher"
     num_jobs, d = jobs.starts.shape
     n = jobs.resps.shape[1]
@@ -130,7 +130,8 @@ def run_refits(jobs: RefitJobs, problem, config) -> Refits:
 
     def curvature_input(w, r):
         return jax.jacfwd(ll_of)(w) if fisher else cluster_hessian(problem, w, r,
-                                                                   config.temperature)
+                                                                   config.temperature,
+                                                                   config.lapse)
 
     def fit(w0, r):
         w = refit_one(w0, r, problem, config)

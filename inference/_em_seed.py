@@ -26,13 +26,14 @@ __all__ = ["demo_directions", "kmeans_assign", "weighted_objective", "fit_weight
            "make_adam"]
 
 
-def demo_directions(problem: IRLProblem, *, temperature: float = 1.0) -> jax.Array:
+def demo_directions(problem: IRLProblem, *, temperature: float = 1.0,
+                    lapse: float = 0.0) -> jax.Array:
     """`(N, D)` unit vectors: each demonstration's log-likelihood gradient at `w = 0` (zero
     rows for padding).
 
     One forward-mode Jacobian (D tangents) of the `(N,)` log-likelihood.
     """
-    ll = demo_log_likelihood(problem, temperature)
+    ll = demo_log_likelihood(problem, temperature, lapse)
     g = jax.jacfwd(ll)(jnp.zeros(problem.features.num_features))
     return g / jnp.maximum(jnp.linalg.norm(g, axis=1, keepdims=True), 1e-12)
 
@@ -78,19 +79,19 @@ def kmeans_assign(key: jax.Array, points: jax.Array, num_clusters: int,
 
 
 def weighted_objective(weights, resp, active, problem: IRLProblem, *, prior_mean,
-                       prior_scale, temperature) -> jax.Array:
+                       prior_scale, temperature, lapse) -> jax.Array:
     """Responsibility-weighted log-posterior of all clusters (to be maximised).
 
     `sum_nk resp_nk log p(demo_n | w_k) - sum_{k active} |w_k - mean|^2 / (2 scale^2)`;
     `weights (K, D)`, `resp (N, K)` (zero rows for padding), `active (K,)`.
     """
-    ll = cluster_loglik(problem, weights, temperature)
+    ll = cluster_loglik(problem, weights, temperature, lapse)
     prior = log_gaussian_prior(weights, prior_mean, prior_scale)
     return jnp.sum(resp * ll) + jnp.sum(jnp.where(active, prior, 0.0))
 
 
 def fit_weights(weights, opt_state, resp, active, problem: IRLProblem, *, optimizer,
-                steps: int, prior_mean, prior_scale, temperature):
+                steps: int, prior_mean, prior_scale, temperature, lapse):
     """A few optimiser steps on `weighted_objective`, all clusters at once.
 
     `opt_state` is per cluster (leading axis K, from `jax.vmap(optimizer.init)`), so each
@@ -102,7 +103,8 @@ def fit_weights(weights, opt_state, resp, active, problem: IRLProblem, *, optimi
 
     def loss(w):
         return -weighted_objective(w, resp, active, problem, prior_mean=prior_mean,
-                                   prior_scale=prior_scale, temperature=temperature)
+                                   prior_scale=prior_scale, temperature=temperature,
+                                   lapse=lapse)
 
     def body(carry, _):
         w, s = carry

@@ -54,6 +54,8 @@ class EMConfig:
         alpha: CRP concentration (> 0); larger opens new clusters more readily.
         prior_mean, prior_scale: the Gaussian base measure / prior over each cluster's weights.
         temperature: demonstrator temperature of the likelihood.
+        lapse: probability of a uniformly random action per step (the epsilon-Boltzmann
+            likelihood of `models.soft_bellman`; 0: Boltzmann-rational).
         learning_rate: Adam step size of the M-step.
         inner_steps: Adam steps per M-step.
         merge_steps: L-BFGS iterations of every refit (a merged, split or new cluster, the
@@ -82,6 +84,7 @@ class EMConfig:
     prior_mean: float = 0.0
     prior_scale: float = 1.0
     temperature: float = 1.0
+    lapse: float = 0.0
     learning_rate: float = 0.1
     inner_steps: int = 5
     merge_steps: int = 20
@@ -171,7 +174,8 @@ def init(key: jax.Array, problem: IRLProblem, *, config: EMConfig = EMConfig()) 
     opt = make_adam(config.learning_rate)
     d = problem.features.num_features
     mask = problem.demo_mask
-    directions = demo_directions(problem, temperature=config.temperature)
+    directions = demo_directions(problem, temperature=config.temperature,
+                                 lapse=config.lapse)
     z = kmeans_assign(key, directions, init_clusters, weight=mask)
     resp = jax.nn.one_hot(z, num_slots, dtype=directions.dtype) * mask[:, None]
     mass = resp.sum(axis=0)
@@ -181,8 +185,8 @@ def init(key: jax.Array, problem: IRLProblem, *, config: EMConfig = EMConfig()) 
     weights, _ = fit_weights(weights, opt_state, resp, active, problem,
                              optimizer=opt, steps=config.init_steps,
                              prior_mean=config.prior_mean, prior_scale=config.prior_scale,
-                             temperature=config.temperature)
-    loglik = cluster_loglik(problem, weights, config.temperature)
+                             temperature=config.temperature, lapse=config.lapse)
+    loglik = cluster_loglik(problem, weights, config.temperature, config.lapse)
     ll = total_log_likelihood(problem.demo_mask, log_mixing(mass, active), loglik)
     return EMState(weights, mass, active, jax.vmap(opt.init)(weights), ll, ll,
                    jnp.array(0, jnp.int32), jnp.array(config.nonparametric), ll,
@@ -228,7 +232,8 @@ def em_algorithm(config: EMConfig = EMConfig()) -> Algorithm:
 
 def _fit_kw(config: EMConfig):
     return dict(optimizer=make_adam(config.learning_rate), prior_mean=config.prior_mean,
-                prior_scale=config.prior_scale, temperature=config.temperature)
+                prior_scale=config.prior_scale, temperature=config.temperature,
+                lapse=config.lapse)
 
 
 class _Phase(NamedTuple):
@@ -252,7 +257,7 @@ class _Phase(NamedTuple):
 
 def _parametric(key, state, problem, config):
     del key
-    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    loglik = cluster_loglik(problem, state.weights, config.temperature, config.lapse)
     resp, mass = refresh(loglik, state.mass, state.active, problem.demo_mask)
     ll = total_log_likelihood(problem.demo_mask, log_mixing(state.mass, state.active),
                               loglik)
@@ -279,7 +284,7 @@ def _nonparametric(key, state, problem, config):
     active = state.active
     can_open = ~jnp.all(active) & state.explore
     new_slot = (slots == jnp.argmin(active)) & can_open
-    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    loglik = cluster_loglik(problem, state.weights, config.temperature, config.lapse)
     r_old = cluster_responsibilities(log_mixing(state.mass, active), loglik) * mask[:, None]
     no_draws = Draws(*(jnp.zeros(config.merge_candidates, t) for t in
                        (jnp.int32, jnp.int32, bool, bool)))
@@ -310,7 +315,7 @@ def _nonparametric(key, state, problem, config):
         # 3. M-step, all clusters together.
         weights, opt_state = fit_weights(weights, opt_state, resp, alive, problem,
                                          steps=config.inner_steps, **fit_kw)
-        loglik = cluster_loglik(problem, weights, config.temperature)
+        loglik = cluster_loglik(problem, weights, config.temperature, config.lapse)
         resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
         ll = total_log_likelihood(mask, log_mixing(mass, alive), loglik)
         return Clustering(weights, mass, alive, loglik, resp, ll, c.score), opt_state, opened

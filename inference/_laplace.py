@@ -50,11 +50,12 @@ def check_occam(occam) -> str:
     return one_of("occam", occam, OCCAM_CURVATURES)
 
 
-def demo_log_likelihood(problem, temperature):
+def demo_log_likelihood(problem, temperature, lapse):
     """`w (D,) -> (N,)`: every demonstration's log-likelihood under the reward `features . w`
-    (0 for padding, whose length is 0)."""
+    (0 for padding, whose length is 0); `lapse` as in `log_likelihood` (required here, so
+    that no part of a fit can fall back to a lapse-free likelihood by omission)."""
     return lambda w: log_likelihood(problem.mdp, problem.features.reward(w), problem.demos,
-                                    temperature=temperature)
+                                    temperature=temperature, lapse=lapse)
 
 
 def total_log_likelihood(mask, log_mix, loglik) -> jax.Array:
@@ -68,7 +69,7 @@ def log_mixing(mass: jax.Array, active: jax.Array) -> jax.Array:
                      -jnp.inf)
 
 
-def demo_gradients(problem, weights, temperature, active=None) -> jax.Array:
+def demo_gradients(problem, weights, temperature, lapse, active=None) -> jax.Array:
     """`(K, N, D)`: gradient of each demonstration's log-likelihood at each cluster's weights.
 
     With `active (K,)` only the active slots are computed (the others are zero), one slot
@@ -77,7 +78,7 @@ def demo_gradients(problem, weights, temperature, active=None) -> jax.Array:
     2.2 ms instead of 7.4 ms). Under `vmap` (batched restarts) the branch becomes a select and
     every slot is computed, sequentially.
     """
-    jacobian = jax.jacfwd(demo_log_likelihood(problem, temperature))
+    jacobian = jax.jacfwd(demo_log_likelihood(problem, temperature, lapse))
     if active is None:
         return jax.vmap(jacobian)(weights)
     shape = (problem.demo_mask.shape[0], weights.shape[1])
@@ -95,20 +96,20 @@ def fisher_curvature(resp, grads) -> jax.Array:
     return jnp.einsum("nk,knd,kne->kde", resp, grads, grads)
 
 
-def cluster_hessian(problem, w, r, temperature) -> jax.Array:
+def cluster_hessian(problem, w, r, temperature, lapse) -> jax.Array:
     """`(D, D)`: `-d^2/dw^2 sum_n r_n log p(demo_n | w)` at `w (D,)`, `r (N,)`."""
-    ll_of = demo_log_likelihood(problem, temperature)
+    ll_of = demo_log_likelihood(problem, temperature, lapse)
     return -jax.hessian(lambda v: jnp.sum(r * ll_of(v)))(w)
 
 
-def hessian_curvature(problem, weights, resp, active, temperature) -> jax.Array:
+def hessian_curvature(problem, weights, resp, active, temperature, lapse) -> jax.Array:
     """`(K, D, D)`: `cluster_hessian` at each active `w_k` under `resp[:, k]` (zero for
     inactive slots; a real branch per slot, as in `demo_gradients`)."""
     d = weights.shape[1]
 
     def one(args):
         w, r, on = args
-        return jax.lax.cond(on, lambda w: cluster_hessian(problem, w, r, temperature),
+        return jax.lax.cond(on, lambda w: cluster_hessian(problem, w, r, temperature, lapse),
                             lambda w: jnp.zeros((d, d), w.dtype), w)
 
     return jax.lax.map(one, (weights, resp.T, active))
@@ -119,7 +120,8 @@ def occam_curvature(problem, config, weights, resp, active, grads=None) -> jax.A
     `resp (N, K)`; `grads (K, N, D)` (from `demo_gradients`) is what `"fisher"` reads and
     `"hessian"` ignores."""
     if check_occam(config.occam) == "hessian":
-        return hessian_curvature(problem, weights, resp, active, config.temperature)
+        return hessian_curvature(problem, weights, resp, active, config.temperature,
+                                 config.lapse)
     return fisher_curvature(resp, grads)
 
 

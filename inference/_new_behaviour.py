@@ -63,11 +63,12 @@ class NewBehaviourEvidence(NamedTuple):
 
 def demo_log_likelihood(mdp: TabularMDP, features: Features, weights: jax.Array,
                         states: jax.Array, actions: jax.Array, length: jax.Array,
-                        temperature) -> jax.Array:
+                        temperature, lapse: float = 0.0) -> jax.Array:
     """Scalar `log p(demo | weights)` of one demonstration `(T,)` (for `vmap` over pairs of
     weights and demonstrations, which `cluster_log_likelihoods` does not do)."""
     demo = Demonstrations(states[None], actions[None], length[None])
-    return log_likelihood(mdp, features.reward(weights), demo, temperature=temperature)[0]
+    return log_likelihood(mdp, features.reward(weights), demo, temperature=temperature,
+                          lapse=lapse)[0]
 
 
 def _log_normal(w, mean, cov_chol):
@@ -79,12 +80,12 @@ def _log_normal(w, mean, cov_chol):
 
 
 def _one_demo(key, mdp, features, states, actions, length, prior_mean, prior_scale,
-              temperature, *, num_samples: int, newton_steps: int):
+              temperature, *, num_samples: int, newton_steps: int, lapse: float):
     d = features.num_features
     mean0 = jnp.full(d, prior_mean, features.values.dtype)
 
     def log_post(w):  # unnormalised: log-likelihood + log prior (normalised Gaussian)
-        ll = demo_log_likelihood(mdp, features, w, states, actions, length, temperature)
+        ll = demo_log_likelihood(mdp, features, w, states, actions, length, temperature, lapse)
         return ll - jnp.sum((w - mean0) ** 2) / (2 * prior_scale**2) \
             - 0.5 * d * jnp.log(2 * math.pi * prior_scale**2)
 
@@ -97,6 +98,13 @@ def _one_demo(key, mdp, features, states, actions, length, prior_mean, prior_sca
         # the forward-over-reverse program is traced and compiled once, not twice.
         w, _ = carry
         precision = -hess(w)
+        if lapse:
+            # With a lapse the log-likelihood is not concave: Newton on the eigenvalues
+            # clipped at the prior's precision (a modified Newton step; the importance
+            # weights correct whatever proposal this gives).
+            values, vectors = jnp.linalg.eigh(0.5 * (precision + precision.T))
+            values = jnp.maximum(values, 1.0 / prior_scale**2)
+            precision = (vectors * values) @ vectors.T
         step = jnp.linalg.solve(precision, grad(w))
         norm = jnp.linalg.norm(step)
         cap = 3.0 * prior_scale
@@ -122,7 +130,7 @@ def _one_demo(key, mdp, features, states, actions, length, prior_mean, prior_sca
     log_q = jnp.logaddexp(math.log(eps) + log_prior,
                           math.log1p(-eps) + _log_normal(samples, mode, _INFLATE * cov_chol))
     ll = jax.vmap(lambda w: demo_log_likelihood(mdp, features, w, states, actions, length,
-                                                temperature))(samples)
+                                                temperature, lapse))(samples)
     log_w = ll + log_prior - log_q
     log_z = logsumexp(log_w) - math.log(num_samples)
     ess = jnp.exp(2 * logsumexp(log_w) - logsumexp(2 * log_w))
@@ -130,10 +138,10 @@ def _one_demo(key, mdp, features, states, actions, length, prior_mean, prior_sca
     return NewBehaviourEvidence(log_z, ess, rse, laplace, mode)
 
 
-@partial(jax.jit, static_argnames=("num_samples", "newton_steps"))
+@partial(jax.jit, static_argnames=("num_samples", "newton_steps", "lapse"))
 def _evidence(keys, mdp, features, demos, prior_mean, prior_scale, temperature, *,
-              num_samples: int, newton_steps: int):
-    one = partial(_one_demo, num_samples=num_samples, newton_steps=newton_steps)
+              num_samples: int, newton_steps: int, lapse: float = 0.0):
+    one = partial(_one_demo, num_samples=num_samples, newton_steps=newton_steps, lapse=lapse)
     return jax.vmap(one, in_axes=(0, None, None, 0, 0, 0, None, None, None))(
         keys, mdp, features, demos.states, demos.actions, demos.lengths, prior_mean,
         prior_scale, temperature)
@@ -148,6 +156,7 @@ def new_behaviour_evidence(
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     num_samples: int = 256,
     newton_steps: int = 12,
 ) -> NewBehaviourEvidence:
@@ -160,6 +169,10 @@ def new_behaviour_evidence(
         prior_mean, prior_scale: the base measure `N(prior_mean, prior_scale^2 I)` over
             the D weights (the fit's prior).
         temperature: demonstrator temperature.
+        lapse: the epsilon-Boltzmann lapse of the fit (`log_likelihood`). With a lapse the
+            log-likelihood is not concave in the weights; the Newton steps then clip the
+            curvature's eigenvalues at the prior precision, and `laplace_log_evidence` is
+            a cruder cross-check (the importance estimate stays consistent).
         num_samples: importance draws M per demonstration (static).
         newton_steps: Newton iterations for the mode (static).
 
@@ -170,4 +183,5 @@ def new_behaviour_evidence(
     dtype = features.values.dtype
     return _evidence(keys, mdp, features, demos, jnp.asarray(prior_mean, dtype),
                      jnp.asarray(prior_scale, dtype), jnp.asarray(temperature, dtype),
-                     num_samples=int(num_samples), newton_steps=int(newton_steps))
+                     num_samples=int(num_samples), newton_steps=int(newton_steps),
+                     lapse=float(lapse))

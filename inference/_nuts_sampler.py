@@ -56,6 +56,7 @@ class NUTSConfig:
         target_accept_prob, max_tree_depth: NUTS settings.
         progress: report progress to a tqdm bar through a host callback.
         likelihood_scale: power of the likelihood (1: the posterior).
+        lapse: the epsilon-Boltzmann lapse of the likelihood (0: none).
     """
 
     model: str
@@ -71,6 +72,7 @@ class NUTSConfig:
     max_tree_depth: int = 10
     progress: bool = False
     likelihood_scale: float = 1.0
+    lapse: float = 0.0
 
 
 class Draws(NamedTuple):
@@ -115,7 +117,7 @@ def _program(problem, config: NUTSConfig):
     """The NumPyro program of `config.model` on the padded problem; the padding's factor
     terms are multiplied by its `demo_mask` of 0, so they are exactly zero."""
     kw = dict(prior_mean=config.prior_mean, prior_scale=config.prior_scale,
-              temperature=config.temperature,
+              temperature=config.temperature, lapse=config.lapse,
               likelihood_scale=problem.demo_mask * config.likelihood_scale)
     mdp, features, demos = problem.mdp, problem.features, problem.demos
     if config.model == "bayes":
@@ -290,7 +292,7 @@ def sample(key, centre, spread, problem, token, *, config: NUTSConfig,
 
     def evaluate(w, lm):
         ll = cluster_log_likelihoods(problem.mdp, problem.features, problem.demos, w,
-                                     temperature=config.temperature)
+                                     temperature=config.temperature, lapse=config.lapse)
         return cluster_responsibilities(lm, ll), mixture_log_likelihood(lm, ll)
 
     # lax.map over draws bounds the memory at one (C, N, K) matrix at a time.

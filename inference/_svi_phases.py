@@ -46,6 +46,7 @@ class SVISettings:
     prior_mean: float = 0.0
     prior_scale: float = 1.0
     temperature: float = 1.0
+    lapse: float = 0.0
     num_steps: int = 2000
     learning_rate: float = 0.05
     anneal_fraction: float = 0.6
@@ -60,7 +61,8 @@ def _model(mdp, features, demos, settings: SVISettings):
         return dp_mixture_irl(mdp, features, demos, alpha=settings.alpha,
                               alpha_prior=settings.alpha_prior, truncation=settings.truncation,
                               prior_mean=settings.prior_mean, prior_scale=settings.prior_scale,
-                              temperature=settings.temperature, likelihood_scale=scale)
+                              temperature=settings.temperature, likelihood_scale=scale,
+                              lapse=settings.lapse)
 
     return model
 
@@ -156,11 +158,12 @@ def vi_phase(key, point, mdp, features, demos, settings: SVISettings):
     draw_w = draws["weights"]
     draw_lm = log_stick_breaking(draws.get("beta", jnp.zeros((settings.num_samples, 0))))
     resp = expected_responsibilities(mdp, features, demos, draw_w, draw_lm,
-                                     temperature=settings.temperature)
+                                     temperature=settings.temperature, lapse=settings.lapse)
 
     def pointwise(x):
         w, lm = x
-        ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=settings.temperature)
+        ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=settings.temperature,
+                                     lapse=settings.lapse)
         return mixture_log_likelihood(lm, ll)
 
     pointwise_ll = jax.lax.map(pointwise, (draw_w, draw_lm))
@@ -189,7 +192,7 @@ def annealing_schedule(num_steps: int, anneal_fraction: float, anneal_start: flo
 
 
 def expected_responsibilities(mdp, features, demos, weights, log_mixing, *,
-                              temperature: float = 1.0) -> jax.Array:
+                              temperature: float = 1.0, lapse: float = 0.0) -> jax.Array:
     """Responsibilities averaged over draws.
 
     Args:
@@ -200,7 +203,8 @@ def expected_responsibilities(mdp, features, demos, weights, log_mixing, *,
     """
 
     def one(w, lm):
-        ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=temperature)
+        ll = cluster_log_likelihoods(mdp, features, demos, w, temperature=temperature,
+                                     lapse=lapse)
         return cluster_responsibilities(lm, ll)
 
     return jnp.mean(jax.lax.map(lambda x: one(*x), (weights, log_mixing)), axis=0)

@@ -132,6 +132,7 @@ def fit_em(
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     learning_rate: float = 0.1,
     inner_steps: int = 5,
     merge_steps: int = 20,
@@ -168,6 +169,11 @@ def fit_em(
             seed 1 only the fourth of these keys reaches the true partition.)
         prior_mean, prior_scale: Gaussian prior / base measure over each cluster's weights.
         temperature: demonstrator temperature.
+        lapse: probability in [0, 1) that a demonstrated step is a uniformly random action
+            (the epsilon-Boltzmann likelihood, `models.soft_bellman`; 0, the default, is the
+            Boltzmann-rational one). Every part of the fit (seeding, M-step, refits, Laplace
+            scores, refinement, the reported responsibilities) uses it; the highway demo
+            uses 0.05 (see README, "The main job").
         learning_rate, inner_steps: the M-step's Adam; merge_steps, merge_every: see
             `EMConfig` (a merge test costs K * D forward-mode passes for the Occam factors;
             on large problems test every few iterations).
@@ -236,7 +242,7 @@ def fit_em(
         log-likelihood; `history` = log-likelihood per iteration of the chosen run; `extras`
         holds `score`, `restart_scores`, `num_clusters_history`, `iterations`, `alpha`,
         `nonparametric`, `max_clusters`, `prior_mean`, `prior_scale`, `temperature`,
-        `occam`, `refit` and,
+        `lapse`, `occam`, `refit` and,
         when `refine_rounds > 0` and the fit is non-parametric, `refinement` (`em_score`, the
         search's `steps`, and `accepted`: whether its clustering, or EM's partition re-scored
         from hard assignments where the search found nothing better, scored more than
@@ -252,7 +258,7 @@ def fit_em(
     k = check_clustering_inputs(mdp, features, demos, max_clusters=max_clusters,
                                 alpha=alpha if nonparametric else None,
                                 prior_scale=prior_scale, temperature=temperature,
-                                allow_impossible=allow_impossible)
+                                lapse=lapse, allow_impossible=allow_impossible)
     init_k = (k if init_clusters is None else int(init_clusters)) if nonparametric else k
     if not 1 <= init_k <= k:
         raise InputError(f"init_clusters must lie in [1, max_clusters={k}], got {init_clusters}")
@@ -272,7 +278,8 @@ def fit_em(
     threshold = default_min_mass(demos.num_demos, min_mass)
     config = EMConfig(nonparametric=bool(nonparametric), alpha=float(alpha),
                       prior_mean=float(prior_mean), prior_scale=float(prior_scale),
-                      temperature=float(temperature), learning_rate=float(learning_rate),
+                      temperature=float(temperature), lapse=float(lapse),
+                      learning_rate=float(learning_rate),
                       inner_steps=int(inner_steps), merge_steps=int(merge_steps),
                       merge_every=int(merge_every), reassign_every=int(reassign_every),
                       num_slots=k, init_clusters=init_k, check_every=int(check_every),
@@ -301,7 +308,7 @@ def fit_em(
     history = np.asarray(info.log_likelihood)[active]
     clusters = np.asarray(info.num_clusters)[active]
     kept = dict(mdp=mdp, features=features, demos=problem.demos, temperature=temperature,
-                min_mass=threshold, num_demos=demos.num_demos)
+                lapse=float(lapse), min_mass=threshold, num_demos=demos.num_demos)
     weights, mixing, resp, per_demo = keep_clusters(
         weights=best_state.weights, mass=best_state.mass, slots=best_state.active, **kept)
     score, refinement = float(scores[best]), {}
@@ -309,7 +316,7 @@ def fit_em(
         found = refine_partition(mdp, features, demos, np.argmax(np.asarray(resp), axis=1),
                                  rounds=int(refine_rounds), alpha=alpha, prior_mean=prior_mean,
                                  prior_scale=prior_scale, temperature=temperature,
-                                 merge_steps=merge_steps, max_clusters=k,
+                                 lapse=lapse, merge_steps=merge_steps, max_clusters=k,
                                  allow_impossible=allow_impossible,
                                  shortlist=refine_shortlist, merge=True, occam=occam,
                                  refit=refit)
@@ -331,7 +338,8 @@ def fit_em(
                 "alpha": float(alpha), "max_clusters": k, "score": score,
                 # the model's settings, so prediction (`prediction_model`) uses the same prior
                 "prior_mean": float(prior_mean), "prior_scale": float(prior_scale),
-                "temperature": float(temperature), "occam": occam, "refit": refit,
+                "temperature": float(temperature), "lapse": float(lapse),
+                "occam": occam, "refit": refit,
                 "restart_scores": scores.tolist(),
                 "num_clusters_history": clusters.astype(int).tolist(),
                 "min_mass": threshold, **refinement},

@@ -68,7 +68,7 @@ def _score(problem, labels, *, config: EMConfig, passes: int):
     state = EMState(weights, mass, active, (), zero, zero, jnp.array(0, jnp.int32),
                     jnp.array(False), zero, jnp.array(0, jnp.int32), jnp.array(False))
     state = jax.lax.fori_loop(0, passes, lambda _, s: polish(s, problem, config), state)
-    loglik = cluster_loglik(problem, state.weights, config.temperature)
+    loglik = cluster_loglik(problem, state.weights, config.temperature, config.lapse)
     resp, _ = refresh(loglik, state.mass, state.active, mask)
     return (state.score, state.log_likelihood, jnp.argmax(resp, axis=1), state.weights,
             state.mass)
@@ -84,6 +84,7 @@ def partition_evidence(
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     merge_steps: int = 20,
     passes: int = 1,
     max_clusters: int = 10,
@@ -110,7 +111,7 @@ def partition_evidence(
             demonstrations share one matters), at most `max_clusters` distinct ones. Or
             `(P, N)`: P partitions, validated once and scored one after another by the
             same compiled program.
-        alpha, prior_mean, prior_scale, temperature, merge_steps: as in `fit_em`.
+        alpha, prior_mean, prior_scale, temperature, lapse, merge_steps: as in `fit_em`.
         passes: polishes after the refit (integer >= 1; each ends by scoring).
         max_clusters: the slots of the compiled program (partitions with up to this many
             groups share it; capped at N).
@@ -129,7 +130,7 @@ def partition_evidence(
     k = check_clustering_inputs(mdp, features, demos,
                                 max_clusters=min(int(max_clusters), demos.num_demos), alpha=alpha,
                                 prior_scale=prior_scale, temperature=temperature,
-                                allow_impossible=allow_impossible)
+                                lapse=lapse, allow_impossible=allow_impossible)
     check_counts(merge_steps=merge_steps)
     check_counts(passes=passes)
     check_occam(occam)
@@ -149,7 +150,7 @@ def partition_evidence(
         raise InputError(f"labels hold {groups} groups, more than max_clusters={k}")
     config = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
                       prior_scale=float(prior_scale), temperature=float(temperature),
-                      merge_steps=int(merge_steps), num_slots=k, occam=occam,
+                      lapse=float(lapse), merge_steps=int(merge_steps), num_slots=k, occam=occam,
                       refit=refit)
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
     padded = np.zeros((len(rows), problem.demo_mask.shape[0]), np.int32)

@@ -25,6 +25,7 @@ import numpy as np
 import optax
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP, log_likelihood
+from bcirl.models._arguments import check_lapse
 
 from .base import Algorithm, IRLProblem, make_problem, run, static_partial
 from .results import IRLResult
@@ -45,6 +46,7 @@ class MaxEntConfig:
         ftol: or when the objective changes by at most `ftol * max(1, |objective|)`.
         temperature: demonstrator temperature assumed by the likelihood.
         causal: maximum causal entropy (True) or trajectory-level MaxEnt.
+        lapse: the epsilon-Boltzmann lapse of the likelihood (causal only; 0: none).
     """
 
     l2: float = 0.0
@@ -54,6 +56,7 @@ class MaxEntConfig:
     ftol: float = 1e-7
     temperature: float = 1.0
     causal: bool = True
+    lapse: float = 0.0
 
 
 class MaxEntState(NamedTuple):
@@ -93,6 +96,7 @@ def maxent_objective(
     temperature: float = 1.0,
     causal: bool = True,
     demo_mask: jax.Array | None = None,
+    lapse: float = 0.0,
 ) -> jax.Array:
     """Mean negative log-likelihood per demonstration plus `l2 / 2 * |w|^2 / N`.
 
@@ -101,7 +105,7 @@ def maxent_objective(
     gets 0); N is then its sum.
     """
     ll = log_likelihood(mdp, features.reward(weights), demos, temperature=temperature,
-                        causal=causal)
+                        causal=causal, lapse=lapse)
     if demo_mask is None:
         n = demos.num_demos
         total = jnp.sum(ll)
@@ -152,7 +156,7 @@ def step(key: jax.Array, state: MaxEntState, problem: IRLProblem, *,
     def fun(w):
         return maxent_objective(w, problem.mdp, problem.features, problem.demos, l2=config.l2,
                                 temperature=config.temperature, causal=config.causal,
-                                demo_mask=problem.demo_mask)
+                                demo_mask=problem.demo_mask, lapse=config.lapse)
 
     if _has_linesearch(state.opt_state):
         # L-BFGS's line search already evaluated the objective at the new point.
@@ -181,10 +185,10 @@ def maxent(config: MaxEntConfig = MaxEntConfig()) -> Algorithm:
                      _done)
 
 
-@functools.partial(jax.jit, static_argnames=("temperature", "causal"))
-def _per_demo_log_likelihood(weights, problem: IRLProblem, *, temperature, causal):
+@functools.partial(jax.jit, static_argnames=("temperature", "causal", "lapse"))
+def _per_demo_log_likelihood(weights, problem: IRLProblem, *, temperature, causal, lapse=0.0):
     return log_likelihood(problem.mdp, problem.features.reward(weights), problem.demos,
-                          temperature=temperature, causal=causal)
+                          temperature=temperature, causal=causal, lapse=lapse)
 
 
 def fit_maxent(
@@ -199,6 +203,7 @@ def fit_maxent(
     gtol: float = 1e-5,
     ftol: float = 1e-7,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     model: str = "causal",
     init_weights=None,
     progress: bool | None = None,
@@ -217,6 +222,9 @@ def fit_maxent(
         max_iterations: cap on optimiser steps.
         gtol, ftol: convergence tolerances (see `step`).
         temperature: demonstrator temperature assumed by the likelihood.
+        lapse: probability in [0, 1) that a step is a uniformly random action (the
+            epsilon-Boltzmann likelihood, `models.soft_bellman`; causal model only). With a
+            lapse the objective is no longer convex in the weights.
         model: 'causal' (maximum causal entropy; any horizon) or 'trajectory' (MaxEnt over
             whole trajectories, finite horizon only; the same for deterministic dynamics).
         init_weights: `(D,)` start (zeros by default).
@@ -242,11 +250,14 @@ def fit_maxent(
             or max_iterations < 1:
         raise InputError(f"max_iterations must be an integer >= 1, got {max_iterations}")
     make_optimizer(optimizer, learning_rate)  # names a bad optimizer before any work
+    lapse = check_lapse(lapse)
+    if lapse and model != "causal":
+        raise InputError("a lapse is defined for the causal model only (model='causal')")
     start = time.perf_counter()
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible, mesh=mesh)
     config = MaxEntConfig(l2=float(l2), optimizer=optimizer, learning_rate=float(learning_rate),
                           gtol=float(gtol), ftol=float(ftol), temperature=float(temperature),
-                          causal=model == "causal")
+                          causal=model == "causal", lapse=lapse)
     algorithm = maxent(config)
     state = None
     if init_weights is not None:
@@ -263,7 +274,8 @@ def fit_maxent(
     n = demos.num_demos
     ll = np.asarray(_per_demo_log_likelihood(state.weights, problem,
                                              temperature=config.temperature,
-                                             causal=config.causal))[:n]
+                                             causal=config.causal,
+                                             lapse=config.lapse))[:n]
     return IRLResult(
         method="maxent",
         weights=np.asarray(state.weights)[None, :],
@@ -275,5 +287,5 @@ def fit_maxent(
         converged=bool(state.converged),
         runtime_s=time.perf_counter() - start,
         extras={"iterations": iterations, "optimizer": optimizer, "l2": float(l2),
-                "model": model},
+                "model": model, "temperature": float(temperature), "lapse": lapse},
     )

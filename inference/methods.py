@@ -52,10 +52,10 @@ class Method(NamedTuple):
 
 
 def _maxent(key, mdp, features, demos, *, l2: float = 0.0, max_iterations: int = 200,
-            allow_impossible: bool = False):
+            lapse: float = 0.0, allow_impossible: bool = False):
     del key  # deterministic
     return fit_maxent(mdp, features, demos, l2=l2, max_iterations=max_iterations,
-                      allow_impossible=allow_impossible)
+                      lapse=lapse, allow_impossible=allow_impossible)
 
 
 def _margin(key, mdp, features, demos, *, allow_impossible: bool = False):
@@ -66,11 +66,11 @@ def _margin(key, mdp, features, demos, *, allow_impossible: bool = False):
 def _em(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
         max_iterations: int = 100, restarts: int = 4, refine_rounds: int = 3,
         occam: str = "fisher", refit: str = "optax", prior_scale: float = 1.0,
-        temperature: float = 1.0, allow_impossible: bool = False):
+        temperature: float = 1.0, lapse: float = 0.0, allow_impossible: bool = False):
     return fit_em(key, mdp, features, demos, max_clusters=max_clusters, alpha=alpha,
                   max_iterations=max_iterations, restarts=restarts,
                   refine_rounds=refine_rounds, occam=occam, refit=refit,
-                  prior_scale=prior_scale, temperature=temperature,
+                  prior_scale=prior_scale, temperature=temperature, lapse=lapse,
                   allow_impossible=allow_impossible)
 
 
@@ -83,43 +83,47 @@ def _with_em_start(result: IRLResult, occam: str, refit: str) -> IRLResult:
 
 def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
          refine_rounds: int = 3, occam: str = "fisher", refit: str = "optax",
-         prior_scale: float = 1.0, temperature: float = 1.0, allow_impossible: bool = False):
+         prior_scale: float = 1.0, temperature: float = 1.0, lapse: float = 0.0,
+         allow_impossible: bool = False):
     """SVI from two starts, the annealed one and an EM fit with the same prior and
     temperature (refined by `refine_rounds`, its evidence's Occam factor by `occam`); the
     higher AutoNormal ELBO wins (the annealed start alone over-splits on the block worlds)."""
     em = fit_em(jax.random.fold_in(jax.random.split(key)[0], 1), mdp, features, demos,
                 max_clusters=max_clusters, alpha=alpha, refine_rounds=refine_rounds,
                 occam=occam, refit=refit, prior_scale=prior_scale, temperature=temperature,
-                allow_impossible=allow_impossible)
+                lapse=lapse, allow_impossible=allow_impossible)
     return _with_em_start(fit_svi(key, mdp, features, demos, max_clusters=max_clusters,
                                alpha=alpha, prior_scale=prior_scale, temperature=temperature,
-                               init=("anneal", em), allow_impossible=allow_impossible),
+                               lapse=lapse, init=("anneal", em),
+                               allow_impossible=allow_impossible),
                           occam, refit)
 
 
 def _bayes(key, mdp, features, demos, *, prior_scale: float = 1.0, temperature: float = 1.0,
-           num_chains: int = 4, num_warmup: int = 500, num_samples: int = 500,
-           allow_impossible: bool = False):
+           lapse: float = 0.0, num_chains: int = 4, num_warmup: int = 500,
+           num_samples: int = 500, allow_impossible: bool = False):
     return fit_nuts(key, mdp, features, demos, model="bayes", prior_scale=prior_scale,
-                    temperature=temperature, num_chains=num_chains, num_warmup=num_warmup,
-                    num_samples=num_samples, allow_impossible=allow_impossible)
+                    temperature=temperature, lapse=lapse, num_chains=num_chains,
+                    num_warmup=num_warmup, num_samples=num_samples,
+                    allow_impossible=allow_impossible)
 
 
 def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
-          prior_scale: float = 1.0, temperature: float = 1.0, num_chains: int = 4,
-          num_warmup: int = 500, num_samples: int = 500, refine_rounds: int = 3,
+          prior_scale: float = 1.0, temperature: float = 1.0, lapse: float = 0.0,
+          num_chains: int = 4, num_warmup: int = 500, num_samples: int = 500,
+          refine_rounds: int = 3,
           occam: str = "fisher", refit: str = "optax", allow_impossible: bool = False):
     """NUTS on the DP mixture, its chains started at an EM fit with the same prior (refined
     by `refine_rounds`; from the prior mean, chains of a DP mixture settle in different
     partitions, which no relabelling can reconcile)."""
     em = fit_em(jax.random.fold_in(key, 1), mdp, features, demos, max_clusters=max_clusters,
-                alpha=alpha, prior_scale=prior_scale, temperature=temperature,
+                alpha=alpha, prior_scale=prior_scale, temperature=temperature, lapse=lapse,
                 refine_rounds=refine_rounds, occam=occam, refit=refit,
                 allow_impossible=allow_impossible)
     return _with_em_start(fit_nuts(key, mdp, features, demos, model="dp", init=em,
                                 max_clusters=max_clusters, alpha=alpha,
                                 prior_scale=prior_scale, temperature=temperature,
-                                num_chains=num_chains, num_warmup=num_warmup,
+                                lapse=lapse, num_chains=num_chains, num_warmup=num_warmup,
                                 num_samples=num_samples, allow_impossible=allow_impossible),
                        occam, refit)
 
@@ -195,20 +199,20 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
     return dataclasses.replace(result, method="trajectory", extras=extras)
 
 
-_SAMPLER = ("prior_scale", "temperature", "num_chains", "num_warmup", "num_samples")
+_SAMPLER = ("prior_scale", "temperature", "lapse", "num_chains", "num_warmup", "num_samples")
 
 #: method name -> `Method`
 METHODS: dict[str, Method] = {
-    "maxent": Method(_maxent, ("l2", "max_iterations", "allow_impossible"),
+    "maxent": Method(_maxent, ("l2", "max_iterations", "lapse", "allow_impossible"),
                      "maximum causal entropy IRL, one reward (L-BFGS)"),
     "margin": Method(_margin, ("allow_impossible",),
                      "projection-method apprenticeship learning (baseline)"),
     "em": Method(_em, ("max_clusters", "alpha", "max_iterations", "restarts",
                        "refine_rounds", "occam", "refit", "prior_scale", "temperature",
-                       "allow_impossible"),
+                       "lapse", "allow_impossible"),
                  "behaviour clustering, Dirichlet-process mixture by EM"),
     "svi": Method(_svi, ("max_clusters", "alpha", "refine_rounds", "occam", "refit",
-                         "prior_scale", "temperature", "allow_impossible"),
+                         "prior_scale", "temperature", "lapse", "allow_impossible"),
                   "behaviour clustering, Dirichlet-process mixture by SVI (posterior), started "
                   "from annealing and from an EM fit"),
     "bayes": Method(_bayes, _SAMPLER + ("allow_impossible",),

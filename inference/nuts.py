@@ -67,6 +67,10 @@ def _centre(init, config: NUTSConfig, num_features: int) -> dict:
         if w.ndim != 2 or w.shape[1] != num_features:
             raise InputError(f"init has weights of shape {w.shape}, but the features have "
                              f"D={num_features}")
+        if float(init.extras.get("lapse", 0.0)) != config.lapse:
+            raise InputError(f"init was fitted with lapse={init.extras.get('lapse', 0.0)}, "
+                             f"but this fit has lapse={config.lapse}: fit the start with the "
+                             f"same likelihood")
         if len(w) > k:
             what = "one reward (model='bayes')" if config.model == "bayes" else \
                 f"max_clusters={k}"
@@ -122,6 +126,7 @@ def fit_nuts(
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     chain_method: str = "vectorized",
     init: IRLResult | None = None,
     init_spread: float | None = None,
@@ -147,6 +152,8 @@ def fit_nuts(
         prior_mean, prior_scale: the Gaussian prior (base measure) over each cluster's
             weights.
         temperature: demonstrator temperature (fixed; see the module docstring).
+        lapse: the epsilon-Boltzmann lapse of the likelihood (`fit_em`; fixed); an `init`
+            must have been fitted with the same lapse.
         chain_method: `"vectorized"` (the chains side by side under `vmap` on one device)
             or `"parallel"` (split evenly over as many of `jax.devices()` as divide
             `num_chains`, each device running its share vectorized; with one such device it
@@ -198,11 +205,12 @@ def fit_nuts(
     if model == "bayes":
         k = 1
         check_clustering_inputs(mdp, features, demos, max_clusters=1, prior_scale=prior_scale,
-                                temperature=temperature, allow_impossible=allow_impossible)
+                                temperature=temperature, lapse=lapse,
+                                allow_impossible=allow_impossible)
     else:
         k = check_clustering_inputs(mdp, features, demos, max_clusters=max_clusters,
                                     alpha=alpha, prior_scale=prior_scale,
-                                    temperature=temperature,
+                                    temperature=temperature, lapse=lapse,
                                     allow_impossible=allow_impossible)
     _check_sampler(num_chains, num_warmup, num_samples, chain_method, target_accept_prob,
                    max_tree_depth, init_spread)
@@ -215,7 +223,8 @@ def fit_nuts(
                         num_warmup=int(num_warmup), num_samples=int(num_samples),
                         target_accept_prob=float(target_accept_prob),
                         max_tree_depth=int(max_tree_depth), progress=bool(progress_bar),
-                        likelihood_scale=check_positive("likelihood_scale", likelihood_scale))
+                        likelihood_scale=check_positive("likelihood_scale", likelihood_scale),
+                        lapse=float(lapse))
     centre = _centre(init, config, features.num_features)
     spread = float(init_spread) if init_spread is not None else (2.0 if init is None else 0.1)
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
@@ -254,6 +263,7 @@ def fit_nuts(
               "sampling_s": sampling_s,
               "prior_mean": config.prior_mean,
               "prior_scale": config.prior_scale, "temperature": config.temperature,
+              "lapse": config.lapse,
               "likelihood_scale": config.likelihood_scale,
               "init": None if init is None else init.method, "init_spread": spread,
               "divergences": int(draws.diverging.sum()),

@@ -23,6 +23,7 @@ Next-action, occupancy, return and posterior-predictive demonstrations are in
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -93,7 +94,8 @@ def check_mixture(weights, mixing, num_features: int, *, what: str = "the fit") 
 
 def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations, weights,
                      mixing, temperature: float = 1.0,
-                     allow_impossible: bool = False) -> dict[str, np.ndarray]:
+                     allow_impossible: bool = False, *,
+                     lapse: float = 0.0) -> dict[str, np.ndarray]:
     """Posterior cluster probabilities of new demonstrations under fitted weights and mixing.
 
     Args:
@@ -101,6 +103,7 @@ def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations,
         demos: N new demonstrations.
         weights: `(K, D)` fitted reward weights.
         mixing: `(K,)` fitted cluster probabilities (summing to 1).
+        temperature, lapse: the fit's demonstrator model (`log_likelihood`).
         allow_impossible: accept demonstrations with moves of probability 0 under the MDP.
 
     Returns:
@@ -115,7 +118,8 @@ def predict_clusters(mdp: TabularMDP, features: Features, demos: Demonstrations,
     weights = jnp.asarray(weights, jnp.result_type(float))
     mixing = jnp.asarray(mixing, jnp.result_type(float))
     demos.check_mdp(mdp, allow_impossible=allow_impossible)
-    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature)
+    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature,
+                                 lapse=lapse)
     log_mixing = jnp.log(mixing / mixing.sum())
     resp = np.asarray(cluster_responsibilities(log_mixing, ll))
     return {
@@ -151,6 +155,7 @@ class PredictionModel(NamedTuple):
         num_demos: N, the number of training demonstrations (the CRP's table counts).
         prior_mean, prior_scale: the Gaussian base measure over each cluster's weights.
         temperature: demonstrator temperature.
+        lapse: the epsilon-Boltzmann lapse (`log_likelihood`; 0 for fits without one).
     """
 
     alpha: float | None
@@ -158,6 +163,7 @@ class PredictionModel(NamedTuple):
     prior_mean: float = 0.0
     prior_scale: float = 1.0
     temperature: float = 1.0
+    lapse: float = 0.0
 
 
 class BehaviourPrediction(NamedTuple):
@@ -303,24 +309,29 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
     if dp and (isinstance(alpha, bool) or not isinstance(alpha, int | float)
                or not 0 < alpha < np.inf):
         raise InputError(f"the fit's alpha must be a positive number, got {alpha!r:.40}")
-    return PredictionModel(float(alpha) if dp else None, n, **values)
+    lapse = extras.get("lapse", 0.0)
+    if isinstance(lapse, bool) or not isinstance(lapse, int | float) or not 0 <= lapse < 1:
+        raise InputError(f"the fit's lapse must be a probability in [0, 1), got {lapse!r:.40}")
+    return PredictionModel(float(alpha) if dp else None, n, **values, lapse=float(lapse))
 
 
-@jax.jit
-def _draw_log_likelihoods(mdp, features, demos, weights, temperature):
+@functools.partial(jax.jit, static_argnames=("lapse",))
+def _draw_log_likelihoods(mdp, features, demos, weights, temperature, lapse=0.0):
     """`(M, N, K)` log-likelihoods of the demonstrations under every draw's clusters."""
-    return jax.lax.map(lambda w: cluster_log_likelihoods(mdp, features, demos, w,
-                                                         temperature=temperature), weights)
+    return jax.lax.map(lambda w: cluster_log_likelihoods(
+        mdp, features, demos, w, temperature=temperature, lapse=lapse), weights)
 
 
 def draw_log_likelihoods(mdp: TabularMDP, features: Features, demos: Demonstrations,
-                         draws: PosteriorDraws, temperature: float = 1.0) -> np.ndarray:
+                         draws: PosteriorDraws, temperature: float = 1.0,
+                         lapse: float = 0.0) -> np.ndarray:
     """`(M, N, K)` float64 `log p(demo_n | weights of draw m, cluster k)` (one jitted program
-    per shape; draws are mapped sequentially, so memory is that of one draw)."""
+    per shape and lapse; draws are mapped sequentially, so memory is that of one draw)."""
     dtype = features.values.dtype
     return np.asarray(_draw_log_likelihoods(mdp, features, demos,
                                             jnp.asarray(draws.weights, dtype),
-                                            jnp.asarray(temperature, dtype)), float)
+                                            jnp.asarray(temperature, dtype),
+                                            lapse=float(lapse)), float)
 
 
 def _quantiles(values: np.ndarray, interval) -> tuple[np.ndarray, np.ndarray]:
@@ -367,7 +378,8 @@ def predict_behaviours(
     _check_draws(draws, features)
     interval = _check_interval(interval)
     demos.check_mdp(mdp, allow_impossible=allow_impossible)
-    ll = draw_log_likelihoods(mdp, features, demos, draws, model.temperature)  # (M, N, K)
+    ll = draw_log_likelihoods(mdp, features, demos, draws, model.temperature,
+                              model.lapse)  # (M, N, K)
     with np.errstate(divide="ignore"):
         log_mix = np.log(draws.mixing)[:, None, :]  # (M, 1, K)
     joint = log_mix + ll
@@ -387,7 +399,7 @@ def predict_behaviours(
     if model.alpha is not None:
         ev = new_behaviour_evidence(key, mdp, features, demos, prior_mean=model.prior_mean,
                                     prior_scale=model.prior_scale,
-                                    temperature=model.temperature,
+                                    temperature=model.temperature, lapse=model.lapse,
                                     num_samples=num_importance)
         ev = NewBehaviourEvidence(*(np.asarray(x, float) for x in ev))
         # log odds of new vs learned, per draw: the CRP weights' common 1/(N + alpha) cancels

@@ -1,17 +1,17 @@
 """What a demonstrator does next, from a posterior: next action, occupancy, return, replicas.
 
-A partial demonstration ("prefix") is a row of `Demonstrations` whose counted steps are
-what was seen so far; the query is its last counted step: the state `states[n, L - 1]` at
-time step `L - 1` (`L = lengths[n]`), whose recorded action, if any, is not used (it is
-what is predicted). Explicit `query_states` / `query_steps` override that, and then every
-counted step is evidence. For every draw of the posterior (`prediction.PosteriorDraws`) the
-steps before the query give exact cluster responsibilities over the learned behaviours, and
-each cluster's soft-optimal policy (`soft_value_iteration` at the draw's weights) gives the
-prediction; the draw's prediction is their responsibility-weighted mixture, and the
-posterior mean and quantiles over draws are the estimate and its credible interval. The
-new-behaviour option of a DP fit is not mixed in here (its policy is unknown without a
-posterior over a fresh reward); read its probability from `predict_behaviours` to judge
-whether these predictions apply.
+A partial demonstration ("prefix") is a row of `Demonstrations` whose counted steps are what
+was seen so far; the query is its last counted step: the state `states[n, L - 1]` at time step
+`L - 1` (`L = lengths[n]`), whose recorded action, if any, is not used (it is what is
+predicted). Explicit `query_states` / `query_steps` override that, and then every counted step
+is evidence. For every draw of the posterior (`prediction.PosteriorDraws`) the steps before the
+query give exact cluster responsibilities over the learned behaviours, and each cluster's
+soft-optimal policy (`soft_value_iteration` at the draw's weights, mixed with the uniform one
+by the fit's `lapse`) gives the prediction; the draw's prediction is their
+responsibility-weighted mixture, and the posterior mean and quantiles over draws are the
+estimate and its credible interval. The new-behaviour option of a DP fit is not mixed in here
+(its policy is unknown without a posterior over a fresh reward); read its probability from
+`predict_behaviours` to judge whether these predictions apply.
 
 `posterior_predictive_demonstrations` rolls replicas of a demonstration set out of
 posterior draws (`sample_demonstrations`), for posterior-predictive checks.
@@ -34,6 +34,8 @@ from bcirl.models import (
     sample_demonstrations,
     soft_value_iteration,
 )
+from bcirl.models._arguments import check_lapse
+from bcirl.models.soft_bellman import lapsed_log_policy
 
 from .prediction import (
     PosteriorDraws,
@@ -140,9 +142,9 @@ def _queries(mdp: TabularMDP, demos: Demonstrations, query_states, query_steps):
 
 
 def _prefix_responsibilities(mdp, features, demos, draws, temperature, allow_impossible,
-                             no_evidence):
+                             no_evidence, lapse):
     demos.check_mdp(mdp, allow_impossible=allow_impossible)
-    ll = draw_log_likelihoods(mdp, features, demos, draws, temperature)  # (M, N, K)
+    ll = draw_log_likelihoods(mdp, features, demos, draws, temperature, lapse)  # (M, N, K)
     ll[:, no_evidence] = 0.0  # a one-step prefix: the mixing alone
     with np.errstate(divide="ignore"):
         joint = np.log(draws.mixing)[:, None, :] + ll
@@ -151,18 +153,20 @@ def _prefix_responsibilities(mdp, features, demos, draws, temperature, allow_imp
     return resp / resp.sum(axis=-1, keepdims=True)
 
 
-def _policies(mdp, features, weights, temperature):
-    """Log-policies `(T, S, A)` (a stationary `(S, A)` policy becomes `(1, S, A)`)."""
+def _policies(mdp, features, weights, temperature, lapse):
+    """The demonstrator's log-policies `(T, S, A)`, lapses included (a stationary `(S, A)`
+    policy becomes `(1, S, A)`)."""
     lp = soft_value_iteration(mdp, features.reward(weights), temperature=temperature).log_policy
+    lp = lapsed_log_policy(lp, lapse, mdp.num_actions)
     return lp if lp.ndim == 3 else lp[None]
 
 
-@jax.jit
-def _next_actions(mdp, features, weights, resp, states, steps, temperature):
+@partial(jax.jit, static_argnames=("lapse",))
+def _next_actions(mdp, features, weights, resp, states, steps, temperature, lapse=0.0):
     """`(M, N, A)`: per draw, the responsibility-mixed policy at each query."""
     def one_draw(args):
         w, r = args  # (K, D), (N, K)
-        lp = jax.vmap(lambda wk: _policies(mdp, features, wk, temperature))(w)  # (K,T,S,A)
+        lp = jax.vmap(lambda wk: _policies(mdp, features, wk, temperature, lapse))(w)
         t = jnp.minimum(steps, lp.shape[1] - 1)
         probs = jnp.exp(lp[:, t, states])  # (K, N, A)
         return jnp.einsum("nk,kna->na", r, probs)
@@ -170,10 +174,11 @@ def _next_actions(mdp, features, weights, resp, states, steps, temperature):
     return jax.lax.map(one_draw, (weights, resp))
 
 
-def _check_common(draws, features, interval, temperature):
+def _check_common(draws, features, interval, temperature, lapse):
     _check_draws(draws, features)
     if not (isinstance(temperature, int | float) and 0 < temperature < np.inf):
         raise InputError(f"temperature must be a positive number, got {temperature!r}")
+    check_lapse(lapse)
     return _check_interval(interval)
 
 
@@ -184,6 +189,7 @@ def predict_next_action(
     draws: PosteriorDraws,
     *,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     query_states=None,
     query_steps=None,
     interval: tuple[float, float] = (0.05, 0.95),
@@ -196,6 +202,8 @@ def predict_next_action(
         prefixes: N partial demonstrations (their counted steps set the responsibilities).
         draws: `posterior_draws(fit)`.
         temperature: demonstrator temperature of the fit.
+        lapse: the fit's epsilon-Boltzmann lapse (`log_likelihood`): it enters the
+            responsibilities and the predicted policy `(1 - lapse) pi + lapse / A`.
         query_states, query_steps: `(N,)` the state and time step whose action is
             predicted (default: each prefix's last counted step; see the module docstring).
         interval: quantile levels of the credible interval.
@@ -208,30 +216,32 @@ def predict_next_action(
         InputError: a query out of range (a step at or past the horizon), draws that do
             not fit the features, or a bad interval.
     """
-    interval = _check_common(draws, features, interval, temperature)
+    interval = _check_common(draws, features, interval, temperature, lapse)
     states, steps, evidence, no_evidence = _queries(mdp, prefixes, query_states,
                                                     query_steps)
     resp = _prefix_responsibilities(mdp, features, evidence, draws, temperature,
-                                    allow_impossible, no_evidence)
+                                    allow_impossible, no_evidence, lapse)
     dtype = features.values.dtype
     per_draw = np.asarray(_next_actions(mdp, features, jnp.asarray(draws.weights, dtype),
                                         jnp.asarray(resp, dtype), states, steps,
-                                        jnp.asarray(temperature, dtype)), float)
+                                        jnp.asarray(temperature, dtype),
+                                        lapse=float(lapse)), float)
     low = high = None
     if draws.inference != "point":
         low, high = _quantiles(per_draw, interval)
     return ActionPrediction(per_draw.mean(axis=0), low, high, per_draw)
 
 
-@partial(jax.jit, static_argnames=("num_steps",))
-def _futures(mdp, features, weights, resp, states, steps, temperature, *, num_steps: int):
+@partial(jax.jit, static_argnames=("num_steps", "lapse"))
+def _futures(mdp, features, weights, resp, states, steps, temperature, *, num_steps: int,
+             lapse: float = 0.0):
     """`(M, N, S)` occupancy and `(M, N)` return of H steps from each query, per draw."""
     n = states.shape[0]
     start = jax.nn.one_hot(states, mdp.num_states, dtype=weights.dtype)  # (N, S)
 
     def one_cluster(w):
         reward = features.reward(w)  # (S, A)
-        lp = _policies(mdp, features, w, temperature)
+        lp = _policies(mdp, features, w, temperature, lapse)
         horizon = mdp.horizon
 
         def step(d, h):  # d: (N, S) state distribution at query step + h
@@ -265,6 +275,7 @@ def predict_occupancy(
     num_steps: int,
     *,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     query_states=None,
     query_steps=None,
     interval: tuple[float, float] = (0.05, 0.95),
@@ -287,17 +298,17 @@ def predict_occupancy(
     Raises:
         InputError: as `predict_next_action`, or H not a positive integer.
     """
-    interval = _check_common(draws, features, interval, temperature)
+    interval = _check_common(draws, features, interval, temperature, lapse)
     if isinstance(num_steps, bool) or not isinstance(num_steps, int) or num_steps < 1:
         raise InputError(f"num_steps must be an integer >= 1, got {num_steps!r}")
     states, steps, evidence, no_evidence = _queries(mdp, prefixes, query_states,
                                                     query_steps)
     resp = _prefix_responsibilities(mdp, features, evidence, draws, temperature,
-                                    allow_impossible, no_evidence)
+                                    allow_impossible, no_evidence, lapse)
     dtype = features.values.dtype
     occ, ret = (np.asarray(x, float) for x in _futures(
         mdp, features, jnp.asarray(draws.weights, dtype), jnp.asarray(resp, dtype), states,
-        steps, jnp.asarray(temperature, dtype), num_steps=num_steps))
+        steps, jnp.asarray(temperature, dtype), num_steps=num_steps, lapse=float(lapse)))
     bounds = [None] * 4
     if draws.inference != "point":
         bounds = [*_quantiles(occ, interval), *_quantiles(ret, interval)]
@@ -315,6 +326,7 @@ def posterior_predictive_demonstrations(
     num_replicas: int = 10,
     length: int | None = None,
     temperature: float = 1.0,
+    lapse: float = 0.0,
 ) -> PredictiveDemonstrations:
     """Replica demonstration sets from the posterior predictive.
 
@@ -331,6 +343,8 @@ def posterior_predictive_demonstrations(
         num_replicas: R.
         length: steps per trajectory (default the horizon; required when discounted).
         temperature: demonstrator temperature of the fit.
+        lapse: the fit's epsilon-Boltzmann lapse: each step is a uniformly random action
+            with this probability.
 
     Returns:
         `PredictiveDemonstrations`.
@@ -339,6 +353,7 @@ def posterior_predictive_demonstrations(
         InputError: bad counts, or draws that do not fit the features.
     """
     _check_draws(draws, features)
+    lapse = check_lapse(lapse)
     for name, value in (("num_demos", num_demos), ("num_replicas", num_replicas)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise InputError(f"{name} must be an integer >= 1, got {value!r}")
@@ -357,6 +372,7 @@ def posterior_predictive_demonstrations(
         for c in np.unique(clusters[r]):
             lp = soft_value_iteration(mdp, features.reward(jnp.asarray(
                 draws.weights[draw, c], dtype)), temperature=temperature).log_policy
+            lp = lapsed_log_policy(lp, lapse, mdp.num_actions)
             sampled = sample_demonstrations(jax.random.fold_in(key_roll, r * k + int(c)),
                                             mdp, lp, num_demos, length)
             rows = (clusters[r] == c)[:, None]

@@ -145,7 +145,7 @@ def _group_objectives(problem, labels, starts, changed, *, config: EMConfig):
     `labels (N_b,)` ints in `[0, K)`, padding rows masked by `demo_mask`."""
     resp = jax.nn.one_hot(labels, starts.shape[0], dtype=starts.dtype)
     resp = resp * problem.demo_mask[:, None]
-    ll_of = demo_log_likelihood(problem, config.temperature)
+    ll_of = demo_log_likelihood(problem, config.temperature, config.lapse)
     weights = refit_where(starts, resp, changed, problem, config)
 
     def one(args):
@@ -202,6 +202,7 @@ def refine_partition(
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     merge_steps: int = 20,
     max_clusters: int = 10,
     allow_impossible: bool = False,
@@ -213,17 +214,16 @@ def refine_partition(
 ) -> Refinement:
     """Greedy dissolve, move (and merge) search from `labels (N,)` under EM's Laplace evidence.
 
-    A heuristic: each round keeps the single best-scoring neighbour, so it finds a local
-    optimum of these moves, not the best partition. Pass the fit's hyperparameters (as for
-    `partition_evidence`, `allow_impossible` included); `rounds` caps the rounds (each costs
-    about `(G - 1) N + G` evaluations of `partition_evidence`, or `G + B` with a shortlist of
-    B, plus the merges). `shortlist=B` screens the
-    moves and scores only the B best of them in full, beside every dissolve (see the module
-    docstring; `screen_steps` L-BFGS iterations per screened refit); `None` scores every
-    candidate in full. `merge=True` adds every pair of groups joined to the candidates (scored
-    in full: `G (G - 1) / 2` of them, less those that repeat a dissolve). `occam` is the
-    curvature of the Occam factors and `refit` the refits' optimiser (as in `fit_em`; the
-    screen has no Occam factors).
+    A heuristic: each round keeps the single best-scoring neighbour, so it finds a local optimum
+    of these moves, not the best partition. Pass the fit's hyperparameters (as for
+    `partition_evidence`, `lapse` and `allow_impossible` included); `rounds` caps the rounds
+    (each costs about `(G - 1) N + G` evaluations of `partition_evidence`, or `G + B` with a
+    shortlist of B, plus the merges). `shortlist=B` screens the moves and scores only the B best
+    of them in full, beside every dissolve (see the module docstring; `screen_steps` L-BFGS
+    iterations per screened refit); `None` scores every candidate in full. `merge=True` adds
+    every pair of groups joined to the candidates (scored in full: `G (G - 1) / 2` of them, less
+    those that repeat a dissolve). `occam` is the curvature of the Occam factors and `refit` the
+    refits' optimiser (as in `fit_em`; the screen has no Occam factors).
 
     Returns:
         `Refinement`.
@@ -237,7 +237,8 @@ def refine_partition(
     if shortlist is not None:
         check_counts(shortlist=shortlist)
     kw = dict(alpha=alpha, prior_mean=prior_mean, prior_scale=prior_scale,
-              temperature=temperature, merge_steps=merge_steps, max_clusters=max_clusters,
+              temperature=temperature, lapse=lapse, merge_steps=merge_steps,
+              max_clusters=max_clusters,
               allow_impossible=allow_impossible, occam=occam, refit=refit)
     start = partition_evidence(mdp, features, demos, labels, **kw)
     # The fit's padded demonstrations and all K slots, so the log-likelihood matrix below is
@@ -246,8 +247,8 @@ def refine_partition(
     padded = problem.demos
     screen = EMConfig(alpha=float(alpha), prior_mean=float(prior_mean),
                       prior_scale=float(prior_scale), temperature=float(temperature),
-                      merge_steps=int(screen_steps), num_slots=start.weights.shape[0],
-                      refit=refit)
+                      lapse=float(lapse), merge_steps=int(screen_steps),
+                      num_slots=start.weights.shape[0], refit=refit)
     n = demos.num_demos
     current = np.unique(start.assignments, return_inverse=True)[1]
     best, steps, weights, mass = start.score, [], start.weights, start.mass
@@ -262,7 +263,8 @@ def refine_partition(
             last_weights, last_mass = scored.weights, scored.mass
         groups = int(current.max()) + 1
         loglik = np.asarray(cluster_log_likelihoods(mdp, features, padded, last_weights,
-                                                    temperature=temperature))[:n, :groups]
+                                                    temperature=temperature,
+                                                    lapse=lapse))[:n, :groups]
         log_mix = np.log(np.maximum(last_mass[:groups], 1e-30) / demos.num_demos)
         candidates = [("dissolve", w, p) for w, p in dissolves(current, loglik, log_mix)]
         if merge:  # a merge can repeat a dissolve: each partition is scored once

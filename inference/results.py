@@ -98,10 +98,12 @@ class IRLResult:
         return self.posterior
 
     def predict(self, mdp, features, demos, temperature: float = 1.0) -> dict[str, Any]:
-        """Cluster responsibilities and marginal log-likelihood of new demonstrations."""
+        """Cluster responsibilities and marginal log-likelihood of new demonstrations (under
+        the fit's lapse, `extras["lapse"]`, where it has one)."""
         from .prediction import predict_clusters
 
-        return predict_clusters(mdp, features, demos, self.weights, self.mixing, temperature)
+        return predict_clusters(mdp, features, demos, self.weights, self.mixing, temperature,
+                                lapse=float(self.extras.get("lapse", 0.0)))
 
     def check_finite(self) -> None:
         """Raise `InputError` unless the fitted arrays are finite (a diverged fit must not be

@@ -82,7 +82,7 @@ def _check_settings(guide, num_steps, vi_steps, restarts, learning_rate, vi_lear
         raise InputError(f"anneal_start must lie in (0, 1], got {anneal_start}")
 
 
-def _check_inits(init, features, guide, vi_steps) -> list:
+def _check_inits(init, features, guide, vi_steps, lapse: float = 0.0) -> list:
     inits = [init] if isinstance(init, (str, IRLResult)) else list(init)
     if not inits:
         raise InputError("init must name at least one start")
@@ -97,6 +97,10 @@ def _check_inits(init, features, guide, vi_steps) -> list:
         elif np.ndim(spec.weights) != 2 or np.shape(spec.weights)[1] != features.num_features:
             raise InputError(f"init has weights of shape {np.shape(spec.weights)}, but the "
                              f"features have D={features.num_features}")
+        elif float(spec.extras.get("lapse", 0.0)) != lapse:
+            raise InputError(f"init was fitted with lapse={spec.extras.get('lapse', 0.0)}, "
+                             f"but this fit has lapse={lapse}: fit the start with the same "
+                             f"likelihood")
     if len(inits) > 1 and (guide != "normal" or int(vi_steps) == 0):
         raise InputError("several inits are ranked by their AutoNormal ELBO: they need "
                          "guide='normal' and vi_steps > 0")
@@ -144,7 +148,7 @@ def _run_candidate(k_map, k_vi, spec, mdp, features, demos, settings: SVISetting
             print(f"svi ({name}): AutoNormal phase done, ELBO {score:.1f}", file=sys.stderr)
     else:
         ll = cluster_log_likelihoods(mdp, features, demos, point["weights"],
-                                     temperature=settings.temperature)
+                                     temperature=settings.temperature, lapse=settings.lapse)
         resp = cluster_responsibilities(log_stick_breaking(point.get("beta", jnp.zeros(0))),
                                         ll)
     return {"init": name, "point": point, "resp": resp, "history": history,
@@ -165,6 +169,7 @@ def fit_svi(
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
+    lapse: float = 0.0,
     num_steps: int = 2000,
     learning_rate: float = 0.05,
     restarts: int = 4,
@@ -196,6 +201,8 @@ def fit_svi(
             keeps the one with the highest ELBO, averaged over the last tenth of the VI steps.
         prior_mean, prior_scale: Gaussian base measure over each cluster's weights.
         temperature: demonstrator temperature.
+        lapse: the epsilon-Boltzmann lapse of the likelihood (`fit_em`); pass an EM start
+            fitted with the same lapse.
         num_steps, learning_rate: MAP phase; Adam with exponential decay to a tenth.
         restarts: parallel annealed MAP restarts (`vmap`); the best final objective wins.
         anneal_fraction, anneal_start: the likelihood-annealing ramp of the MAP phase.
@@ -227,10 +234,10 @@ def fit_svi(
     k = check_clustering_inputs(mdp, features, demos, max_clusters=max_clusters,
                                 alpha=None if alpha_prior is not None else alpha,
                                 prior_scale=prior_scale, temperature=temperature,
-                                allow_impossible=allow_impossible)
+                                lapse=lapse, allow_impossible=allow_impossible)
     _check_settings(guide, num_steps, vi_steps, restarts, learning_rate, vi_learning_rate,
                     anneal_fraction, anneal_start)
-    inits = _check_inits(init, features, guide, vi_steps)
+    inits = _check_inits(init, features, guide, vi_steps, float(lapse))
     if alpha_prior is not None:
         if len(alpha_prior) != 2 or min(float(x) for x in alpha_prior) <= 0:
             raise InputError(f"alpha_prior must be (shape, rate) > 0, got {alpha_prior!r}")
@@ -241,7 +248,7 @@ def fit_svi(
     settings = SVISettings(
         truncation=k, alpha=float(alpha), alpha_prior=alpha_prior,
         prior_mean=float(prior_mean), prior_scale=float(prior_scale),
-        temperature=float(temperature), num_steps=int(num_steps),
+        temperature=float(temperature), lapse=float(lapse), num_steps=int(num_steps),
         learning_rate=float(learning_rate), anneal_fraction=float(anneal_fraction),
         anneal_start=float(anneal_start), vi_steps=int(vi_steps),
         vi_learning_rate=float(vi_learning_rate), num_samples=int(num_samples))
@@ -256,7 +263,7 @@ def fit_svi(
     expected_mass = np.asarray(run["resp"].sum(axis=0))
     weights, mixing, resp_kept, per_demo = keep_clusters(
         mdp, features, demos, np.asarray(run["point"]["weights"]), expected_mass,
-        temperature=temperature, min_mass=threshold)
+        temperature=temperature, lapse=float(lapse), min_mass=threshold)
     # The summary's cluster order (`IRLResult.from_clusters`: by decreasing mass, stable).
     order = np.argsort(-resp_kept.sum(axis=0), kind="stable")
     slots = kept_slots(expected_mass, threshold)[order]
@@ -278,7 +285,7 @@ def fit_svi(
                   for r in runs]
     extras = {"init": run["init"], "guide": guide, "max_clusters": k, "alpha": float(alpha),
               "prior_mean": float(prior_mean), "prior_scale": float(prior_scale),
-              "temperature": float(temperature),
+              "temperature": float(temperature), "lapse": float(lapse),
               "expected_mass": expected_mass.tolist(), "min_mass": threshold,
               "elbo": float(history[-1]), "restart_losses": run["restart_losses"],
               "candidates": candidates}

@@ -63,6 +63,16 @@ def check_temperature(temperature) -> None:
                       expected="be a finite number > 0 (smaller is more rational)")
 
 
+def check_lapse(lapse) -> float:
+    """The epsilon-Boltzmann lapse: a Python number in [0, 1) (static: it picks the program)."""
+    f = v.real_scalar("lapse", lapse, low=0.0, high=1.0, open_interval=False,
+                      expected="be a probability in [0, 1) (the chance of a random action)")
+    if f == 1.0:
+        raise InputError("lapse must be a probability in [0, 1) (the chance of a random "
+                         "action); at 1 the demonstrations say nothing about the reward")
+    return f
+
+
 def check_solver(tol, max_iterations) -> None:
     """The discounted fixed point's tolerance and iteration cap (static arguments)."""
     v.real_scalar("tol", tol, low=0.0, expected="be a finite number > 0")

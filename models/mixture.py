@@ -94,6 +94,7 @@ def cluster_log_likelihoods(
     weights: jax.Array,
     *,
     temperature: float = 1.0,
+    lapse: float = 0.0,
 ) -> jax.Array:
     """Log-likelihood of every demonstration under every cluster's reward.
 
@@ -103,6 +104,7 @@ def cluster_log_likelihoods(
         demos: N demonstrations.
         weights: `(K, D)` reward weights, one row per cluster.
         temperature: demonstrator temperature.
+        lapse: probability of a uniformly random action per step (`log_likelihood`).
 
     Returns:
         `(N, K)`: entry `(n, k)` is `log p(demo_n | weights_k)`; one `vmap`ped soft-Bellman call.
@@ -117,7 +119,8 @@ def cluster_log_likelihoods(
                          f"cluster, got shape {tuple(shape)}")
 
     def one(w):
-        return log_likelihood(mdp, features.reward(w), demos, temperature=temperature)
+        return log_likelihood(mdp, features.reward(w), demos, temperature=temperature,
+                              lapse=lapse)
 
     return jax.vmap(one, out_axes=1)(weights)
 
@@ -161,8 +164,10 @@ def cluster_responsibilities(log_mixing: jax.Array, loglik: jax.Array) -> jax.Ar
     return jnp.exp(joint - logsumexp(joint, axis=-1, keepdims=True))
 
 
-def _observe(mdp, features, demos, log_mixing, weights, temperature, record, scale=1.0):
-    loglik = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature)
+def _observe(mdp, features, demos, log_mixing, weights, temperature, record, scale=1.0,
+             lapse=0.0):
+    loglik = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature,
+                                     lapse=lapse)
     per_demo = mixture_log_likelihood(log_mixing, loglik)
     if record:
         numpyro.deterministic("responsibilities", cluster_responsibilities(log_mixing, loglik))
@@ -185,8 +190,11 @@ def bayesian_irl(
     prior_scale: float = 1.0,
     temperature: float = 1.0,
     likelihood_scale: float | jax.Array = 1.0,
+    lapse: float = 0.0,
 ) -> jax.Array:
     """Bayesian IRL (Ramachandran & Amir 2007): one reward, `weights ~ N(mean, scale^2 I)`.
+
+    `lapse` (all three programs here): the epsilon-Boltzmann likelihood of `log_likelihood`.
 
     Sites: `weights (D,)`; factor `demonstrations (N,)` in `plate("demos")`.
 
@@ -197,7 +205,7 @@ def bayesian_irl(
     weights = numpyro.sample("weights", _weights_prior(features.num_features, prior_mean,
                                                       prior_scale))
     return _observe(mdp, features, demos, jnp.zeros(1), weights[None], temperature, False,
-                    likelihood_scale)
+                    likelihood_scale, lapse)
 
 
 def mixture_irl(
@@ -212,6 +220,7 @@ def mixture_irl(
     temperature: float = 1.0,
     record_responsibilities: bool = False,
     likelihood_scale: float | jax.Array = 1.0,
+    lapse: float = 0.0,
 ) -> jax.Array:
     """Finite mixture of K rewards (EM-MLIRL of Babes-Vroman et al. 2011, made Bayesian).
 
@@ -233,7 +242,7 @@ def mixture_irl(
         weights = numpyro.sample("weights", _weights_prior(features.num_features, prior_mean,
                                                           prior_scale))
     return _observe(mdp, features, demos, jnp.log(mixing), weights, temperature,
-                    record_responsibilities, likelihood_scale)
+                    record_responsibilities, likelihood_scale, lapse)
 
 
 def dp_mixture_irl(
@@ -249,6 +258,7 @@ def dp_mixture_irl(
     temperature: float = 1.0,
     record_responsibilities: bool = False,
     likelihood_scale: float | jax.Array = 1.0,
+    lapse: float = 0.0,
 ) -> jax.Array:
     """Dirichlet-process mixture of rewards, truncated stick-breaking (DPM-BIRL, Choi & Kim).
 
@@ -284,4 +294,4 @@ def dp_mixture_irl(
         weights = numpyro.sample("weights", _weights_prior(features.num_features, prior_mean,
                                                           prior_scale))
     return _observe(mdp, features, demos, log_mixing, weights, temperature,
-                    record_responsibilities, likelihood_scale)
+                    record_responsibilities, likelihood_scale, lapse)

@@ -17,6 +17,15 @@ computed in log space and costs O(S * A * K) per backup on the sparse successor 
 
 `log_likelihood` sums `log pi_t(a_t | s_t)` over the counted steps of each demonstration (the
 causal-entropy likelihood; the dynamics terms do not depend on the reward and are left out).
+
+A *lapse* `epsilon` (default 0) makes the demonstrator epsilon-Boltzmann: at each step it acts
+uniformly at random with probability `epsilon` and by `pi` otherwise, so the likelihood of a
+step is `(1 - epsilon) pi(a|s) + epsilon / A` (`lapsed_log_policy`). The planner itself is
+unchanged (it does not plan for its own lapses: a "trembling hand", as the scripted drivers'
+random actions are). One action no reward explains then costs at most `log(A / epsilon)` nats
+instead of an unbounded amount, so a few odd steps no longer pull a demonstration into a
+cluster of its own; the gradient is no longer empirical minus expected feature counts (each
+step's term is weighted by the posterior probability that it was not a lapse).
 It is differentiable in the reward and `vmap`s over rewards, so an `(N, K)` matrix for K
 reward hypotheses is `jax.vmap(log_likelihood, in_axes=(None, 0, None), out_axes=1)`.
 
@@ -51,6 +60,7 @@ __all__ = [
     "soft_value_iteration",
     "log_policy",
     "log_likelihood",
+    "lapsed_log_policy",
     "default_max_iterations",
     "solve_fixed_point",
 ]
@@ -251,6 +261,15 @@ def log_policy(mdp: TabularMDP, reward: jax.Array, **kwargs) -> jax.Array:
     return soft_value_iteration(mdp, reward, **kwargs).log_policy
 
 
+def lapsed_log_policy(log_pi: jax.Array, lapse: float, num_actions: int) -> jax.Array:
+    """`log((1 - lapse) * pi + lapse / num_actions)`, element-wise: the epsilon-Boltzmann
+    demonstrator's log-probability of an action whose soft-optimal log-probability is `log_pi`
+    (any shape; `lapse` a Python float in [0, 1), 0 returns `log_pi` itself)."""
+    if lapse == 0.0:
+        return log_pi
+    return jnp.logaddexp(math.log1p(-lapse) + log_pi, math.log(lapse / num_actions))
+
+
 def log_likelihood(
     mdp: TabularMDP,
     reward: jax.Array,
@@ -260,6 +279,7 @@ def log_likelihood(
     tol: float = 1e-6,
     max_iterations: int | None = None,
     causal: bool = True,
+    lapse: float = 0.0,
 ) -> jax.Array:
     """Log-likelihood of each demonstration under the soft-optimal policy for `reward`.
 
@@ -276,6 +296,8 @@ def log_likelihood(
             trajectory-level MaxEnt likelihood `log P(tau) = sum_t r_t / temperature
             - V_0(s_0) / temperature` (+ dynamics terms): the policy terms plus, for each
             observed transition, `(V_{t+1}(s_{t+1}) - log E exp V_{t+1}) / temperature`.
+        lapse: probability in [0, 1) that a step is a uniformly random action (see the module
+            docstring; a Python float: each value compiles its own program). Causal only.
 
     Returns:
         `(N,)` reward-dependent log-likelihood of each demonstration (the dynamics terms
@@ -283,28 +305,33 @@ def log_likelihood(
 
     Raises:
         InputError: as `soft_value_iteration`, and demonstrations that do not fit the MDP
-            (an index out of range, longer than the horizon). Moves of probability 0 are
-            allowed here (the dynamics are left out); fits refuse them.
+            (an index out of range, longer than the horizon), a lapse outside [0, 1) or with
+            `causal=False`. Moves of probability 0 are allowed here (the dynamics are left
+            out); fits refuse them.
     """
     args.check_reward(mdp, reward)
     args.check_demos(mdp, demos)
     args.check_temperature(temperature)
     args.check_solver(tol, max_iterations)
+    lapse = args.check_lapse(lapse)
     reward = as_state_action_reward(mdp, reward)
     _check_causal(mdp, causal)
+    if lapse and not causal:
+        raise InputError("a lapse is defined for the causal likelihood only (causal=True)")
     if mdp.discount is not None and max_iterations is None:
         max_iterations = default_max_iterations(mdp.discount, tol)
     return _log_likelihood(mdp, reward, demos, temperature, tol=tol,
-                           max_iterations=max_iterations, causal=causal)
+                           max_iterations=max_iterations, causal=causal, lapse=lapse)
 
 
-@partial(jax.jit, static_argnames=("tol", "max_iterations", "causal"))
-def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, causal):
+@partial(jax.jit, static_argnames=("tol", "max_iterations", "causal", "lapse"))
+def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, causal,
+                    lapse=0.0):
     states, actions, mask = demos.states, demos.actions, demos.mask
     if mdp.horizon is None:
         sol = soft_value_iteration(mdp, reward, temperature=temperature, tol=tol,
                            max_iterations=max_iterations)
-        logp = sol.log_policy[states, actions]
+        logp = lapsed_log_policy(sol.log_policy[states, actions], lapse, mdp.num_actions)
         return jnp.sum(jnp.where(mask, logp, 0.0), axis=1)
 
     horizon = mdp.horizon
@@ -329,7 +356,7 @@ def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, cau
             s_next, m_next = xs[3:]
             optimistic = q[a_t, s_t] - reward_t[a_t, s_t]
             logp = logp + jnp.where(m_next, (v_next[s_next] - optimistic) / temperature, 0.0)
-        return v, jnp.where(m_t, logp, 0.0)
+        return v, jnp.where(m_t, lapsed_log_policy(logp, lapse, mdp.num_actions), 0.0)
 
     v_end = jnp.zeros(mdp.num_states, reward.dtype)
     xs = (states_t, actions_t, mask_t)

@@ -92,3 +92,26 @@ def test_bad_files_exit_2_with_one_line(three_behaviours, files, capsys):
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "posterior.nc" in err, err
     assert not (files / "out_bad").exists() and not (files / "out_bad2").exists()
+
+
+def test_a_fit_with_a_lapse_is_predicted_with_it(three_behaviours, files, capsys):
+    """`bcirl fit --lapse` records the lapse in summary.json and `bcirl predict` scores the
+    demonstrations under it (the prediction's log-likelihood is the fit's own, on the same
+    demonstrations); a lapse outside [0, 1) or given to a method without one exits 2."""
+    world = three_behaviours
+    mdp = files / "lapse_mdp.npz"
+    save_mdp(mdp, world.mdp, world.features)
+    out = files / "lapse_fit"
+    args = ["fit", "--mdp", str(mdp), "--demos", str(files / "demos.npz"), "--method",
+            "maxent", "--lapse", "0.2", "--out", str(out)]
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["lapse"] == 0.2
+    code, pred = _predict(out, files / "demos.npz", files / "lapse_out")
+    assert code == 0
+    np.testing.assert_allclose(pred["log_likelihood"], summary["per_demo_log_likelihood"],
+                               rtol=1e-5, atol=1e-4)
+    for bad in (["--lapse", "1"], ["--lapse", "nan"], ["--method", "margin", "--lapse", "0.1"]):
+        assert main(args[:-2] + bad + ["--out", str(files / "lapse_refused")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--lapse" in err, err

@@ -222,7 +222,7 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     loglik = cluster_log_likelihoods(task.mdp, task.features, demos, weights)
     resp, mass = refresh(loglik, resp.sum(axis=0), alive, mask)
     ll = jnp.sum(mixture_log_likelihood(log_mixing(mass, alive), loglik))
-    grads = demo_gradients(problem, weights, 1.0)
+    grads = demo_gradients(problem, weights, 1.0, 0.0)
     before, _ = log_evidence(weights, mass, alive, loglik,
                              occam_curvature(problem, config, weights, resp, alive, grads),
                              config, mask)
@@ -242,7 +242,7 @@ def test_split_and_merge_move_leaves_a_cluster_holding_part_of_another_behaviour
     # E-step taken here, which moves the soft masses a little).
     again, _ = log_evidence(w2, m2, alive, l2,
                             occam_curvature(problem, config, w2, r2, alive,
-                                            demo_gradients(problem, w2, 1.0)), config, mask)
+                                            demo_gradients(problem, w2, 1.0, 0.0)), config, mask)
     assert float(again) == pytest.approx(float(score), abs=0.1)
     # With the Hessian, also up to the responsibilities it is taken at: the move's refits'
     # (here: the E-step's, 0.3 nats apart).

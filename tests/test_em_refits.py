@@ -31,13 +31,13 @@ def test_jobs_are_fitted_as_one_refit_each_and_skipped_or_uncounted_jobs_stay_ze
     jobs = RefitJobs(starts, resps, jnp.array([True, False, True, True]),
                      jnp.array(3, jnp.int32), jnp.array(True))
     out = jax.jit(run_refits, static_argnames="config")(jobs, problem, config=config)
-    ll_of = demo_log_likelihood(problem, 1.0)
+    ll_of = demo_log_likelihood(problem, 1.0, 0.0)
     for j in (0, 2):
         w = refit_one(starts[j], resps[j], problem, config)
         np.testing.assert_allclose(out.weights[j], w, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(out.loglik[j], ll_of(w), rtol=1e-5, atol=1e-5)
         x = (jax.jacfwd(ll_of)(w) if occam == "fisher"
-             else cluster_hessian(problem, w, resps[j], 1.0))
+             else cluster_hessian(problem, w, resps[j], 1.0, 0.0))
         np.testing.assert_allclose(out.curvature_input[j], x, rtol=1e-4, atol=1e-4)
     for j in (1, 3):  # skipped (run False), and beyond the count
         assert not np.any(np.asarray(out.weights[j]))

@@ -76,7 +76,7 @@ def test_hessian_is_the_feature_count_covariance_by_brute_force(seed, temperatur
     resp = rng.random((6, 2))
     active = jnp.array([True, False])
     curvature = hessian_curvature(problem, jnp.asarray(w), jnp.asarray(resp), active,
-                                  temperature)
+                                  temperature, 0.0)
     phi = np.asarray(features.values)
     starts = np.asarray(demos.states)[:, 0]
     cov = {s: _feature_count_covariance(succ, phi, log_pi, s, horizon) for s in set(starts)}
@@ -130,11 +130,11 @@ def test_occam_curvature_dispatches_on_the_config(small_em):
     weights = jax.random.normal(jax.random.key(0), (2, task.features.num_features))
     resp = jax.nn.softmax(jax.random.normal(jax.random.key(1), (12, 2)), axis=1)
     active = jnp.array([True, True])
-    grads = demo_gradients(problem, weights, 1.0, active)
+    grads = demo_gradients(problem, weights, 1.0, 0.0, active)
     fisher = occam_curvature(problem, EMConfig(), weights, resp, active, grads)  # default
     exact = occam_curvature(problem, EMConfig(occam="hessian"), weights, resp, active)
     np.testing.assert_allclose(fisher, fisher_curvature(resp, grads))
-    np.testing.assert_allclose(exact, hessian_curvature(problem, weights, resp, active, 1.0))
+    np.testing.assert_allclose(exact, hessian_curvature(problem, weights, resp, active, 1.0, 0.0))
     # Both are PSD and differ: the empirical Fisher is not the curvature away from the MLE.
     for c in (fisher, exact):
         assert np.linalg.eigvalsh(np.asarray(c)).min() > -1e-3 * np.abs(np.asarray(c)).max()
@@ -174,10 +174,10 @@ def test_a_demonstration_of_zero_responsibility_adds_no_curvature():
     demos.check_mdp(mdp, allow_impossible=True)
     problem = make_problem(mdp, features, demos, bucket=False, allow_impossible=True)
     w = jnp.ones((1, features.num_features))
-    one = hessian_curvature(problem, w, jnp.array([[1.0], [0.0]]), jnp.array([True]), 1.0)
+    one = hessian_curvature(problem, w, jnp.array([[1.0], [0.0]]), jnp.array([True]), 1.0, 0.0)
     first = Demonstrations(demos.states[:1], demos.actions[:1], demos.lengths[:1])
     alone = make_problem(mdp, features, first, bucket=False, allow_impossible=True)
-    ref = hessian_curvature(alone, w, jnp.array([[1.0]]), jnp.array([True]), 1.0)
+    ref = hessian_curvature(alone, w, jnp.array([[1.0]]), jnp.array([True]), 1.0, 0.0)
     np.testing.assert_allclose(one, ref, rtol=1e-5, atol=1e-6)
 
 

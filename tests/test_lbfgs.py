@@ -83,7 +83,7 @@ def test_em_refit_reaches_optax_lbfgs_optimum():
                            horizon=10)
     demos, _ = task.labelled_demonstrations(jax.random.key(7), 12)
     problem = make_problem(task.mdp, task.features, demos)
-    ll_of = demo_log_likelihood(problem, 1.0)
+    ll_of = demo_log_likelihood(problem, 1.0, 0.0)
 
     def objective(w, r):
         return -(jnp.sum(r * ll_of(w)) + log_gaussian_prior(w, 0.0, 1.0))

@@ -192,6 +192,64 @@ def test_point_estimate_has_no_interval_and_matches_predict_clusters(world, fitt
     assert act.low is None
 
 
+LAPSE = 0.2
+
+
+def test_a_fit_with_a_lapse_predicts_with_it(world, fitted):
+    """A point fit whose extras record a lapse: `prediction_model` carries it, behaviour
+    probabilities equal `predict_clusters` under it, the next action is the lapse-mixed
+    policy `(1 - eps) pi + eps / A` weighted by the lapse responsibilities (NumPy), and the
+    new-behaviour evidence (modified Newton start) matches brute-force integration of the
+    lapse likelihood over the prior."""
+    *_, queries, labels, _ = fitted
+    fit = IRLResult(method="em", weights=world.true[:3], mixing=np.ones(3) / 3,
+                    responsibilities=np.ones((30, 3)) / 3, per_demo_log_likelihood=np.zeros(30),
+                    feature_names=world.features.names,
+                    extras={"alpha": 1.0, "nonparametric": True, "prior_scale": PRIOR_SCALE,
+                            "lapse": LAPSE})
+    draws, model = posterior_draws(fit), prediction_model(fit)
+    assert model.lapse == LAPSE
+    with pytest.raises(InputError, match="lapse must be a probability"):
+        prediction_model(dataclasses.replace(fit, extras={**fit.extras, "lapse": 1.0}))
+    pred = predict_behaviours(jax.random.key(0), world.mdp, world.features, queries, draws,
+                              model)
+    old = predict_clusters(world.mdp, world.features, queries, fit.weights, fit.mixing,
+                           lapse=LAPSE)
+    plain = predict_clusters(world.mdp, world.features, queries, fit.weights, fit.mixing)
+    assert np.abs(old["log_likelihood"] - plain["log_likelihood"]).max() > 0.1
+    for name in ("responsibilities", "log_likelihood", "cluster_log_likelihood"):
+        np.testing.assert_allclose(getattr(pred, name), old[name], rtol=1e-5, atol=1e-6)
+    prefixes = Demonstrations(queries.states[:, :5], queries.actions[:, :5],
+                              jnp.full(4 * PER, 5))
+    act = predict_next_action(world.mdp, world.features, prefixes, draws, lapse=LAPSE)
+    before = Demonstrations(queries.states[:, :4], queries.actions[:, :4],
+                            jnp.full(4 * PER, 4))
+    resp = predict_clusters(world.mdp, world.features, before, fit.weights, fit.mixing,
+                            lapse=LAPSE)["responsibilities"]
+    s = np.asarray(queries.states[:, 4])
+    num_actions = world.mdp.num_actions
+    pis = np.stack([(1 - LAPSE) * np.exp(np.asarray(log_policy(world.mdp, jnp.asarray(
+        world.values @ w, jnp.float32))))[4, s] + LAPSE / num_actions
+        for w in fit.weights], axis=1)  # (N, K, A)
+    np.testing.assert_allclose(act.probabilities, np.einsum("nk,nka->na", resp, pis),
+                               atol=1e-5)
+    # the evidence of a new behaviour, against a Riemann sum as in the test above
+    pick = np.array([0, PER, 3 * PER])
+    axis = np.arange(-20.0, 20.0 + 1e-9, SPACING)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(
+        len(axis), -1, 3)
+    grid_draws = PosteriorDraws(grid, np.ones(grid.shape[:2]), "point")
+    ll = draw_log_likelihoods(world.mdp, world.features, queries.take(pick), grid_draws,
+                              lapse=LAPSE).transpose(1, 0, 2).reshape(len(pick), -1)
+    w = grid.reshape(-1, 3)
+    log_prior = -np.sum(w**2, 1) / (2 * PRIOR_SCALE**2) - 1.5 * np.log(
+        2 * np.pi * PRIOR_SCALE**2)
+    reference = logsumexp(ll + log_prior, axis=1) + 3 * np.log(SPACING)
+    estimate, se = pred.evidence.log_evidence[pick], pred.evidence.relative_se[pick]
+    assert np.all(np.isfinite(estimate)) and pred.evidence.ess[pick].min() > 20
+    assert np.all(np.abs(estimate - reference) < 4 * se + 0.02), (estimate, reference, se)
+
+
 def test_posterior_predictive_replicas(world, fitted):
     tree, draws, *_ = fitted
     out = posterior_predictive_demonstrations(jax.random.key(3), world.mdp, world.features,
