@@ -16,8 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_soft_bellman import (
-    dense_discounted,
-    dense_finite,
+    mdp_and_log_policy,
     random_demos,
     random_problem,
     sparse_mdp,
@@ -66,12 +65,8 @@ def test_lapse_likelihood_matches_dense_reference(seed, num_actions, horizon, di
     R = rng.normal(size=(num_states, num_actions)) * 3
     states, actions, lengths = random_demos(rng, num_states, num_actions, 5, horizon)
     demos = Demonstrations(states, actions, lengths)
-    if discounted:
-        mdp = sparse_mdp(P, initial, terminal, seed, discount=0.9)
-        logpi = dense_discounted(P, R, terminal, 0.9, temperature)[2]
-    else:
-        mdp = sparse_mdp(P, initial, terminal, seed, horizon=horizon)
-        logpi = dense_finite(P, R, terminal, horizon, temperature)[2]
+    mdp, logpi = mdp_and_log_policy(P, R, terminal, initial, seed, horizon, temperature,
+                                    discounted)
     ll = likelihood(mdp, jnp.asarray(R), demos, temperature, lapse)
     np.testing.assert_allclose(
         ll, dense_lapse_log_likelihood(logpi, states, actions, lengths, lapse),

@@ -176,6 +176,16 @@ def sparse_mdp(P, initial, terminal, seed=0, **kwargs):
                       **kwargs)
 
 
+def mdp_and_log_policy(P, R, terminal, initial, seed, horizon, temperature, discounted):
+    """The sparse MDP of dense `P` (finite `horizon`, or discount 0.9) and the dense
+    reference's log-policy for reward `R` on it."""
+    if discounted:
+        return (sparse_mdp(P, initial, terminal, seed, discount=0.9),
+                dense_discounted(P, R, terminal, 0.9, temperature)[2])
+    return (sparse_mdp(P, initial, terminal, seed, horizon=horizon),
+            dense_finite(P, R, terminal, horizon, temperature)[2])
+
+
 def random_demos(rng, num_states, num_actions, num_demos, max_len):
     states = rng.integers(0, num_states, (num_demos, max_len))
     actions = rng.integers(0, num_actions, (num_demos, max_len))
@@ -284,12 +294,8 @@ def test_log_likelihood_matches_dense_reference(sizes, horizon, extra, temperatu
     states, actions, lengths = random_demos(rng, num_states, num_actions, 5, max_len)
     lengths = np.minimum(lengths, horizon)
     demos = Demonstrations(states, actions, lengths)
-    if discounted:
-        mdp = sparse_mdp(P, initial, terminal, seed, discount=0.9)
-        logpi = dense_discounted(P, R, terminal, 0.9, temperature)[2]
-    else:
-        mdp = sparse_mdp(P, initial, terminal, seed, horizon=horizon)
-        logpi = dense_finite(P, R, terminal, horizon, temperature)[2]
+    mdp, logpi = mdp_and_log_policy(P, R, terminal, initial, seed, horizon, temperature,
+                                    discounted)
     demos.check_mdp(mdp, allow_impossible=True)  # random demos: indices only
     ll = likelihood(mdp, jnp.asarray(R), demos, temperature)
     assert ll.shape == (5,)
