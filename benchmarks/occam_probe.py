@@ -58,8 +58,9 @@ def hard_scores(problem, labels: np.ndarray, config: EMConfig) -> dict:
         fit = (float(jnp.sum(r * ll_of(w))) + prior + log(config.alpha)
                + lgamma(int((labels == g).sum())))
         one = jnp.array([True])
-        fisher = fisher_curvature(r[:, None], demo_gradients(problem, w[None], t, 0.0, one))
-        hessian = hessian_curvature(problem, w[None], r[:, None], one, t, 0.0)
+        grads = demo_gradients(problem, w[None], t, config.lapse, one)
+        fisher = fisher_curvature(r[:, None], grads)
+        hessian = hessian_curvature(problem, w[None], r[:, None], one, t, config.lapse)
         # The fits' log-determinants (the Hessian's from clamped eigenvalues).
         out["fisher"] += fit - 0.5 * float(occam_log_det(fisher, s2, exact=False)[0])
         out["exact"] += fit - 0.5 * float(occam_log_det(hessian, s2, exact=True)[0])

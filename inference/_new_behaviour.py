@@ -33,6 +33,7 @@ import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
 from bcirl.models import Demonstrations, Features, TabularMDP, log_likelihood
+from bcirl.models._arguments import check_lapse
 
 __all__ = ["NewBehaviourEvidence", "new_behaviour_evidence", "demo_log_likelihood"]
 
@@ -184,4 +185,4 @@ def new_behaviour_evidence(
     return _evidence(keys, mdp, features, demos, jnp.asarray(prior_mean, dtype),
                      jnp.asarray(prior_scale, dtype), jnp.asarray(temperature, dtype),
                      num_samples=int(num_samples), newton_steps=int(newton_steps),
-                     lapse=float(lapse))
+                     lapse=check_lapse(lapse))

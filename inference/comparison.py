@@ -30,6 +30,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models._arguments import check_lapse
 
 from .base import as_typed_key
 from .prediction import draw_log_likelihoods, posterior_draws
@@ -117,9 +118,12 @@ def held_out_log_density(fit: IRLResult, mdp: TabularMDP, features: Features,
                          demos: Demonstrations, *, temperature: float = 1.0,
                          max_draws: int = 200) -> np.ndarray:
     """`(N,)` `log mean_m sum_k pi_mk p(demo | w_mk)` under the fit's draws (its posterior,
-    else its point estimate), in float64."""
+    else its point estimate), in float64, under the fit's own lapse (an `IRLResult`'s
+    `extras["lapse"]`, a DataTree's `attrs["lapse"]`, else 0)."""
     draws = posterior_draws(fit, max_draws=max_draws)
-    ll = draw_log_likelihoods(mdp, features, demos, draws, temperature)  # (M, N, K)
+    recorded = fit.extras if isinstance(fit, IRLResult) else getattr(fit, "attrs", {})
+    lapse = check_lapse(recorded.get("lapse", 0.0))
+    ll = draw_log_likelihoods(mdp, features, demos, draws, temperature, lapse)  # (M, N, K)
     with np.errstate(divide="ignore"):
         joint = np.log(draws.mixing)[:, None, :] + ll
     return logsumexp(logsumexp(joint, axis=-1), axis=0) - np.log(len(draws.weights))
@@ -158,7 +162,9 @@ def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Fea
         stratify: `(N,)` labels to balance over the folds (e.g. known behaviours).
         full_fit: the method's fit on all demonstrations, for the effective number of
             parameters `p = lpd - elpd`.
-        temperature: demonstrator temperature of the held-out density (the fit's).
+        temperature: demonstrator temperature of the held-out density (the fit's; its lapse
+            is each refit's own, so `lapse=` among the options scores the held-out folds
+            under it too).
         **options: passed to every refit (e.g. `max_clusters=6`).
 
     Returns:

@@ -173,7 +173,7 @@ def fit_em(
             (the epsilon-Boltzmann likelihood, `models.soft_bellman`; 0, the default, is the
             Boltzmann-rational one). Every part of the fit (seeding, M-step, refits, Laplace
             scores, refinement, the reported responsibilities) uses it; the highway demo
-            uses 0.05 (see README, "The main job").
+            keeps 0 (see README, "Highway driving on highway-env").
         learning_rate, inner_steps: the M-step's Adam; merge_steps, merge_every: see
             `EMConfig` (a merge test costs K * D forward-mode passes for the Occam factors;
             on large problems test every few iterations).

@@ -147,16 +147,19 @@ def evd_per_cluster(mdp: TabularMDP, features: Features, true_rewards, weights,
 
 
 def demos_log_likelihood(mdp: TabularMDP, features: Features, demos: Demonstrations, weights,
-                         mixing, *, temperature: float = 1.0) -> np.ndarray:
+                         mixing, *, temperature: float = 1.0,
+                         lapse: float = 0.0) -> np.ndarray:
     """`(N,)` log-likelihood of each demonstration under a mixture (assignments summed out).
 
     Args:
         weights: `(K, D)`; mixing: `(K,)` probabilities (normalised here).
+        temperature, lapse: the demonstrator model (`log_likelihood`).
     """
     weights = np.atleast_2d(np.asarray(weights, float))
     mixing = np.asarray(mixing, float).reshape(-1)
     if mixing.shape != (weights.shape[0],) or np.any(mixing < 0) or mixing.sum() <= 0:
         raise InputError(f"mixing must hold {weights.shape[0]} non-negative probabilities")
     demos.check_mdp(mdp)
-    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature)
+    ll = cluster_log_likelihoods(mdp, features, demos, weights, temperature=temperature,
+                                 lapse=lapse)
     return np.asarray(mixture_log_likelihood(np.log(mixing / mixing.sum()), ll))

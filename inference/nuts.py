@@ -18,6 +18,7 @@ that direction to the prior.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import warnings
@@ -67,7 +68,7 @@ def _centre(init, config: NUTSConfig, num_features: int) -> dict:
         if w.ndim != 2 or w.shape[1] != num_features:
             raise InputError(f"init has weights of shape {w.shape}, but the features have "
                              f"D={num_features}")
-        if float(init.extras.get("lapse", 0.0)) != config.lapse:
+        if not math.isclose(float(init.extras.get("lapse", 0.0)), config.lapse, rel_tol=1e-6):
             raise InputError(f"init was fitted with lapse={init.extras.get('lapse', 0.0)}, "
                              f"but this fit has lapse={config.lapse}: fit the start with the "
                              f"same likelihood")
@@ -294,7 +295,8 @@ def fit_nuts(
     tree = posterior_tree(
         weights=weights, log_likelihood=pointwise, feature_names=features.names, demos=demos,
         inference="mcmc", mixing=None if model == "bayes" else mixing, sample_stats=stats,
-        sample_stats_dims=stats_dims, attrs={"method": method, "model": model})
+        sample_stats_dims=stats_dims,
+        attrs={"method": method, "model": model, "lapse": config.lapse})
     draws_total = pointwise.shape[0] * pointwise.shape[1]
     lppd = scipy.special.logsumexp(pointwise.reshape(draws_total, n), axis=0) \
         - np.log(draws_total)

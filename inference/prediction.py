@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
+from bcirl.models._arguments import check_lapse
 from bcirl.models.mixture import (
     cluster_log_likelihoods,
     cluster_responsibilities,
@@ -272,8 +273,8 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
     """The `PredictionModel` of a fit: an `IRLResult` or a `summary.json` dict.
 
     The concentration is taken for the DP/CRP methods (`em` when non-parametric, `svi`,
-    `nuts` with `model="dp"`); the prior and temperature from the fit's settings where it
-    records them (NUTS), else the defaults the fit used (0, 1, 1).
+    `nuts` with `model="dp"`); the prior, temperature and lapse from the fit's settings where
+    it records them, else the defaults the fit used (0, 1, 1, 0).
 
     Args:
         fit: `IRLResult` or a summary dict (`load_summary`).
@@ -309,10 +310,11 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
     if dp and (isinstance(alpha, bool) or not isinstance(alpha, int | float)
                or not 0 < alpha < np.inf):
         raise InputError(f"the fit's alpha must be a positive number, got {alpha!r:.40}")
-    lapse = extras.get("lapse", 0.0)
-    if isinstance(lapse, bool) or not isinstance(lapse, int | float) or not 0 <= lapse < 1:
-        raise InputError(f"the fit's lapse must be a probability in [0, 1), got {lapse!r:.40}")
-    return PredictionModel(float(alpha) if dp else None, n, **values, lapse=float(lapse))
+    try:
+        lapse = check_lapse(extras.get("lapse", 0.0))
+    except InputError as err:
+        raise InputError(f"the fit's {err}") from None
+    return PredictionModel(float(alpha) if dp else None, n, **values, lapse=lapse)
 
 
 @functools.partial(jax.jit, static_argnames=("lapse",))
@@ -331,7 +333,7 @@ def draw_log_likelihoods(mdp: TabularMDP, features: Features, demos: Demonstrati
     return np.asarray(_draw_log_likelihoods(mdp, features, demos,
                                             jnp.asarray(draws.weights, dtype),
                                             jnp.asarray(temperature, dtype),
-                                            lapse=float(lapse)), float)
+                                            lapse=check_lapse(lapse)), float)
 
 
 def _quantiles(values: np.ndarray, interval) -> tuple[np.ndarray, np.ndarray]:

@@ -29,6 +29,7 @@ responsibilities, over guide draws for `AutoNormal`) reaches `min_mass` demonstr
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -97,7 +98,7 @@ def _check_inits(init, features, guide, vi_steps, lapse: float = 0.0) -> list:
         elif np.ndim(spec.weights) != 2 or np.shape(spec.weights)[1] != features.num_features:
             raise InputError(f"init has weights of shape {np.shape(spec.weights)}, but the "
                              f"features have D={features.num_features}")
-        elif float(spec.extras.get("lapse", 0.0)) != lapse:
+        elif not math.isclose(float(spec.extras.get("lapse", 0.0)), lapse, rel_tol=1e-6):
             raise InputError(f"init was fitted with lapse={spec.extras.get('lapse', 0.0)}, "
                              f"but this fit has lapse={lapse}: fit the start with the same "
                              f"likelihood")
@@ -277,7 +278,8 @@ def fit_svi(
             feature_names=features.names, demos=demos, inference="variational",
             mixing=mix / mix.sum(axis=-1, keepdims=True),
             sample_stats={"lp": draws["lp"], "log_q": draws["log_q"]},
-            attrs={"method": "svi", "model": "dp", "guide": "AutoNormal"})
+            attrs={"method": "svi", "model": "dp", "guide": "AutoNormal",
+                   "lapse": float(lapse)})
     history = run["history"]
     candidates = [{"init": r["init"], "elbo": r["score"],
                    "num_clusters": int(np.sum(np.asarray(r["resp"].sum(axis=0)) >= threshold)),

@@ -265,9 +265,11 @@ def lapsed_log_policy(log_pi: jax.Array, lapse: float, num_actions: int) -> jax.
     """`log((1 - lapse) * pi + lapse / num_actions)`, element-wise: the epsilon-Boltzmann
     demonstrator's log-probability of an action whose soft-optimal log-probability is `log_pi`
     (any shape; `lapse` a Python float in [0, 1), 0 returns `log_pi` itself)."""
+    lapse = args.check_lapse(lapse)
     if lapse == 0.0:
         return log_pi
-    return jnp.logaddexp(math.log1p(-lapse) + log_pi, math.log(lapse / num_actions))
+    # log(lapse) - log(A), not log(lapse / A): a subnormal lapse divided by A rounds to 0
+    return jnp.logaddexp(math.log1p(-lapse) + log_pi, math.log(lapse) - math.log(num_actions))
 
 
 def log_likelihood(

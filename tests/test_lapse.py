@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.stats
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_soft_bellman import (
@@ -23,14 +24,15 @@ from test_soft_bellman import (
 )
 
 from bcirl.inference import fit_em, fit_maxent, fit_nuts, fit_svi
+from bcirl.inference._new_behaviour import new_behaviour_evidence
+from bcirl.inference.comparison import held_out_log_density
 from bcirl.inference.evidence import partition_evidence
-from bcirl.inference.prediction import predict_clusters
+from bcirl.inference.prediction import PosteriorDraws, draw_log_likelihoods, predict_clusters
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP, log_likelihood
 from bcirl.models.sampling import sample_demonstrations
 from bcirl.models.soft_bellman import lapsed_log_policy, soft_value_iteration
 from bcirl.tasks.gridworld import grid_mdp
 
-SETTINGS = settings(max_examples=8, deadline=None)
 # the module's fixtures (the lapsing experts' data, one EM fit) are built once, on one worker
 pytestmark = pytest.mark.xdist_group("lapse")
 
@@ -52,15 +54,14 @@ def dense_lapse_log_likelihood(logpi, states, actions, lengths, lapse):
     return out
 
 
-@SETTINGS
-@given(seed=st.integers(0, 2**31 - 1), num_actions=st.sampled_from([1, 3]),
-       horizon=st.sampled_from([1, 5]), discounted=st.booleans(),
-       lapse=st.sampled_from([0.0, 1e-4, 0.05, 0.5, 0.99]),
-       temperature=st.sampled_from([1.0, 0.3]))
+@pytest.mark.parametrize("lapse", [1e-4, 0.05, 0.5, 0.99])
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), horizon=st.sampled_from([1, 5]),
+       discounted=st.booleans(), temperature=st.sampled_from([1.0, 0.3]))
 @pytest.mark.usefixtures("x64")
-def test_lapse_likelihood_matches_dense_reference(seed, num_actions, horizon, discounted,
-                                                  lapse, temperature):
-    num_states = 6
+def test_lapse_likelihood_matches_dense_reference(lapse, seed, horizon, discounted,
+                                                  temperature):
+    num_states, num_actions = 6, 3
     rng, P, terminal, initial = random_problem(seed, num_states, num_actions)
     R = rng.normal(size=(num_states, num_actions)) * 3
     states, actions, lengths = random_demos(rng, num_states, num_actions, 5, horizon)
@@ -74,14 +75,25 @@ def test_lapse_likelihood_matches_dense_reference(seed, num_actions, horizon, di
 
 
 @pytest.mark.usefixtures("x64")
-def test_lapse_zero_is_the_boltzmann_likelihood_exactly():
+def test_the_lapse_likelihood_tends_to_the_boltzmann_one_and_lapse_zero_is_it():
+    """The first-order term at 0: a small lapse eps moves each step's log-probability by
+    `log(1 - eps + eps / (A pi)) ~ eps (1 / (A pi) - 1)`; a lapse of 0 returns the
+    log-policy itself (no extra operation in the program), and the smallest positive float
+    is a valid lapse (log(eps) - log(A), not log(eps / A), which would be log 0)."""
     rng, P, terminal, initial = random_problem(3, 6, 3)
     mdp = sparse_mdp(P, initial, terminal, 3, horizon=4)
-    demos = Demonstrations(*random_demos(rng, 6, 3, 5, 4))
+    states, actions, lengths = random_demos(rng, 6, 3, 5, 4)
+    demos = Demonstrations(states, actions, lengths)
     reward = jnp.asarray(rng.normal(size=(6, 3)))
-    np.testing.assert_array_equal(log_likelihood(mdp, reward, demos),
-                                  log_likelihood(mdp, reward, demos, lapse=0.0))
+    eps = 1e-7
+    change = np.asarray(log_likelihood(mdp, reward, demos, lapse=eps)) - np.asarray(
+        log_likelihood(mdp, reward, demos))
+    logpi = np.asarray(soft_value_iteration(mdp, reward).log_policy)
+    first_order = [sum(eps * (np.exp(-logpi[t, states[n, t], actions[n, t]]) / 3 - 1)
+                       for t in range(lengths[n])) for n in range(len(lengths))]
+    np.testing.assert_allclose(change, first_order, rtol=1e-3, atol=1e-13)
     assert lapsed_log_policy(reward, 0.0, 3) is reward
+    assert np.all(np.isfinite(lapsed_log_policy(reward, 5e-324, 3)))
 
 
 @pytest.mark.parametrize("discounted", [False, True])
@@ -121,8 +133,11 @@ def test_lapse_gradient_is_the_non_lapse_posterior_weighted_policy_gradient(disc
     (-0.1, r"lapse must be a probability in \[0, 1\)"),
     (1.0, "at 1 the demonstrations say nothing about the reward"),
     (float("nan"), r"lapse must be a probability in \[0, 1\)"),
+    (float("inf"), r"lapse must be a probability in \[0, 1\)"),
     (1.5, r"lapse must be a probability in \[0, 1\)"),
     ("0.1", "lapse must be a probability"),
+    (True, "lapse must be"),
+    (np.array([0.1, 0.2]), "lapse must be"),
 ])
 def test_bad_lapse_is_refused_by_name(lapse, message):
     rng, P, terminal, initial = random_problem(0, 4, 2)
@@ -135,6 +150,13 @@ def test_bad_lapse_is_refused_by_name(lapse, message):
         fit_maxent(mdp, features, demos, lapse=lapse)
     with pytest.raises(InputError, match=message):
         fit_em(jax.random.key(0), mdp, features, demos, lapse=lapse)
+    with pytest.raises(InputError, match=message):
+        lapsed_log_policy(jnp.zeros((4, 2)), lapse, 2)
+    with pytest.raises(InputError, match=message):
+        new_behaviour_evidence(jax.random.key(0), mdp, features, demos, lapse=lapse)
+    draws = PosteriorDraws(np.zeros((1, 1, 2)), np.ones((1, 1)), "point")
+    with pytest.raises(InputError, match=message):
+        draw_log_likelihoods(mdp, features, demos, draws, lapse=lapse)
 
 
 def test_lapse_needs_the_causal_likelihood():
@@ -215,6 +237,21 @@ def test_em_with_a_lapse_uses_it_everywhere_it_reports(lapsing_experts, lapse_em
     assert np.abs(boltzmann["log_likelihood"] - again["log_likelihood"]).max() > 1.0
     np.testing.assert_allclose(fit.predict(mdp, features, demos)["log_likelihood"],
                                again["log_likelihood"], rtol=1e-6)
+    # K-fold's held-out density scores under the refit's own lapse
+    np.testing.assert_allclose(held_out_log_density(fit, mdp, features, demos),
+                               again["log_likelihood"], rtol=1e-5, atol=1e-4)
+    # the M-step and polish maximised the lapse objective: its gradient at the reported
+    # weights is near 0, the Boltzmann objective's is not
+    def gradient(w, r, lapse):
+        def objective(v):
+            ll = log_likelihood(mdp, features.reward(v), demos, lapse=lapse)
+            return jnp.sum(r * ll) - jnp.sum(v**2) / (2 * 5.0**2)
+        return np.linalg.norm(jax.grad(objective)(jnp.asarray(w, jnp.float32)))
+
+    for k in range(fit.num_clusters):
+        r = jnp.asarray(fit.responsibilities[:, k], jnp.float32)
+        aware, plain = gradient(fit.weights[k], r, 0.3), gradient(fit.weights[k], r, 0.0)
+        assert aware < 0.1 * plain, (k, aware, plain)
     labels = np.repeat([0, 1], 30)
     with_lapse = partition_evidence(mdp, features, demos, labels, max_clusters=4,
                                     prior_scale=5.0, lapse=0.3)
@@ -242,9 +279,10 @@ def test_svi_with_a_lapse_reports_the_lapse_likelihood(lapsing_experts, lapse_em
 
 
 def test_nuts_samples_the_lapse_posterior(lapsing_experts, lapse_em_fit):
-    """`fit_nuts(model="bayes", lapse=...)`: the pointwise log-likelihoods it stores are the
-    lapse likelihood at its draws; a start fitted under another lapse is refused by name
-    before any sampling."""
+    """`fit_nuts(model="bayes", lapse=...)`: the log joint density the sampler moved on
+    (`sample_stats.lp`) and the pointwise log-likelihoods it stores are the lapse model's at
+    its draws (the prior `N(0, 5^2)` plus the summed lapse likelihood); a start fitted under
+    another lapse is refused by name before any sampling."""
     mdp, features, _, sets = lapsing_experts
     demos = sets[0].take(np.arange(20))
     fit = fit_nuts(jax.random.key(3), mdp, features, demos, model="bayes", lapse=0.3,
@@ -253,10 +291,13 @@ def test_nuts_samples_the_lapse_posterior(lapsing_experts, lapse_em_fit):
     tree = fit.to_arviz()
     w = np.asarray(tree["posterior"]["weights"]).reshape(-1, features.num_features)
     pointwise = np.asarray(tree["log_likelihood"]["demonstrations"]).reshape(len(w), -1)
+    lp = np.asarray(tree["sample_stats"]["lp"]).reshape(-1)
     for draw in (0, len(w) - 1):
-        np.testing.assert_allclose(pointwise[draw], log_likelihood(
-            mdp, features.reward(jnp.asarray(w[draw], jnp.float32)), demos, lapse=0.3),
-            rtol=1e-4, atol=1e-3)
+        ll = np.asarray(log_likelihood(
+            mdp, features.reward(jnp.asarray(w[draw], jnp.float32)), demos, lapse=0.3))
+        np.testing.assert_allclose(pointwise[draw], ll, rtol=1e-4, atol=1e-3)
+        log_prior = scipy.stats.norm(0.0, 5.0).logpdf(w[draw]).sum()
+        np.testing.assert_allclose(lp[draw], log_prior + ll.sum(), rtol=1e-4, atol=1e-2)
     _, em = lapse_em_fit
     with pytest.raises(InputError, match="init was fitted with lapse=0.3"):
         fit_nuts(jax.random.key(3), mdp, features, demos, model="dp", init=em,
