@@ -97,8 +97,11 @@ def test_fresh_drivers_are_recognised_and_better_explained_by_the_mixture(demo, 
     mdp, features = load_mdp(_data_path("highway/mdp.npz"))
     em = json.loads((demo[1] / "em" / "summary.json").read_text())
     maxent = json.loads((demo[1] / "maxent" / "summary.json").read_text())
-    mixture = predict_clusters(mdp, features, fresh.demos, em["weights"], em["mixing"])
-    single = predict_clusters(mdp, features, fresh.demos, maxent["weights"], [1.0])
+    # each fit's own demonstrator model (the demo's lapse, recorded in its summary)
+    mixture = predict_clusters(mdp, features, fresh.demos, em["weights"], em["mixing"],
+                               lapse=em["lapse"])
+    single = predict_clusters(mdp, features, fresh.demos, maxent["weights"], [1.0],
+                              lapse=maxent["lapse"])
     labels = fresh.labels
     two = np.isin(labels, [BEHAVIOURS.index("aggressive"), BEHAVIOURS.index("evasive")])
     # Measured on seed 2027 (fixed before it was first run): 1.000 (25 of 25 drivers in their
