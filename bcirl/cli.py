@@ -278,8 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--lapse", type=_number(False, 0, 1, open_high=True),
                      help="probability that a demonstrated step is a uniformly random action, "
                           "the epsilon-Boltzmann likelihood (maxent, em, svi, bayes, nuts), in "
-                          "[0, 1) "
-                          "(default 0)")
+                          "[0, 1) (default 0)")
     fit.add_argument("--num-chains", type=_number(True, 1, 256),
                      help="NUTS chains, side by side (bayes, nuts), in [1, 256] (default 4)")
     fit.add_argument("--num-warmup", type=_number(True, 0, 10**5),

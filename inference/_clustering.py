@@ -3,6 +3,7 @@ seeding and M-step are in `_em_seed`.)"""
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import jax.numpy as jnp
@@ -19,6 +20,7 @@ from ._laplace import check_occam
 __all__ = [
     "cap_clusters",
     "check_clustering_inputs",
+    "check_start_lapse",
     "check_counts",
     "check_occam",
     "check_positive",
@@ -51,6 +53,15 @@ def check_clustering_inputs(mdp, features, demos, *, max_clusters, alpha=None,
     check_lapse(lapse)
     check_problem(mdp, features, demos, allow_impossible=allow_impossible)
     return cap_clusters(int(max_clusters), demos.num_demos)
+
+
+def check_start_lapse(start, lapse: float) -> None:
+    """A fitted start (`IRLResult`) of SVI or NUTS must have been fitted under the same lapse
+    (compared to a relative 1e-6: a float32 lapse is recorded with float32 rounding)."""
+    recorded = float(start.extras.get("lapse", 0.0))
+    if not math.isclose(recorded, lapse, rel_tol=1e-6):
+        raise InputError(f"init was fitted with lapse={recorded}, but this fit has "
+                         f"lapse={lapse}: fit the start with the same likelihood")
 
 
 def cap_clusters(max_clusters: int, num_demos: int) -> int:

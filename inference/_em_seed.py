@@ -26,8 +26,7 @@ __all__ = ["demo_directions", "kmeans_assign", "weighted_objective", "fit_weight
            "make_adam"]
 
 
-def demo_directions(problem: IRLProblem, *, temperature: float = 1.0,
-                    lapse: float = 0.0) -> jax.Array:
+def demo_directions(problem: IRLProblem, *, temperature: float, lapse: float) -> jax.Array:
     """`(N, D)` unit vectors: each demonstration's log-likelihood gradient at `w = 0` (zero
     rows for padding).
 

@@ -18,7 +18,6 @@ that direction to the prior.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 import warnings
@@ -29,7 +28,13 @@ import scipy.special
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
 
-from ._clustering import check_clustering_inputs, check_counts, check_positive, default_min_mass
+from ._clustering import (
+    check_clustering_inputs,
+    check_counts,
+    check_positive,
+    check_start_lapse,
+    default_min_mass,
+)
 from ._nuts_sampler import (
     MODELS,
     NUTSConfig,
@@ -68,10 +73,7 @@ def _centre(init, config: NUTSConfig, num_features: int) -> dict:
         if w.ndim != 2 or w.shape[1] != num_features:
             raise InputError(f"init has weights of shape {w.shape}, but the features have "
                              f"D={num_features}")
-        if not math.isclose(float(init.extras.get("lapse", 0.0)), config.lapse, rel_tol=1e-6):
-            raise InputError(f"init was fitted with lapse={init.extras.get('lapse', 0.0)}, "
-                             f"but this fit has lapse={config.lapse}: fit the start with the "
-                             f"same likelihood")
+        check_start_lapse(init, config.lapse)
         if len(w) > k:
             what = "one reward (model='bayes')" if config.model == "bayes" else \
                 f"max_clusters={k}"

@@ -29,7 +29,6 @@ responsibilities, over guide draws for `AutoNormal`) reaches `min_mass` demonstr
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections.abc import Sequence
@@ -49,6 +48,7 @@ from ._clustering import (
     check_clustering_inputs,
     check_counts,
     check_positive,
+    check_start_lapse,
     default_min_mass,
     keep_clusters,
     kept_slots,
@@ -98,10 +98,8 @@ def _check_inits(init, features, guide, vi_steps, lapse: float = 0.0) -> list:
         elif np.ndim(spec.weights) != 2 or np.shape(spec.weights)[1] != features.num_features:
             raise InputError(f"init has weights of shape {np.shape(spec.weights)}, but the "
                              f"features have D={features.num_features}")
-        elif not math.isclose(float(spec.extras.get("lapse", 0.0)), lapse, rel_tol=1e-6):
-            raise InputError(f"init was fitted with lapse={spec.extras.get('lapse', 0.0)}, "
-                             f"but this fit has lapse={lapse}: fit the start with the same "
-                             f"likelihood")
+        else:
+            check_start_lapse(spec, lapse)
     if len(inits) > 1 and (guide != "normal" or int(vi_steps) == 0):
         raise InputError("several inits are ranked by their AutoNormal ELBO: they need "
                          "guide='normal' and vi_steps > 0")

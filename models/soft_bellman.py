@@ -17,17 +17,19 @@ computed in log space and costs O(S * A * K) per backup on the sparse successor 
 
 `log_likelihood` sums `log pi_t(a_t | s_t)` over the counted steps of each demonstration (the
 causal-entropy likelihood; the dynamics terms do not depend on the reward and are left out).
+It is differentiable in the reward and `vmap`s over rewards, so an `(N, K)` matrix for K
+reward hypotheses is `jax.vmap(log_likelihood, in_axes=(None, 0, None), out_axes=1)`.
 
 A *lapse* `epsilon` (default 0) makes the demonstrator epsilon-Boltzmann: at each step it acts
 uniformly at random with probability `epsilon` and by `pi` otherwise, so the likelihood of a
 step is `(1 - epsilon) pi(a|s) + epsilon / A` (`lapsed_log_policy`). The planner itself is
 unchanged (it does not plan for its own lapses: a "trembling hand", as the scripted drivers'
 random actions are). One action no reward explains then costs at most `log(A / epsilon)` nats
-instead of an unbounded amount, so a few odd steps no longer pull a demonstration into a
-cluster of its own; the gradient is no longer empirical minus expected feature counts (each
-step's term is weighted by the posterior probability that it was not a lapse).
-It is differentiable in the reward and `vmap`s over rewards, so an `(N, K)` matrix for K
-reward hypotheses is `jax.vmap(log_likelihood, in_axes=(None, 0, None), out_axes=1)`.
+instead of an unbounded amount, so a few odd steps weigh less in which cluster a
+demonstration joins (on the highway-env drivers it did not stop EM splitting the evasive ones:
+README, "Highway driving on highway-env"); the gradient is no longer empirical minus expected
+feature counts (each step's term is weighted by the posterior probability that it was not a
+lapse).
 
 Internally the scans and fixed-point iterations work on a transposed layout: successors
 `(K, A, S)` and rewards `(A, S)`, so the sums over successors and the logsumexp over actions
