@@ -60,8 +60,8 @@ def _enable_compilation_cache(args) -> None:
 #: `fit` options that only some methods take: default None, refused (exit 2) for the others
 #: (flags such as --allow-impossible: default False, refused when set)
 _METHOD_OPTIONS = ("max_clusters", "alpha", "l2", "max_iterations", "restarts", "refine_rounds",
-                   "occam", "refit", "prior_scale",
-                   "temperature", "lapse", "num_chains", "num_warmup", "num_samples", "partition",
+                   "occam", "refit", "prior_scale", "temperature", "temperature_scale",
+                   "lapse", "num_chains", "num_warmup", "num_samples", "partition",
                    "proposal_scale", "allow_impossible")
 
 
@@ -275,6 +275,11 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--temperature", type=_number(False, 0, 1e6, open_low=True),
                      help="demonstrator temperature (em, svi, bayes, nuts), in (0, 1e6] "
                           "(default 1)")
+    fit.add_argument("--temperature-scale", type=_number(False, 0, 100, open_low=True),
+                     help="infer the temperature (bayes, nuts): the log-normal prior's sd of "
+                          "log T, its median --temperature; the data identify weights / T "
+                          "only, so the priors decide the split; in (0, 100] (default: the "
+                          "temperature is fixed)")
     fit.add_argument("--lapse", type=_number(False, 0, 1, open_high=True),
                      help="probability that a demonstrated step is a uniformly random action, "
                           "the epsilon-Boltzmann likelihood (maxent, em, svi, bayes, nuts), in "

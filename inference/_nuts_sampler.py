@@ -57,6 +57,8 @@ class NUTSConfig:
         progress: report progress to a tqdm bar through a host callback.
         likelihood_scale: power of the likelihood (1: the posterior).
         lapse: the epsilon-Boltzmann lapse of the likelihood (0: none).
+        temperature_scale: None: the temperature is fixed; else it is sampled,
+            `LogNormal(log temperature, temperature_scale)` (`bayesian_irl`).
     """
 
     model: str
@@ -73,6 +75,7 @@ class NUTSConfig:
     progress: bool = False
     likelihood_scale: float = 1.0
     lapse: float = 0.0
+    temperature_scale: float | None = None
 
 
 class Draws(NamedTuple):
@@ -81,6 +84,7 @@ class Draws(NamedTuple):
     Attributes:
         weights: `(C, S, K, D)`.
         log_mixing: `(C, S, K)` (zeros for one reward).
+        temperature: `(C, S)` the temperature of every draw (the fixed one unless inferred).
         responsibilities: `(C, S, N_b, K)` exact responsibilities of every draw.
         log_likelihood: `(C, S, N_b)` marginal log-likelihood of each demonstration.
         diverging, energy, lp, n_steps, acceptance_rate, step_size: `(C, S)` NUTS statistics
@@ -90,6 +94,7 @@ class Draws(NamedTuple):
 
     weights: jax.Array
     log_mixing: jax.Array
+    temperature: jax.Array
     responsibilities: jax.Array
     log_likelihood: jax.Array
     diverging: jax.Array
@@ -118,6 +123,7 @@ def _program(problem, config: NUTSConfig):
     terms are multiplied by its `demo_mask` of 0, so they are exactly zero."""
     kw = dict(prior_mean=config.prior_mean, prior_scale=config.prior_scale,
               temperature=config.temperature, lapse=config.lapse,
+              temperature_scale=config.temperature_scale,
               likelihood_scale=problem.demo_mask * config.likelihood_scale)
     mdp, features, demos = problem.mdp, problem.features, problem.demos
     if config.model == "bayes":
@@ -132,8 +138,10 @@ def _program(problem, config: NUTSConfig):
 def _transforms(config: NUTSConfig) -> dict:
     """Site -> bijection from the unconstrained space (NumPyro's `biject_to` of each site's
     support, as its potential uses): weights are real; a finite mixture's `mixing` is on the
-    simplex; the DP's sticks `beta` in (0, 1)."""
+    simplex; the DP's sticks `beta` in (0, 1); an inferred temperature is positive."""
     sites = {"weights": biject_to(constraints.real)}
+    if config.temperature_scale is not None:
+        sites["temperature"] = biject_to(constraints.positive)
     if config.model == "mixture":
         sites["mixing"] = biject_to(constraints.simplex)
     elif config.model == "dp" and config.num_clusters > 1:
@@ -146,10 +154,13 @@ def _unconstrained_start(centre: dict, spread, key, config: NUTSConfig) -> dict:
     chains) mapped to the unconstrained space plus `spread * Uniform(-1, 1)` noise per chain.
 
     centre: `{"weights": (K, D), "mixing": (K,)}` (the DP's sticks are derived from the
-    mixing; one reward takes `weights[0]`).
+    mixing; one reward takes `weights[0]`); an inferred temperature starts at its prior
+    median, the fixed `config.temperature`.
     """
     values = {"weights": centre["weights"] if config.model != "bayes"
               else centre["weights"][0]}
+    if config.temperature_scale is not None:
+        values["temperature"] = jnp.asarray(config.temperature, centre["weights"].dtype)
     mixing = centre["mixing"]
     if config.model == "mixture":
         values["mixing"] = mixing
@@ -290,19 +301,24 @@ def sample(key, centre, spread, problem, token, *, config: NUTSConfig,
         beta = constrained.get("beta", jnp.zeros(draw_axes + (0,), weights.dtype))
         log_mixing = log_stick_breaking(beta)
 
-    def evaluate(w, lm):
+    temperature = constrained.get(
+        "temperature", jnp.full(draw_axes, config.temperature, weights.dtype))
+
+    def evaluate(w, lm, t):
         ll = cluster_log_likelihoods(problem.mdp, problem.features, problem.demos, w,
-                                     temperature=config.temperature, lapse=config.lapse)
+                                     temperature=t, lapse=config.lapse)
         return cluster_responsibilities(lm, ll), mixture_log_likelihood(lm, ll)
 
     # lax.map over draws bounds the memory at one (C, N, K) matrix at a time.
-    resp, pointwise = jax.lax.map(lambda x: jax.vmap(evaluate)(*x), (weights, log_mixing))
+    resp, pointwise = jax.lax.map(lambda x: jax.vmap(evaluate)(*x),
+                                  (weights, log_mixing, temperature))
 
     def chains_first(x):
         return jnp.swapaxes(x, 0, 1)
 
     return Draws(
         weights=chains_first(weights), log_mixing=chains_first(log_mixing),
+        temperature=chains_first(temperature),
         responsibilities=chains_first(resp), log_likelihood=chains_first(pointwise),
         diverging=chains_first(chain.diverging), energy=chains_first(chain.energy),
         lp=-chains_first(chain.potential_energy), n_steps=chains_first(chain.num_steps),

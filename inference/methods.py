@@ -100,16 +100,19 @@ def _svi(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.
 
 
 def _bayes(key, mdp, features, demos, *, prior_scale: float = 1.0, temperature: float = 1.0,
+           temperature_scale: float | None = None,
            lapse: float = 0.0, num_chains: int = 4, num_warmup: int = 500,
            num_samples: int = 500, allow_impossible: bool = False):
     return fit_nuts(key, mdp, features, demos, model="bayes", prior_scale=prior_scale,
-                    temperature=temperature, lapse=lapse, num_chains=num_chains,
+                    temperature=temperature, temperature_scale=temperature_scale,
+                    lapse=lapse, num_chains=num_chains,
                     num_warmup=num_warmup, num_samples=num_samples,
                     allow_impossible=allow_impossible)
 
 
 def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1.0,
-          prior_scale: float = 1.0, temperature: float = 1.0, lapse: float = 0.0,
+          prior_scale: float = 1.0, temperature: float = 1.0,
+          temperature_scale: float | None = None, lapse: float = 0.0,
           num_chains: int = 4, num_warmup: int = 500, num_samples: int = 500,
           refine_rounds: int = 3,
           occam: str = "fisher", refit: str = "optax", allow_impossible: bool = False):
@@ -123,6 +126,7 @@ def _nuts(key, mdp, features, demos, *, max_clusters: int = 10, alpha: float = 1
     return _with_em_start(fit_nuts(key, mdp, features, demos, model="dp", init=em,
                                 max_clusters=max_clusters, alpha=alpha,
                                 prior_scale=prior_scale, temperature=temperature,
+                                temperature_scale=temperature_scale,
                                 lapse=lapse, num_chains=num_chains, num_warmup=num_warmup,
                                 num_samples=num_samples, allow_impossible=allow_impossible),
                        occam, refit)
@@ -199,7 +203,8 @@ def _trajectory(key, data: TrajectoryData, *, partition: str = "laplace", l2: fl
     return dataclasses.replace(result, method="trajectory", extras=extras)
 
 
-_SAMPLER = ("prior_scale", "temperature", "lapse", "num_chains", "num_warmup", "num_samples")
+_SAMPLER = ("prior_scale", "temperature", "temperature_scale", "lapse", "num_chains",
+            "num_warmup", "num_samples")
 
 #: method name -> `Method`
 METHODS: dict[str, Method] = {

@@ -9,11 +9,17 @@ per chain and per draw) before any summary or diagnostic, and only occupied clus
 kept. The result's `posterior` is the ArviZ DataTree of `posterior_tree`.
 
 What the data identify: the demonstrator is Boltzmann-rational, `pi(a|s) ∝ exp(Q(s, a) / T)`,
-so only `weights / temperature` is identified (the temperature is fixed, not inferred; its
-value sets the scale of the weights, and the prior scale is relative to it); a reward
-constant over states and actions (or a potential-based shaping) changes no policy, so
-features that sum to a constant (one-hot encodings) leave the component of the weights along
-that direction to the prior.
+and the soft-Bellman policy is homogeneous, `pi_T(phi w) = pi_1(phi w / T)`, so the data
+identify `weights / temperature` only. By default the temperature is fixed (its value sets the
+scale of the weights, and the prior scale is relative to it). With `temperature_scale` it is
+inferred, `T ~ LogNormal(log temperature, temperature_scale)` shared by the clusters: the
+posterior then runs along the ridge `weights = T * u` of the identified `u`, and where on it
+(the reward's scale against the demonstrator's noise) is decided by the two priors alone, not
+by more data. The identified quantity is reported as `scaled_weights = weights * T0 / T` (T0
+the prior median): the weights that give each draw's policies at the fixed temperature T0,
+which is what prediction uses. A reward constant over states and actions (or a potential-based
+shaping) changes no policy either, so features that sum to a constant (one-hot encodings)
+leave the component of the weights along that direction to the prior.
 """
 
 from __future__ import annotations
@@ -129,6 +135,7 @@ def fit_nuts(
     prior_mean: float = 0.0,
     prior_scale: float = 1.0,
     temperature: float = 1.0,
+    temperature_scale: float | None = None,
     lapse: float = 0.0,
     chain_method: str = "vectorized",
     init: IRLResult | None = None,
@@ -154,7 +161,12 @@ def fit_nuts(
         max_clusters, alpha: mixtures only (capped at N, with a warning).
         prior_mean, prior_scale: the Gaussian prior (base measure) over each cluster's
             weights.
-        temperature: demonstrator temperature (fixed; see the module docstring).
+        temperature: demonstrator temperature (fixed), or with `temperature_scale` the
+            prior median of the inferred one (see the module docstring).
+        temperature_scale: None (default): the temperature is fixed. A positive number: it
+            is inferred, `temperature ~ LogNormal(log temperature, temperature_scale)`; the
+            result's `weights` are then the posterior mean of `scaled_weights`, and the
+            posterior holds `weights`, `temperature` and `scaled_weights` draws.
         lapse: the epsilon-Boltzmann lapse of the likelihood (`fit_em`; fixed); an `init`
             must have been fitted with the same lapse.
         chain_method: `"vectorized"` (the chains side by side under `vmap` on one device)
@@ -188,7 +200,8 @@ def fit_nuts(
         renormalised over the kept clusters), `responsibilities (N, K')` posterior mean of the
         exact responsibilities, `per_demo_log_likelihood (N,)` the log pointwise predictive
         density `log mean_draws p(demo_n | draw)`, `history` the mean over chains of each
-        draw's total log-likelihood, `converged` = every kept weight has r_hat < 1.01;
+        draw's total log-likelihood, `converged` = every kept weight (and an inferred
+        temperature) has r_hat < 1.01;
         `posterior` the ArviZ DataTree (`posterior_tree`, `inference="mcmc"`); `extras` holds
         the settings, `divergences`, `warmup_divergences`, `r_hat_max`, `ess_bulk_min` (after
         relabelling), `sampling_s` (the sampler's own time, compilation included, within
@@ -217,6 +230,8 @@ def fit_nuts(
                                     allow_impossible=allow_impossible)
     _check_sampler(num_chains, num_warmup, num_samples, chain_method, target_accept_prob,
                    max_tree_depth, init_spread)
+    if temperature_scale is not None:
+        temperature_scale = check_positive("temperature_scale", temperature_scale)
     threshold = default_min_mass(demos.num_demos, min_mass)
     if progress_bar is None:
         progress_bar = sys.stderr.isatty()
@@ -227,7 +242,7 @@ def fit_nuts(
                         target_accept_prob=float(target_accept_prob),
                         max_tree_depth=int(max_tree_depth), progress=bool(progress_bar),
                         likelihood_scale=check_positive("likelihood_scale", likelihood_scale),
-                        lapse=float(lapse))
+                        lapse=float(lapse), temperature_scale=temperature_scale)
     centre = _centre(init, config, features.num_features)
     spread = float(init_spread) if init_spread is not None else (2.0 if init is None else 0.1)
     problem = make_problem(mdp, features, demos, allow_impossible=allow_impossible)
@@ -266,6 +281,7 @@ def fit_nuts(
               "sampling_s": sampling_s,
               "prior_mean": config.prior_mean,
               "prior_scale": config.prior_scale, "temperature": config.temperature,
+              "temperature_scale": config.temperature_scale,
               "lapse": config.lapse,
               "likelihood_scale": config.likelihood_scale,
               "init": None if init is None else init.method, "init_spread": spread,
@@ -293,17 +309,30 @@ def fit_nuts(
     weights, mixing, resp = weights[:, :, order], mixing[:, :, order], resp[..., order]
     if "slot" in stats:
         stats["slot"] = stats["slot"][..., order]
+    inferred = {}
+    summary_weights = weights
+    if temperature_scale is not None:
+        t = draws.temperature.astype(float)
+        summary_weights = weights * (config.temperature / t)[..., None, None]
+        inferred = {"temperature": t, "scaled_weights": summary_weights}
+        t_rhat, t_ess = _diagnostics(t[..., None])
+        s_rhat, s_ess = _diagnostics(summary_weights)
+        extras.update(temperature_mean=float(t.mean()), temperature_sd=float(t.std()),
+                      temperature_r_hat=t_rhat, temperature_ess_bulk=t_ess,
+                      scaled_r_hat_max=s_rhat, scaled_ess_bulk_min=s_ess)
+        r_hat = max(r_hat, t_rhat)
     method = "bayes" if model == "bayes" else "nuts"
     tree = posterior_tree(
         weights=weights, log_likelihood=pointwise, feature_names=features.names, demos=demos,
         inference="mcmc", mixing=None if model == "bayes" else mixing, sample_stats=stats,
-        sample_stats_dims=stats_dims,
-        attrs={"method": method, "model": model, "lapse": config.lapse})
+        sample_stats_dims=stats_dims, more_posterior=inferred,
+        attrs={"method": method, "model": model, "lapse": config.lapse,
+               "temperature": config.temperature})
     draws_total = pointwise.shape[0] * pointwise.shape[1]
     lppd = scipy.special.logsumexp(pointwise.reshape(draws_total, n), axis=0) \
         - np.log(draws_total)
     return IRLResult.from_clusters(
-        method, features.names, weights.mean(axis=(0, 1)), mixing.mean(axis=(0, 1)),
+        method, features.names, summary_weights.mean(axis=(0, 1)), mixing.mean(axis=(0, 1)),
         mean_resp[:, order], lppd, history=pointwise.sum(axis=-1).mean(axis=0),
         converged=bool(r_hat < RHAT_CONVERGED), runtime_s=time.perf_counter() - start_time,
         extras=extras, posterior=tree)

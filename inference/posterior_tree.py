@@ -7,10 +7,11 @@ Dimensions and coordinates are the same for every method:
     feature          the feature names (`Features.names`)
     demo, step       0..N-1 demonstrations, 0..T-1 time steps
 
-Groups: `posterior` (`weights (chain, draw, cluster, feature)`, and `mixing (chain, draw,
-cluster)` for mixtures), `log_likelihood` (`demonstrations (chain, draw, demo)`: the exact
-marginal log-likelihood of each demonstration, clusters summed out, which is what
-`arviz.loo` needs), `sample_stats` (MCMC: `diverging`, `energy`, `lp`, `n_steps`,
+Groups: `posterior` (`weights (chain, draw, cluster, feature)`, `mixing (chain, draw,
+cluster)` for mixtures, and with an inferred temperature `temperature (chain, draw)` and
+`scaled_weights (chain, draw, cluster, feature)`), `log_likelihood` (`demonstrations (chain,
+draw, demo)`: the exact marginal log-likelihood of each demonstration, clusters summed out,
+which is what `arviz.loo` needs), `sample_stats` (MCMC: `diverging`, `energy`, `lp`, `n_steps`,
 `tree_depth`, `step_size`, `acceptance_rate`, ...; variational: `lp`, the model's log joint
 density at the draw, and `log_q`, the guide's log density there, so that
 `arviz.loo_approximate_posterior(tree, tree.sample_stats.lp, tree.sample_stats.log_q)` corrects
@@ -35,6 +36,8 @@ INFERENCE_KINDS = ("mcmc", "variational")
 
 _DIMS = {
     "weights": ["cluster", "feature"],
+    "scaled_weights": ["cluster", "feature"],
+    "temperature": [],
     "mixing": ["cluster"],
     "demonstrations": ["demo"],
     "states": ["demo", "step"],
@@ -53,6 +56,7 @@ def posterior_tree(
     mixing: np.ndarray | None = None,
     sample_stats: dict[str, np.ndarray] | None = None,
     sample_stats_dims: dict[str, list[str]] | None = None,
+    more_posterior: dict[str, np.ndarray] | None = None,
     attrs: dict[str, Any] | None = None,
 ):
     """Build the DataTree of a posterior.
@@ -70,6 +74,9 @@ def posterior_tree(
         sample_stats: name -> `(C, S, ...)` per-draw statistics.
         sample_stats_dims: name -> dimension names after `chain, draw`, for statistics with
             more axes (e.g. `["cluster"]`).
+        more_posterior: further posterior variables of known layout: `temperature (C, S)`
+            (an inferred temperature) and `scaled_weights (C, S, K, D)` (`weights * T0 / T`,
+            the identified weights at the fixed temperature T0).
         attrs: more attributes for the root and the posterior group (JSON-like scalars).
 
     Returns:
@@ -108,6 +115,14 @@ def posterior_tree(
             raise InputError(f"mixing must be (chain, draw, cluster) = {weights.shape[:3]}, "
                              f"got {mixing.shape}")
         posterior["mixing"] = mixing
+    for name, x in (more_posterior or {}).items():
+        x = np.asarray(x)
+        want = weights.shape[:2] + (weights.shape[2:] if name == "scaled_weights" else ())
+        if name not in ("temperature", "scaled_weights") or x.shape != want:
+            raise InputError(f"more_posterior takes temperature (chain, draw) and "
+                             f"scaled_weights (chain, draw, cluster, feature), got {name} of "
+                             f"shape {x.shape}")
+        posterior[name] = x
     data = {
         "posterior": posterior,
         "log_likelihood": {"demonstrations": log_likelihood},

@@ -24,6 +24,7 @@ Next-action, occupancy, return and posterior-predictive demonstrations are in
 from __future__ import annotations
 
 import functools
+import warnings
 from typing import Any, NamedTuple
 
 import jax
@@ -208,7 +209,9 @@ def posterior_draws(source, *, max_draws: int = 200) -> PosteriorDraws:
     Args:
         source: an `IRLResult` (its `posterior` DataTree if any, else `weights`/`mixing`),
             a DataTree of the `posterior_tree` layout (e.g. read from `posterior.nc`), or a
-            pair `(weights (K, D), mixing (K,))` (a point estimate).
+            pair `(weights (K, D), mixing (K,))` (a point estimate). A posterior that inferred
+            its temperature gives its `scaled_weights` (`weights * T0 / T`), whose policies at
+            the fit's fixed temperature T0 are those of each draw.
         max_draws: at most this many draws are kept, evenly spaced over the flattened
             chains (the cost of prediction is linear in it).
 
@@ -231,7 +234,9 @@ def posterior_draws(source, *, max_draws: int = 200) -> PosteriorDraws:
         return _point(*source)
     try:
         post = source["posterior"]
-        weights = np.asarray(post["weights"].values, float)
+        # An inferred temperature: the identified weights at the fit's fixed temperature.
+        name = "scaled_weights" if "scaled_weights" in post else "weights"
+        weights = np.asarray(post[name].values, float)
         mixing = np.asarray(post["mixing"].values, float) if "mixing" in post else None
         kind = str(source.attrs.get("inference", post.attrs.get("inference", "mcmc")))
     except (KeyError, TypeError, AttributeError):
@@ -273,7 +278,8 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
     """The `PredictionModel` of a fit: an `IRLResult` or a `summary.json` dict.
 
     The concentration is taken for the DP/CRP methods (`em` when non-parametric, `svi`,
-    `nuts` with `model="dp"`); the prior, temperature and lapse from the fit's settings where
+    `nuts` with `model="dp"`, unless it inferred its temperature: then, with a warning, there
+    is no new-behaviour option); the prior, temperature and lapse from the fit's settings where
     it records them, else the defaults the fit used (0, 1, 1, 0).
 
     Args:
@@ -299,6 +305,13 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
     alpha = extras.get("alpha")
     dp = (method in _DP_METHODS and extras.get("nonparametric", True)
           and extras.get("model", "dp") == "dp" and alpha is not None)
+    if dp and extras.get("temperature_scale") is not None:
+        # The new cluster's evidence would integrate the base measure over each draw's own
+        # temperature (a scale mixture of Gaussians over the identified weights): not built.
+        warnings.warn("the fit inferred its temperature: behaviour probabilities are given "
+                      "without the new-behaviour option (its evidence is not implemented for "
+                      "an inferred temperature)", stacklevel=2)
+        dp = False
     values = {}
     for name, default in (("prior_mean", 0.0), ("prior_scale", 1.0), ("temperature", 1.0)):
         value = extras.get(name, default)

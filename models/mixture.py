@@ -181,6 +181,20 @@ def _weights_prior(num_features: int, prior_mean, prior_scale):
     return dist.Normal(prior_mean, prior_scale).expand([num_features]).to_event(1)
 
 
+def _temperature(temperature, temperature_scale):
+    """The fixed temperature, or (with `temperature_scale`) the site
+    `temperature ~ LogNormal(log temperature, temperature_scale)`: the fixed value becomes the
+    prior median. The likelihood depends on `weights / temperature` only (the soft-Bellman
+    policy is homogeneous: `pi_T(phi w) = pi_1(phi w / T)`), so the two are separated by their
+    priors alone."""
+    _positive("temperature", temperature)
+    if temperature_scale is None:
+        return temperature
+    _positive("temperature_scale", temperature_scale)
+    return numpyro.sample("temperature", dist.LogNormal(jnp.log(temperature),
+                                                        temperature_scale))
+
+
 def bayesian_irl(
     mdp: TabularMDP,
     features: Features,
@@ -191,17 +205,23 @@ def bayesian_irl(
     temperature: float = 1.0,
     likelihood_scale: float | jax.Array = 1.0,
     lapse: float = 0.0,
+    temperature_scale: float | None = None,
 ) -> jax.Array:
     """Bayesian IRL (Ramachandran & Amir 2007): one reward, `weights ~ N(mean, scale^2 I)`.
 
     `lapse` (all three programs here): the epsilon-Boltzmann likelihood of `log_likelihood`.
+    `temperature_scale` (all three): None keeps the temperature fixed; a positive number
+    infers it, `temperature ~ LogNormal(log temperature, temperature_scale)` (site
+    `temperature`, shared by all clusters), identified only through the priors since the
+    likelihood depends on `weights / temperature` alone.
 
-    Sites: `weights (D,)`; factor `demonstrations (N,)` in `plate("demos")`.
+    Sites: `weights (D,)`, `temperature` (only with `temperature_scale`); factor
+    `demonstrations (N,)` in `plate("demos")`.
 
     Returns:
         `(N,)` per-demonstration log-likelihood.
     """
-    _positive("temperature", temperature)
+    temperature = _temperature(temperature, temperature_scale)
     weights = numpyro.sample("weights", _weights_prior(features.num_features, prior_mean,
                                                       prior_scale))
     return _observe(mdp, features, demos, jnp.zeros(1), weights[None], temperature, False,
@@ -221,13 +241,15 @@ def mixture_irl(
     record_responsibilities: bool = False,
     likelihood_scale: float | jax.Array = 1.0,
     lapse: float = 0.0,
+    temperature_scale: float | None = None,
 ) -> jax.Array:
     """Finite mixture of K rewards (EM-MLIRL of Babes-Vroman et al. 2011, made Bayesian).
 
     `mixing ~ Dirichlet(concentration * 1_K)`, `weights_k ~ N(mean, scale^2 I)` i.i.d.,
     each demonstration from cluster k with probability `mixing_k`.
 
-    Sites: `mixing (K,)`, `weights (K, D)` in `plate("clusters")`, factor
+    Sites: `mixing (K,)`, `temperature` (with `temperature_scale`), `weights (K, D)` in
+    `plate("clusters")`, factor
     `demonstrations (N,)`; with `record_responsibilities`, deterministic
     `responsibilities (N, K)`.
 
@@ -236,7 +258,7 @@ def mixture_irl(
     """
     k = _num_clusters("num_clusters", num_clusters)
     _positive("concentration", concentration)
-    _positive("temperature", temperature)
+    temperature = _temperature(temperature, temperature_scale)
     mixing = numpyro.sample("mixing", dist.Dirichlet(jnp.full(k, concentration)))
     with numpyro.plate("clusters", k):
         weights = numpyro.sample("weights", _weights_prior(features.num_features, prior_mean,
@@ -259,6 +281,7 @@ def dp_mixture_irl(
     record_responsibilities: bool = False,
     likelihood_scale: float | jax.Array = 1.0,
     lapse: float = 0.0,
+    temperature_scale: float | None = None,
 ) -> jax.Array:
     """Dirichlet-process mixture of rewards, truncated stick-breaking (DPM-BIRL, Choi & Kim).
 
@@ -266,7 +289,8 @@ def dp_mixture_irl(
     base measure `weights_k ~ N(mean, scale^2 I)`. With `alpha_prior = (shape, rate)` the
     concentration is learned: `alpha ~ Gamma(shape, rate)`.
 
-    Sites: `alpha` (only with `alpha_prior`), `beta (truncation - 1,)` in `plate("sticks")`,
+    Sites: `alpha` (only with `alpha_prior`), `temperature` (only with `temperature_scale`),
+    `beta (truncation - 1,)` in `plate("sticks")`,
     deterministic `mixing (truncation,)`, `weights (truncation, D)` in `plate("clusters")`,
     factor `demonstrations (N,)`; optionally deterministic `responsibilities (N, truncation)`.
 
@@ -274,7 +298,7 @@ def dp_mixture_irl(
         InputError: `truncation < 1`, `alpha <= 0`, or a malformed `alpha_prior`.
     """
     k = _num_clusters("truncation", truncation)
-    _positive("temperature", temperature)
+    temperature = _temperature(temperature, temperature_scale)
     if alpha_prior is not None:
         if len(alpha_prior) != 2:
             raise InputError(f"alpha_prior must be (shape, rate), got {alpha_prior!r}")
