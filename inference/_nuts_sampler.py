@@ -58,7 +58,7 @@ class NUTSConfig:
         likelihood_scale: power of the likelihood (1: the posterior).
         lapse: the epsilon-Boltzmann lapse of the likelihood (0: none).
         temperature_scale: None: the temperature is fixed; else it is sampled,
-            `LogNormal(log temperature, temperature_scale)` (`bayesian_irl`).
+            `LogNormal(log temperature, temperature_scale)` (all three programs).
     """
 
     model: str

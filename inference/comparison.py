@@ -115,14 +115,19 @@ def make_folds(key: jax.Array, num_demos: int, num_folds: int, *,
 
 
 def held_out_log_density(fit: IRLResult, mdp: TabularMDP, features: Features,
-                         demos: Demonstrations, *, temperature: float = 1.0,
+                         demos: Demonstrations, *, temperature: float | None = None,
                          max_draws: int = 200) -> np.ndarray:
     """`(N,)` `log mean_m sum_k pi_mk p(demo | w_mk)` under the fit's draws (its posterior,
-    else its point estimate), in float64, under the fit's own lapse (an `IRLResult`'s
-    `extras["lapse"]`, a DataTree's `attrs["lapse"]`, else 0)."""
+    else its point estimate), in float64, under the fit's own lapse and (unless `temperature`
+    is given) temperature: an `IRLResult`'s `extras`, a DataTree's `attrs`, else 0 and 1."""
     draws = posterior_draws(fit, max_draws=max_draws)
     recorded = fit.extras if isinstance(fit, IRLResult) else getattr(fit, "attrs", {})
     lapse = check_lapse(recorded.get("lapse", 0.0))
+    if temperature is None:
+        temperature = recorded.get("temperature", 1.0)
+    if isinstance(temperature, bool) or not isinstance(temperature, int | float) or not (
+            0 < temperature < np.inf):
+        raise InputError(f"temperature must be a positive number, got {temperature!r:.40}")
     ll = draw_log_likelihoods(mdp, features, demos, draws, temperature, lapse)  # (M, N, K)
     with np.errstate(divide="ignore"):
         joint = np.log(draws.mixing)[:, None, :] + ll
@@ -147,8 +152,7 @@ def _method(method: str | Callable, options: dict) -> tuple[str, Callable]:
 
 def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Features,
           demos: Demonstrations, *, num_folds: int = 5, folds: Any = None,
-          stratify: Any = None, full_fit: IRLResult | None = None,
-          temperature: float = 1.0, **options) -> KFold:
+          stratify: Any = None, full_fit: IRLResult | None = None, **options) -> KFold:
     """K-fold cross-validation of a fitting method by demonstration.
 
     Args:
@@ -162,10 +166,9 @@ def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Fea
         stratify: `(N,)` labels to balance over the folds (e.g. known behaviours).
         full_fit: the method's fit on all demonstrations, for the effective number of
             parameters `p = lpd - elpd`.
-        temperature: demonstrator temperature of the held-out density (the fit's; its lapse
-            is each refit's own, so `lapse=` among the options scores the held-out folds
-            under it too).
-        **options: passed to every refit (e.g. `max_clusters=6`).
+        **options: passed to every refit (e.g. `max_clusters=6`). The held-out folds are
+            scored under each refit's own temperature and lapse (its `extras`), so
+            `temperature=` and `lapse=` here apply to the refits and their scores alike.
 
     Returns:
         `KFold`.
@@ -197,13 +200,13 @@ def kfold(key: jax.Array, method: str | Callable, mdp: TabularMDP, features: Fea
         held = folds == j  # never all: there are >= 2 non-empty folds
         refit = fit(jax.random.fold_in(k_fit, j), mdp, features, demos.take(~held), **options)
         fits.append(refit)
-        density = held_out_log_density(refit, mdp, features, demos, temperature=temperature)
+        density = held_out_log_density(refit, mdp, features, demos)
         pointwise[held] = density[held]
     elpd = float(pointwise.sum())
     se = float(np.sqrt(n * np.var(pointwise)))
     p = None
     if full_fit is not None:
-        lpd = held_out_log_density(full_fit, mdp, features, demos, temperature=temperature)
+        lpd = held_out_log_density(full_fit, mdp, features, demos)
         p = float(lpd.sum() - elpd)
     return KFold(name, elpd, se, pointwise, folds, num_folds, p, tuple(fits))
 

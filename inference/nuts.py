@@ -200,15 +200,17 @@ def fit_nuts(
         renormalised over the kept clusters), `responsibilities (N, K')` posterior mean of the
         exact responsibilities, `per_demo_log_likelihood (N,)` the log pointwise predictive
         density `log mean_draws p(demo_n | draw)`, `history` the mean over chains of each
-        draw's total log-likelihood, `converged` = every kept weight (and an inferred
-        temperature) has r_hat < 1.01;
+        draw's total log-likelihood, `converged` = every kept weight (the scaled weights when
+        the temperature is inferred, and the temperature itself) has r_hat < 1.01;
         `posterior` the ArviZ DataTree (`posterior_tree`, `inference="mcmc"`); `extras` holds
         the settings, `divergences`, `warmup_divergences`, `r_hat_max`, `ess_bulk_min` (after
-        relabelling), `sampling_s` (the sampler's own time, compilation included, within
-        `runtime_s`, which adds the checks, relabelling and diagnostics) and, for mixtures,
-        `relabel` (`kept_labels` of the kept clusters in the reference labelling,
-        `dropped_slots`, `dropped_mass`, `permuted_draws` per chain, `iterations`,
-        `r_hat_max_before`, `ess_bulk_min_before`). The per-draw slot of each
+        relabelling; of the scaled weights when the temperature is inferred, with
+        `raw_r_hat_max`, `raw_ess_bulk_min`, `temperature_mean`, `temperature_sd`,
+        `temperature_r_hat`, `temperature_ess_bulk`), `sampling_s` (the sampler's own time,
+        compilation included, within `runtime_s`, which adds the checks, relabelling and
+        diagnostics) and, for mixtures, `relabel` (`kept_labels` of the kept clusters in the
+        reference labelling, `dropped_slots`, `dropped_mass`, `permuted_draws` per chain,
+        `iterations`, `r_hat_max_before`, `ess_bulk_min_before`). The per-draw slot of each
         kept cluster is `posterior["sample_stats"]["slot"]`.
 
     Raises:
@@ -289,10 +291,18 @@ def fit_nuts(
               "warmup_divergences": int(draws.warmup_divergences.sum()),
               "step_size": draws.step_size[:, -1].astype(float).tolist()}
     stats_dims = {}
+    # With an inferred temperature the draws' weights w = T u are identified only through
+    # u = w / T: relabel, diagnose and summarise the scaled weights u T0 (the raw ones are
+    # recovered exactly, T being one number per draw).
+    scale = 1.0
+    if temperature_scale is not None:
+        t = draws.temperature.astype(float)
+        scale = (config.temperature / t)[..., None, None]
+    scaled = weights * scale
     if model != "bayes":
-        before = _diagnostics(weights)
-        out = relabel_draws(weights, mixing, resp, by=relabel_by, min_mass=threshold)
-        weights, mixing, resp = out.weights, out.mixing, out.responsibilities
+        before = _diagnostics(scaled)
+        out = relabel_draws(scaled, mixing, resp, by=relabel_by, min_mass=threshold)
+        scaled, mixing, resp = out.weights, out.mixing, out.responsibilities
         stats["slot"] = out.slots
         stats_dims["slot"] = ["cluster"]
         extras.update(max_clusters=k, alpha=config.alpha, min_mass=threshold, relabel={
@@ -302,24 +312,22 @@ def fit_nuts(
             "dropped_slots": k - len(out.mass),
             "dropped_mass": out.dropped_mass, "r_hat_max_before": before[0],
             "ess_bulk_min_before": before[1]})
-    r_hat, ess = _diagnostics(weights)
+    r_hat, ess = _diagnostics(scaled)
     extras.update(r_hat_max=r_hat, ess_bulk_min=ess)
     mean_resp = resp.mean(axis=(0, 1))
     order = np.argsort(-mean_resp.sum(axis=0), kind="stable")
-    weights, mixing, resp = weights[:, :, order], mixing[:, :, order], resp[..., order]
+    scaled, mixing, resp = scaled[:, :, order], mixing[:, :, order], resp[..., order]
     if "slot" in stats:
         stats["slot"] = stats["slot"][..., order]
+    weights = scaled / scale
     inferred = {}
-    summary_weights = weights
     if temperature_scale is not None:
-        t = draws.temperature.astype(float)
-        summary_weights = weights * (config.temperature / t)[..., None, None]
-        inferred = {"temperature": t, "scaled_weights": summary_weights}
+        inferred = {"temperature": t, "scaled_weights": scaled}
         t_rhat, t_ess = _diagnostics(t[..., None])
-        s_rhat, s_ess = _diagnostics(summary_weights)
+        raw_rhat, raw_ess = _diagnostics(weights)
         extras.update(temperature_mean=float(t.mean()), temperature_sd=float(t.std()),
                       temperature_r_hat=t_rhat, temperature_ess_bulk=t_ess,
-                      scaled_r_hat_max=s_rhat, scaled_ess_bulk_min=s_ess)
+                      raw_r_hat_max=raw_rhat, raw_ess_bulk_min=raw_ess)
         r_hat = max(r_hat, t_rhat)
     method = "bayes" if model == "bayes" else "nuts"
     tree = posterior_tree(
@@ -332,7 +340,7 @@ def fit_nuts(
     lppd = scipy.special.logsumexp(pointwise.reshape(draws_total, n), axis=0) \
         - np.log(draws_total)
     return IRLResult.from_clusters(
-        method, features.names, summary_weights.mean(axis=(0, 1)), mixing.mean(axis=(0, 1)),
+        method, features.names, scaled.mean(axis=(0, 1)), mixing.mean(axis=(0, 1)),
         mean_resp[:, order], lppd, history=pointwise.sum(axis=-1).mean(axis=0),
         converged=bool(r_hat < RHAT_CONVERGED), runtime_s=time.perf_counter() - start_time,
         extras=extras, posterior=tree)

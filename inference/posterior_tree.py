@@ -115,6 +115,9 @@ def posterior_tree(
             raise InputError(f"mixing must be (chain, draw, cluster) = {weights.shape[:3]}, "
                              f"got {mixing.shape}")
         posterior["mixing"] = mixing
+    if more_posterior and set(more_posterior) != {"temperature", "scaled_weights"}:
+        raise InputError(f"more_posterior takes temperature and scaled_weights together (an "
+                         f"inferred temperature), got {sorted(more_posterior)}")
     for name, x in (more_posterior or {}).items():
         x = np.asarray(x)
         want = weights.shape[:2] + (weights.shape[2:] if name == "scaled_weights" else ())

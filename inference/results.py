@@ -97,11 +97,15 @@ class IRLResult:
             return arviz.from_dict(self.posterior)
         return self.posterior
 
-    def predict(self, mdp, features, demos, temperature: float = 1.0) -> dict[str, Any]:
+    def predict(self, mdp, features, demos, temperature: float | None = None
+                ) -> dict[str, Any]:
         """Cluster responsibilities and marginal log-likelihood of new demonstrations (under
-        the fit's lapse, `extras["lapse"]`, where it has one)."""
+        the fit's lapse and, unless `temperature` is given, temperature: `extras["lapse"]`,
+        `extras["temperature"]`, else 0 and 1)."""
         from .prediction import predict_clusters
 
+        if temperature is None:
+            temperature = float(self.extras.get("temperature", 1.0))
         return predict_clusters(mdp, features, demos, self.weights, self.mixing, temperature,
                                 lapse=float(self.extras.get("lapse", 0.0)))
 

@@ -15,6 +15,7 @@ from .mixture import (
     mixture_irl,
     mixture_log_likelihood,
 )
+from .names import arviz_names
 from .planning import OptimalSolution, greedy_policy, value_iteration
 from .sampling import sample_demonstrations
 from .soft_bellman import SoftSolution, log_likelihood, log_policy, soft_value_iteration
@@ -47,6 +48,7 @@ __all__ = [
     "sample_demonstrations",
     "Environment",
     "bayesian_irl",
+    "arviz_names",
     "mixture_irl",
     "dp_mixture_irl",
     "check_problem",

@@ -49,8 +49,9 @@ def _positive(name: str, value, hint: str = "") -> None:
     """Raise `InputError` unless a concrete scalar is a finite positive number."""
     if isinstance(value, jax.core.Tracer):
         return
-    try:
-        ok = float(value) > 0.0 and math.isfinite(float(value))
+    try:  # a bool or a string is not a number here, although float() takes them
+        ok = not isinstance(value, bool | str) and float(value) > 0.0 and math.isfinite(
+            float(value))
     except (TypeError, ValueError):
         ok = False
     if not ok:

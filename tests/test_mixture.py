@@ -227,6 +227,74 @@ def test_bad_static_arguments_raise_input_error():
         check_problem(task.mdp, task.features, bad)
 
 
+_DEFAULT_DIVIDER_SCRIPT = """
+import arviz as az  # first, as in a notebook: ArviZ's lazy loader then loads numpyro
+from numpyro.infer import MCMC, NUTS  # the first import of numpyro, after ArviZ's
+import warnings
+import jax
+import numpy as np
+from numpyro.handlers import scope
+from bcirl.models import arviz_names, bayesian_irl
+from bcirl.tasks import colour_gridworld
+
+task = colour_gridworld(4, 4, regions={"red": (0, 3, 1, 4), "yellow": (1, 0, 3, 4)},
+                        weights={"red": 1.0, "yellow": -0.5}, horizon=6)
+morning = task.demonstrations(jax.random.key(0), 6)
+evening = task.demonstrations(jax.random.key(1), 5)
+
+def model(mdp, features, morning, evening):  # scope's default divider '/'
+    scope(bayesian_irl, prefix="morning")(mdp, features, morning, prior_scale=3.0)
+    with scope(prefix="evening"):
+        bayesian_irl(mdp, features, evening, prior_scale=3.0)
+
+runs = {}
+for name, program in (("raw", model), ("renamed", arviz_names(model))):
+    runs[name] = MCMC(NUTS(program), num_warmup=30, num_samples=30, num_chains=1,
+                      progress_bar=False)
+    runs[name].run(jax.random.key(2), task.mdp, task.features, morning, evening)
+assert set(runs["raw"].get_samples()) == {"morning/weights", "evening/weights"}
+try:
+    az.from_numpyro(runs["raw"], log_likelihood=True)
+    raise SystemExit("the '/' names were accepted")
+except ValueError as err:
+    assert "'/'" in str(err), err
+tree = az.from_numpyro(runs["renamed"], log_likelihood=True)
+assert set(tree["posterior"].data_vars) == {"morning.weights", "evening.weights"}
+for part, n in (("morning", 6), ("evening", 5)):
+    np.testing.assert_array_equal(runs["renamed"].get_samples()[f"{part}.weights"],
+                                  runs["raw"].get_samples()[f"{part}/weights"])
+    assert tree["log_likelihood"][f"{part}.demonstrations"].shape == (1, 30, n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        loo = az.loo(tree, var_name=f"{part}.demonstrations")
+    assert np.isfinite(float(loo.elpd)) and loo.n_data_points == n
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_arviz_names_makes_a_model_under_default_scopes_storable_by_arviz():
+    """Under `scope`'s default divider '/', `from_numpyro` refuses the samples (DataTree reads
+    '/' as a path); `arviz_names(model)` samples the same draws under '.' names, which ArviZ
+    stores and `loo` reads per part. Run in a fresh process that imports ArviZ before NumPyro
+    (as a notebook does), where ArviZ's converter otherwise fails on a missing
+    `numpyro.infer.initialization` attribute."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _DEFAULT_DIVIDER_SCRIPT], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]
+
+
+@pytest.mark.parametrize("divider", ["", "a/b", 3])
+def test_arviz_names_refuses_a_divider_that_is_not_a_name(divider):
+    from bcirl.models import arviz_names
+
+    with pytest.raises(InputError, match="divider"):
+        arviz_names(lambda: None, divider=divider)
+
+
 def test_built_in_programs_compose_under_numpyro_scope_with_arviz_loo():
     """Two `bayesian_irl`s in one user model, under `numpyro.handlers.scope` with a divider
     other than '/' (which ArviZ's DataTree reads as a group path): `from_numpyro` and

@@ -26,7 +26,13 @@ from test_soft_bellman import mdp_and_log_policy, random_demos, random_problem
 
 from bcirl.cli import main
 from bcirl.inference import fit_nuts
-from bcirl.inference.prediction import posterior_draws, predict_behaviours, prediction_model
+from bcirl.inference.comparison import held_out_log_density
+from bcirl.inference.prediction import (
+    PosteriorDraws,
+    posterior_draws,
+    predict_behaviours,
+    prediction_model,
+)
 from bcirl.models import Demonstrations, InputError, bayesian_irl, log_likelihood, save_mdp
 from bcirl.tasks import colour_gridworld
 from bcirl.tasks.gridworld import expert_demonstrations
@@ -36,6 +42,8 @@ pytestmark = pytest.mark.xdist_group("temperature")
 
 PRIOR_SCALE = 1.0
 TEMPERATURE_SCALE = 0.5
+#: the fixture's prior median of the temperature (not 1, so that a missing T0 factor shows)
+T0 = 0.5
 
 
 @functools.partial(jax.jit, static_argnames=("lapse",))
@@ -74,15 +82,15 @@ def _world():
 
 @pytest.fixture(scope="module")
 def tempered_fit():
-    """A one-reward NUTS fit with the temperature inferred, on demonstrations of a known
-    reward at temperature 0.5 (2 chains, 200 + 200 iterations)."""
+    """A one-reward NUTS fit with the temperature inferred (prior median T0 = 0.5), on
+    demonstrations of a known reward at temperature 0.5 (2 chains, 200 + 200 iterations)."""
     task = _world()
     phi = np.asarray(task.features.values)[:, 0, :]
     demos = expert_demonstrations(jax.random.key(7), task.mdp,
                                   (phi @ np.array([1.5, -1.0]) / 0.5).astype(np.float32), 30)
     fit = fit_nuts(jax.random.key(8), task.mdp, task.features, demos, model="bayes",
                    num_chains=2, num_warmup=200, num_samples=200, prior_scale=PRIOR_SCALE,
-                   temperature_scale=TEMPERATURE_SCALE, progress_bar=False)
+                   temperature=T0, temperature_scale=TEMPERATURE_SCALE, progress_bar=False)
     return task, demos, fit
 
 
@@ -101,13 +109,12 @@ def test_the_sampler_targets_the_joint_of_weights_and_temperature(tempered_fit):
         reward = task.features.reward(jnp.asarray(w / t, jnp.float32))
         ll = float(np.sum(log_likelihood(task.mdp, reward, demos)))
         expected = (stats.norm.logpdf(w, 0.0, PRIOR_SCALE).sum()
-                    + stats.lognorm.logpdf(t, TEMPERATURE_SCALE, scale=1.0) + math.log(t) + ll)
+                    + stats.lognorm.logpdf(t, TEMPERATURE_SCALE, scale=T0) + math.log(t) + ll)
         np.testing.assert_allclose(lp[c, s], expected, rtol=2e-5, atol=2e-3)
-    # the tree's identified weights are the draws' w * T0 / T (T0 = 1, the prior median)
-    np.testing.assert_allclose(post["scaled_weights"].values[:, :, 0],
-                               weights / temperature[..., None], rtol=1e-6)
-    np.testing.assert_allclose(fit.weights[0], (weights / temperature[..., None]).mean(
-        axis=(0, 1)), rtol=1e-6)
+    # the tree's identified weights are the draws' w * T0 / T (T0, the prior median)
+    scaled = weights * T0 / temperature[..., None]
+    np.testing.assert_allclose(post["scaled_weights"].values[:, :, 0], scaled, rtol=1e-6)
+    np.testing.assert_allclose(fit.weights[0], scaled.mean(axis=(0, 1)), rtol=1e-6)
     assert fit.extras["temperature_scale"] == TEMPERATURE_SCALE
     assert fit.extras["temperature_r_hat"] > 0 and np.isfinite(fit.extras["temperature_mean"])
 
@@ -115,17 +122,23 @@ def test_the_sampler_targets_the_joint_of_weights_and_temperature(tempered_fit):
 def test_prediction_from_the_draws_reproduces_the_fits_own_densities(tempered_fit, tmp_path):
     """Prediction scores a draw through its scaled weights at the fixed temperature T0;
     on the training demonstrations it must give the fit's log pointwise predictive density,
-    and so must the draws read back from netCDF. With the raw weights at T0 it would not."""
+    and so must the draws read back from netCDF, and the held-out density of K-fold (which
+    reads T0 from the fit). The raw draws at T0 would not."""
     task, demos, fit = tempered_fit
     model = prediction_model(fit)
+    assert model.temperature == T0
+    np.testing.assert_allclose(held_out_log_density(fit, task.mdp, task.features, demos,
+                                                    max_draws=400),
+                               fit.per_demo_log_likelihood, rtol=1e-5, atol=1e-4)
     for source in (fit, _round_trip(fit.posterior, tmp_path / "posterior.nc")):
         draws = posterior_draws(source, max_draws=400)
         pred = predict_behaviours(jax.random.key(0), task.mdp, task.features, demos, draws,
                                   model)
         np.testing.assert_allclose(pred.log_likelihood, fit.per_demo_log_likelihood,
                                    rtol=1e-5, atol=1e-4)
-    raw = posterior_draws((fit.posterior["posterior"]["weights"].values.mean(axis=(0, 1)),
-                           np.ones(1)))
+    raw_weights = fit.posterior["posterior"]["weights"].values
+    raw = PosteriorDraws(raw_weights.reshape((-1,) + raw_weights.shape[2:]),
+                         np.ones((raw_weights.shape[0] * raw_weights.shape[1], 1)), "mcmc")
     raw_pred = predict_behaviours(jax.random.key(0), task.mdp, task.features, demos, raw, model)
     assert np.abs(raw_pred.log_likelihood - fit.per_demo_log_likelihood).max() > 0.05
 
@@ -137,25 +150,37 @@ def _round_trip(tree, path):
     return xarray.open_datatree(path).load()
 
 
-def test_a_dp_fit_with_an_inferred_temperature_predicts_without_a_new_behaviour():
+@pytest.mark.parametrize("model", ["mixture", "dp"])
+def test_mixtures_infer_the_temperature_and_a_dp_predicts_without_a_new_behaviour(model):
+    """Both mixtures sample the temperature; only the DP has a new-behaviour option, which
+    prediction leaves out (with a warning) when the temperature was inferred."""
     task = _world()
     phi = np.asarray(task.features.values)[:, 0, :]
     demos = expert_demonstrations(jax.random.key(3), task.mdp,
                                   (phi @ np.array([1.0, 1.0])).astype(np.float32), 10)
-    fit = fit_nuts(jax.random.key(4), task.mdp, task.features, demos, model="dp",
+    fit = fit_nuts(jax.random.key(4), task.mdp, task.features, demos, model=model,
                    max_clusters=2, num_chains=1, num_warmup=50, num_samples=50,
-                   temperature_scale=0.3, progress_bar=False)
-    assert fit.posterior["posterior"]["temperature"].shape == (1, 50)
-    with pytest.warns(UserWarning, match="inferred its temperature"):
-        model = prediction_model(fit)
-    assert model.alpha is None
+                   temperature=2.0, temperature_scale=0.3, progress_bar=False)
+    post = fit.posterior["posterior"]
+    assert post["temperature"].shape == (1, 50)
+    np.testing.assert_allclose(post["scaled_weights"].values,
+                               post["weights"].values * 2.0
+                               / post["temperature"].values[..., None, None], rtol=1e-6)
+    if model == "dp":
+        with pytest.warns(UserWarning, match="inferred its temperature"):
+            prediction = prediction_model(fit)
+    else:
+        prediction = prediction_model(fit)
+    assert prediction.alpha is None and prediction.temperature == 2.0
     pred = predict_behaviours(jax.random.key(0), task.mdp, task.features, demos,
-                              posterior_draws(fit), model)
+                              posterior_draws(fit), prediction)
     assert pred.new_behaviour_probability is None
+    np.testing.assert_allclose(pred.log_likelihood, fit.per_demo_log_likelihood, rtol=1e-5,
+                               atol=1e-4)
     np.testing.assert_allclose(pred.responsibilities.sum(axis=1), 1.0, rtol=1e-6)
 
 
-@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "0.5"])
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "0.5", True])
 def test_a_bad_temperature_scale_is_refused_by_name(bad):
     task = _world()
     demos = Demonstrations(np.zeros((2, 3), np.int32), np.zeros((2, 3), np.int32), [3, 3])
@@ -163,9 +188,8 @@ def test_a_bad_temperature_scale_is_refused_by_name(bad):
         fit_nuts(jax.random.key(0), task.mdp, task.features, demos, model="bayes",
                  num_chains=1, num_warmup=1, num_samples=1, temperature_scale=bad,
                  progress_bar=False)
-    if not isinstance(bad, str):
-        with pytest.raises(InputError, match="temperature_scale"):
-            seed(bayesian_irl, 0)(task.mdp, task.features, demos, temperature_scale=bad)
+    with pytest.raises(InputError, match="temperature_scale"):
+        seed(bayesian_irl, 0)(task.mdp, task.features, demos, temperature_scale=bad)
 
 
 def test_the_program_samples_a_log_normal_temperature_only_when_asked():
