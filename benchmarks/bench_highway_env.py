@@ -2,11 +2,11 @@
 
 1. Generation throughput: the same episodes with 1 and with 2 simulator processes
    (`run_episodes(..., workers=w)`), steps per second.
-2. Per evaluation seed (`SEEDS`, 401-410: fixed on 2026-12-25 before any was run, after the
-   lapse likelihood was developed and its value chosen on seeds 0-3; the set before it,
-   301-310, was fixed on 2026-12-24 the same way for the pooled transition estimate, the
-   speed^2 feature and the keep-right drivers, and was run once with the lapse-free model;
-   101-103 were run on earlier versions): record fresh data, `generate_highway(seed, (20, 20, 10),
+2. Per evaluation seed (`SEEDS`, 501-510: fixed on 2026-12-25 before any was run, after the
+   tied no-op transitions (`Abstraction.estimate_mdp(tie_no_ops=True)`) were developed on
+   seeds 0-3; the set before it, 401-410, was fixed the same way for the lapse likelihood and
+   run once without the tying; 301-310 (2026-12-24) for the pooled transition estimate, the
+   speed^2 feature and the keep-right drivers; 101-103 were run on earlier versions): record fresh data, `generate_highway(seed, (20, 20, 10),
    exploration=100)` (its own MDP estimate), fit single-reward MaxEnt and the DP mixture by
    EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget and lapse; MaxEnt and the predictions use
    the same lapse) on it, then score both on held-out
@@ -22,7 +22,7 @@
 `--lapses 0 0.02` fits every seed's one data set under each lapse (MaxEnt, EM, predictions
 alike): a paired comparison of the likelihoods on the same drivers.
 
-    python benchmarks/bench_highway_env.py            # seeds 401-410 (about 35 min here)
+    python benchmarks/bench_highway_env.py            # seeds 501-510 (about 35 min here)
     python benchmarks/bench_highway_env.py --seeds 301 302 303 304 305 306 307 308 309 310
     python benchmarks/bench_highway_env.py --seeds 301 302 --no-svi
     python benchmarks/bench_highway_env.py --quick    # a tiny run, no SVI (smoke test)
@@ -47,7 +47,7 @@ from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, fit_svi
 from bcirl.inference.prediction import predict_clusters
 from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig, generate_highway, run_episodes
 
-SEEDS = tuple(range(401, 411))   # chosen before the first run (see the docstring)
+SEEDS = tuple(range(501, 511))   # chosen before the first run (see the docstring)
 HELD_OUT = 10_000         # held-out data of seed s: seed s + HELD_OUT
 
 

@@ -110,13 +110,24 @@ def pooled_priors(table: dict, smoothing: float) -> dict:
     return priors
 
 
-def dense_reference(counts: TransitionCounts, smoothing: float, pooled: bool) -> np.ndarray:
-    """`(S, A, S)` Dirichlet posterior means, by loops over dictionaries."""
+def is_no_op(s: int, a: int) -> bool:
+    """Whether action `a` is IDLE in effect in non-crashed state `s` (by the action's meaning:
+    no slower than the lowest speed, no faster than the top, no lane beyond the road)."""
+    lane, speed, *_ = (int(x) for x in AB.decode(s))
+    return ((a == SLOWER and speed == 0) or (a == FASTER and speed == AB.speeds - 1)
+            or (a == LANE_LEFT and lane == 0) or (a == LANE_RIGHT and lane == AB.lanes - 1))
+
+
+def dense_reference(counts: TransitionCounts, smoothing: float, pooled: bool,
+                    tied: bool = True) -> np.ndarray:
+    """`(S, A, S)` Dirichlet posterior means, by loops over dictionaries; `tied`: a no-op's
+    transitions are counted as IDLE's and it takes IDLE's estimate."""
     succ, base = AB.neighbourhood()
     S = AB.num_states
     table = {}
     for s, a, t in zip(counts.states, counts.actions, counts.next_states, strict=True):
         if s != AB.crashed:
+            a = IDLE if tied and is_no_op(s, a) else a
             table[s, a, t] = table.get((s, a, t), 0) + 1
     priors = pooled_priors(table, smoothing) if pooled else {}
     out = np.zeros((S, 5, S))
@@ -130,11 +141,15 @@ def dense_reference(counts: TransitionCounts, smoothing: float, pooled: bool) ->
         for t in range(S):
             out[s, a, t] = (table.get((s, a, t), 0) + smoothing * prior.get(t, 0.0)) / (
                 n + smoothing)
+    if tied:
+        for s, a in itertools.product(range(S - 1), range(5)):
+            if is_no_op(s, a):
+                out[s, a] = out[s, IDLE]
     return out
 
 
-@pytest.mark.parametrize("pooled", [False, True])
-def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(pooled):
+@pytest.mark.parametrize("pooled, tied", [(False, True), (True, True), (True, False)])
+def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(pooled, tied):
     rng = np.random.default_rng(0)
     succ, base = AB.neighbourhood()
     s = rng.integers(0, 300, 400)
@@ -144,15 +159,22 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(po
     a = np.append(a, [1, 1, 0])
     pick = np.append(pick, [299, 298, 5])  # two transitions no neighbourhood predicts
     counts = TransitionCounts(s, a, np.asarray(pick), np.array([3, 3, 10]))
-    mdp, report = AB.estimate_mdp(counts, horizon=20, smoothing=0.5, pooled=pooled)
-    np.testing.assert_allclose(np.asarray(mdp.to_dense()), dense_reference(counts, 0.5, pooled),
-                               atol=1e-6)
-    if pooled:  # the two estimates differ: the test can tell them apart
-        assert not np.allclose(np.asarray(mdp.to_dense()), dense_reference(counts, 0.5, False),
+    mdp, report = AB.estimate_mdp(counts, horizon=20, smoothing=0.5, pooled=pooled,
+                                  tie_no_ops=tied)
+    dense = np.asarray(mdp.to_dense())
+    np.testing.assert_allclose(dense, dense_reference(counts, 0.5, pooled, tied), atol=1e-6)
+    # each variant differs from the others: the test can tell them apart
+    for other_pooled, other_tied in {(False, True), (True, True), (True, False)} - {
+            (pooled, tied)}:
+        assert not np.allclose(dense, dense_reference(counts, 0.5, other_pooled, other_tied),
                                atol=1e-3)
-    pairs = len(set(zip(s[:-1], a[:-1], strict=True)))
+    no_op = np.array([[is_no_op(i, j) for j in range(5)] for i in range(AB.num_states - 1)])
+    np.testing.assert_array_equal(AB.no_ops()[:-1], no_op)
+    assert not AB.no_ops()[-1].any() and no_op.sum() == 320  # per lane/speed edge x traffic
+    pairs = len({(int(i), IDLE if tied and is_no_op(i, j) else int(j))
+                 for i, j in zip(s[:-1], a[:-1], strict=True)})
     assert report == {"transitions": 402, "pooled": pooled, "pairs_observed": pairs,
-                      "outside_neighbourhood": 2}
+                      "tied_no_op_pairs": 320 if tied else 0, "outside_neighbourhood": 2}
     assert mdp.horizon == 20 and bool(mdp.terminal[AB.crashed]) and mdp.terminal.sum() == 1
     assert float(mdp.initial[3]) > float(mdp.initial[4]) > 0 and float(mdp.initial[-1]) == 0
 
@@ -164,6 +186,7 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(po
     (dict(smoothing="3"), "smoothing must be a finite number > 0, got the string '3'"),
     (dict(pooled="False"), "pooled must be True or False, got 'False'"),
     (dict(pooled=None), "pooled must be True or False, got None"),
+    (dict(tie_no_ops="yes"), "tie_no_ops must be True or False, got 'yes'"),
 ])
 def test_estimate_refuses_bad_options(options, message):
     counts = TransitionCounts(np.array([0]), np.array([0]), np.array([0]), np.array([0]))
@@ -250,3 +273,36 @@ def test_a_held_up_keep_right_driver_moves_right_where_it_can_and_brakes_where_n
     free_right, no_right = frequencies(), frequencies(right_exists=0)
     assert 0.65 < free_right[LANE_RIGHT] < 0.9 and free_right[SLOWER] > 0.1
     assert no_right[LANE_RIGHT] == 0 and no_right[SLOWER] > 0.85
+
+
+@pytest.mark.parametrize("tied", [True, False])
+def test_tied_no_ops_are_duplicates_no_reward_can_tell_from_idle(tied):
+    """Tied, a demonstration scores the same under every reward when its no-op steps are
+    replaced by IDLE (same features, same transitions); estimated apart they differ."""
+    import jax
+
+    from bcirl.models import Demonstrations, log_likelihood
+
+    rng = np.random.default_rng(1)
+    succ, base = AB.neighbourhood()
+    s = rng.integers(0, 300, 3000)
+    a = rng.integers(0, 5, 3000)
+    pick = [rng.choice(succ[i, j], p=base[i, j]) for i, j in zip(s, a, strict=True)]
+    counts = TransitionCounts(s, a, np.asarray(pick), np.array([3]))
+    mdp, _ = AB.estimate_mdp(counts, horizon=20, tie_no_ops=tied)
+    features = AB.features()
+    no_op = AB.no_ops()
+    states, actions = np.nonzero(no_op[:-1])
+    np.testing.assert_array_equal(np.asarray(features.values)[states, actions],
+                                  np.asarray(features.values)[states, IDLE])
+    demos = Demonstrations(states[:, None], actions[:, None], np.ones(len(states), int))
+    idle = Demonstrations(states[:, None], np.full((len(states), 1), IDLE), demos.lengths)
+    gaps = []
+    for w in rng.normal(size=(3, len(FEATURE_NAMES))) * 3:
+        reward = features.reward(jax.numpy.asarray(w, jax.numpy.float32))
+        gaps.append(np.abs(np.asarray(log_likelihood(mdp, reward, demos))
+                           - np.asarray(log_likelihood(mdp, reward, idle))).max())
+    if tied:
+        assert max(gaps) < 1e-5, gaps
+    else:
+        assert min(gaps) > 1e-3, gaps

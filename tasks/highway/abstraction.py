@@ -25,6 +25,18 @@ measure is pooled (below) or uniform over it (`pooled=False`), the total pseudo-
 the neighbourhood is kept as an extra successor and counted in the estimate's report.
 Stored sparse: K = 21 (5 headway bins x 4 side flags + the crash) plus any extras.
 
+No-op actions (`estimate_mdp(tie_no_ops=True)`, the default). SLOWER at the lowest target
+speed, FASTER at the top one, LANE_LEFT in the left-most lane and LANE_RIGHT in the right-most
+change nothing in highway-env (the target index is clipped), so they are IDLE there: their
+transitions are one estimate, from the pooled counts of all of them, and with IDLE's features
+(`features`) they are exact duplicates, between which no reward can prefer. Estimated apart,
+the duplicates differed by sampling noise, and a reward could exploit that noise: the
+evasive drivers brake (SLOWER at the lowest speed: IDLE in effect) when held up, and on
+development seeds 1 and 2 EM split them into two clusters by how often they did (ARI over
+aggressive vs evasive 0.807 and 0.869; tied, seed 2 gave 1.000 and seed 1 kept the evasive
+drivers together but put 6 aggressive ones with the *neither* drivers, 0.783; seeds 0 and 3
+stayed at 1.000).
+
 Pooling (`estimate_mdp(pooled=True)`, the default). Most `(s, a)` pairs are seen a few
 times or never, so a uniform base measure makes every untried action as likely to crash as
 any other (1/21): a lane change into a blocked side then looks no worse than one into a free
@@ -52,7 +64,7 @@ from bcirl.models import Features, InputError, TabularMDP
 from bcirl.models._validation import real_scalar
 
 from .drivers import side_is_safe
-from .simulator import FASTER, FIELD, LANE_LEFT, LANE_RIGHT, SLOWER, SimulatorConfig
+from .simulator import FASTER, FIELD, IDLE, LANE_LEFT, LANE_RIGHT, SLOWER, SimulatorConfig
 
 __all__ = [
     "HEADWAY_EDGES",
@@ -224,8 +236,20 @@ class Abstraction(NamedTuple):
                              np.broadcast_to(a, (s.size, num_actions)))[0] != lane
         return (((a * self.headways + headway) * 2 + left) * 2 + right) * 2 + moved
 
+    def no_ops(self, num_actions: int = 5) -> np.ndarray:
+        """`(S, A)` bool: the actions other than IDLE that change neither the target lane nor
+        the target speed of a non-crashed state (module docstring): IDLE in effect."""
+        s = np.arange(self.num_states - 1)[:, None]
+        a = np.broadcast_to(np.arange(num_actions)[None, :], (s.size, num_actions))
+        lane, speed = self.nominal(np.broadcast_to(s, a.shape), a)
+        idle_lane, idle_speed = self.nominal(s, np.full_like(s, IDLE))
+        out = np.zeros((self.num_states, num_actions), bool)
+        out[:-1] = (lane == idle_lane) & (speed == idle_speed) & (a != IDLE)
+        return out
+
     def estimate_mdp(self, counts: TransitionCounts, horizon: int, *, smoothing: float = 3.0,
-                     pooled: bool = True, num_actions: int = 5) -> tuple[TabularMDP, dict]:
+                     pooled: bool = True, tie_no_ops: bool = True,
+                     num_actions: int = 5) -> tuple[TabularMDP, dict]:
         """The MDP whose transitions are the Dirichlet posterior means given `counts`:
         `p(s' | s, a) = (n(s, a, s') + smoothing * base(s')) / (n(s, a) + smoothing)` over the
         neighbourhood (`neighbourhood`), plus any observed successor outside it.
@@ -244,9 +268,13 @@ class Abstraction(NamedTuple):
             smoothing: total Dirichlet pseudo-count per `(s, a)`, and per class (finite,
                 > 0; the default 3 is `generate_highway`'s, see there).
             pooled: the class base measure (default) or the uniform one.
+            tie_no_ops: estimate each state's no-op actions (`no_ops`) and IDLE as one action
+                from their pooled counts (default), so that they are exact duplicates; False
+                estimates each from its own counts (module docstring).
 
         Returns:
-            (mdp, report): `report` holds `transitions` (M), `pooled`, `pairs_observed` (how
+            (mdp, report): `report` holds `transitions` (M), `pooled`, `tied_no_op_pairs`
+            (the duplicates of IDLE), `pairs_observed` (how
             many `(s, a)` were seen at least once), `outside_neighbourhood` (observed
             transitions the neighbourhood did not predict; they are kept as extra successors).
 
@@ -254,11 +282,18 @@ class Abstraction(NamedTuple):
             InputError: a smoothing that is not a finite number > 0, `pooled` not a bool.
         """
         check_estimate_options(smoothing, pooled)
+        if not isinstance(tie_no_ops, (bool, np.bool_)):
+            raise InputError(f"tie_no_ops must be True or False, got {tie_no_ops!r}")
         S, A = self.num_states, num_actions
         keep = counts.states != self.crashed
         table = np.zeros((S, A, S))
         np.add.at(table, (counts.states[keep], counts.actions[keep], counts.next_states[keep]),
                   1.0)
+        no_op = self.no_ops(A) if tie_no_ops else np.zeros((S, A), bool)
+        # A no-op's transitions count as IDLE's (once, so that the pooling classes count each
+        # transition once); the duplicates copy IDLE's estimate below.
+        table[:, IDLE] += (table * no_op[..., None]).sum(1)
+        table[no_op] = 0.0
         succ, base = self.neighbourhood(num_actions)
         slots = succ.shape[-1]
         in_slots = np.zeros((S, A, S), bool)
@@ -280,6 +315,9 @@ class Abstraction(NamedTuple):
         total = table.sum(-1, keepdims=True)
         probs = (n + smoothing * base) / (total + smoothing)
         probs[self.crashed] = base[self.crashed]
+        states, actions = np.nonzero(no_op)
+        succ[states, actions] = succ[states, IDLE]
+        probs[states, actions] = probs[states, IDLE]
         initial = np.bincount(counts.starts, minlength=S).astype(float)
         feasible = self.feasible()
         initial[feasible] += 1.0 / feasible.sum()  # every start that can occur stays possible
@@ -288,6 +326,7 @@ class Abstraction(NamedTuple):
         terminal[self.crashed] = True
         mdp = TabularMDP(succ, probs, initial, terminal, horizon=horizon)
         report = {"transitions": int(keep.sum()), "pooled": bool(pooled),
+                  "tied_no_op_pairs": int(no_op.sum()),
                   "pairs_observed": int((total[:-1] > 0).sum()),
                   "outside_neighbourhood": int(extra.sum())}
         return mdp, report

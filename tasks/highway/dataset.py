@@ -95,7 +95,7 @@ class HighwayData:
 
 def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 100,
                      config: SimulatorConfig | None = None, *, workers: int = 1,
-                     smoothing: float = 3.0, pooled: bool = True,
+                     smoothing: float = 3.0, pooled: bool = True, tie_no_ops: bool = True,
                      progress: bool = False) -> HighwayData:
     """Record labelled demonstrations of the scripted drivers and estimate the abstraction's
     MDP from them and from `exploration` exploring episodes.
@@ -114,7 +114,10 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
             `Abstraction.estimate_mdp`). Pooled, the pseudo-count 3 predicted held-out
             crashes best among {0.3, 1, 3, 10} on development seeds 1-3 (-0.046 nats per
             transition) and held-out transitions at -1.242 nats (10: -1.209, its crashes
-            -0.049); the uniform base's best, at 1, gave -1.380.
+            -0.049); the uniform base's best, at 1, gave -1.380 (measured before the no-ops
+            were tied).
+        tie_no_ops: estimate the actions that are IDLE in effect as IDLE (default; see
+            `Abstraction.estimate_mdp`).
         progress: progress bars.
 
     Raises:
@@ -134,6 +137,8 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
         raise InputError("per_behaviour asks for no demonstrations")
     integer_in("exploration", exploration, 0)
     check_estimate_options(smoothing, pooled)  # before the rollouts
+    if not isinstance(tie_no_ops, (bool, np.bool_)):
+        raise InputError(f"tie_no_ops must be True or False, got {tie_no_ops!r}")
     order = np.random.default_rng(np.random.SeedSequence([seed, 2**31])).permutation(
         sum(per_behaviour))
     labels = np.repeat(np.arange(len(BEHAVIOURS)), per_behaviour)[order]
@@ -143,7 +148,7 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
     states = episode_states(abstraction, episodes)
     mdp, estimate = abstraction.estimate_mdp(transition_counts(states, episodes),
                                              config.duration, smoothing=smoothing,
-                                             pooled=pooled)
+                                             pooled=pooled, tie_no_ops=tie_no_ops)
     N = len(labels)
     demo_episodes = Episodes(episodes.views[:N], episodes.actions[:N], episodes.steps[:N],
                              episodes.drivers[:N], episodes.seconds)
