@@ -6,12 +6,13 @@
    tied no-op transitions (`Abstraction.estimate_mdp(tie_no_ops=True)`) were developed on
    seeds 0-3; the set before it, 401-410, was fixed the same way for the lapse likelihood and
    run once without the tying; 301-310 (2026-12-24) for the pooled transition estimate, the
-   speed^2 feature and the keep-right drivers; 101-103 were run on earlier versions): record fresh data, `generate_highway(seed, (20, 20, 10),
-   exploration=100)` (its own MDP estimate), fit single-reward MaxEnt and the DP mixture by
-   EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget and lapse; MaxEnt and the predictions use
-   the same lapse) on it, then score both on held-out
-   demonstrations of the same seed's simulator (`generate_highway(seed + 10000, (10, 10, 5),
-   exploration=0)`, scored under the training MDP). Reported: clusters, ARI over all and over
+   speed^2 feature and the keep-right drivers; 101-103 were run on earlier versions): record
+   fresh data, `generate_highway(seed, (20, 20, 10), exploration=100)` (its own MDP
+   estimate), fit single-reward MaxEnt and the DP mixture by EM (`bcirl.demo.HIGHWAY_EM`,
+   the demo's budget and lapse; MaxEnt and the predictions use the same lapse) on it, then
+   score both on held-out demonstrations of the same seed's simulator
+   (`generate_highway(seed + 10000, (10, 10, 5), exploration=0)`, scored under the training
+   MDP). Reported: clusters, ARI over all and over
    aggressive vs evasive (training fit and held-out prediction), where the *neither*
    drivers went, the aggressive and evasive clusters' speed and headway weights,
    log-likelihoods (training and held-out), and first- and second-call EM wall time (the
@@ -20,7 +21,9 @@
    and prior sd and SVI's own DP concentration, 1), wall time and ARI.
 
 `--lapses 0 0.02` fits every seed's one data set under each lapse (MaxEnt, EM, predictions
-alike): a paired comparison of the likelihoods on the same drivers.
+alike): a paired comparison of the likelihoods on the same drivers. `--untied` estimates the
+no-op actions apart (the estimate before 2026-12-25): the same seeds give the same episodes,
+so a run with and one without it are paired.
 
     python benchmarks/bench_highway_env.py            # seeds 501-510 (about 35 min here)
     python benchmarks/bench_highway_env.py --seeds 301 302 303 304 305 306 307 308 309 310
@@ -67,10 +70,12 @@ def _cluster_of(labels, assignments, behaviour: int) -> int:
 
 
 def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, exploration,
-             em_kw, workers: int = 2, lapses=None) -> list[dict]:
+             em_kw, workers: int = 2, lapses=None, tie_no_ops: bool = True) -> list[dict]:
     """One row per lapse (default: `em_kw`'s), all on the seed's one data set."""
-    data = generate_highway(seed, per_behaviour, exploration, config, workers=workers)
-    test = generate_highway(seed + HELD_OUT, held_out, 0, config, workers=workers)
+    data = generate_highway(seed, per_behaviour, exploration, config, workers=workers,
+                            tie_no_ops=tie_no_ops)
+    test = generate_highway(seed + HELD_OUT, held_out, 0, config, workers=workers,
+                            tie_no_ops=tie_no_ops)
     lapses = [em_kw.get("lapse", 0.0)] if lapses is None else lapses
     return [fit_seed(seed, data, test, dict(em_kw, lapse=lapse)) for lapse in lapses]
 
@@ -98,6 +103,8 @@ def fit_seed(seed: int, data, test, em_kw) -> dict:
         "held_out": test.demos.num_demos,
         "num_clusters": em.num_clusters,
         "cluster_sizes": np.bincount(em.assignments, minlength=em.num_clusters).tolist(),
+        "members": [np.bincount(labels[em.assignments == k], minlength=len(BEHAVIOURS)).tolist()
+                    for k in range(em.num_clusters)],
         "ari": adjusted_rand_index(labels, em.assignments),
         "ari_aggressive_evasive": adjusted_rand_index(labels[two], em.assignments[two]),
         "held_out_ari_aggressive_evasive": adjusted_rand_index(test.labels[t_two],
@@ -126,6 +133,9 @@ def main(argv=None) -> dict:
                         help="fit each seed's data under each of these likelihood lapses "
                              "(default the demo's, HIGHWAY_EM['lapse'])")
     parser.add_argument("--no-svi", action="store_true", help="skip the SVI row")
+    parser.add_argument("--untied", action="store_true",
+                        help="estimate the no-op actions apart (tie_no_ops=False), the "
+                             "estimate before 2026-12-25")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_env.json"))
     args = parser.parse_args(argv)
@@ -150,7 +160,8 @@ def main(argv=None) -> dict:
         svi_kw = None
     speed = throughput(config, episodes, (1, 2) if workers == 2 else (1,))
     rows = [row for s in seeds
-            for row in run_seed(s, config, per, held, explore, em_kw, workers, args.lapses)]
+            for row in run_seed(s, config, per, held, explore, em_kw, workers, args.lapses,
+                                not args.untied)]
     first = rows[0]
     svi_row = None
     if svi_kw is not None:
@@ -165,6 +176,7 @@ def main(argv=None) -> dict:
     for row in rows:
         row.pop("_data"), row.pop("_em")
     result = {"benchmark": "highway_env", "quick": args.quick, "duration": config.duration,
+              "tie_no_ops": not args.untied,
               "em_settings": em_kw, "throughput": speed, "rows": rows, "svi": svi_row,
               "machine": f"{platform.machine()}, {jax.device_count()} {jax.default_backend()} "
                          f"device(s), Python {sys.version.split()[0]}"}

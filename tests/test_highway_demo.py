@@ -74,8 +74,8 @@ def test_the_learned_weights_make_sense(demo):
     # Every behaviour avoids crashing: its soft-optimal driver crashes within the horizon less
     # than half as often as a uniformly random one, the evasive one least. (A crash ends the
     # episode, so the forfeited per-step rewards deter it too, not only the collision weight:
-    # the evasive cluster's is small.) Measured: 0.23, 0.04, 0.11 (aggressive, evasive,
-    # neither) against 0.58.
+    # the evasive cluster's is small.) Measured: 0.22, 0.03, 0.09 (aggressive, evasive,
+    # neither) against 0.54 (the no-op actions tied; 0.23, 0.04, 0.11 and 0.58 before).
     mdp, features = load_mdp(_data_path("highway/mdp.npz"))
     crash = np.asarray(mdp.to_dense())[:, :, -1].copy()
     crash[-1] = 0.0  # the crashed state's self-loop is not a new crash
@@ -122,11 +122,12 @@ def test_fresh_drivers_are_recognised_and_better_explained_by_the_mixture(demo, 
 def test_estimated_transitions_match_an_independent_rollout_set(fresh):
     """The embedded MDP's transition estimate (from seed 0's rollouts) against the transitions
     of the fresh rollouts (seed 2027). Where the fresh set visits (s, a) at least 15 times the
-    total-variation distance stays within 0.35 (measured: 0.006-0.19 on 4 pairs). On every pair
-    visited at least 5 times, a parametric bootstrap of the fresh counts under the estimate
-    gives a p-value; measured with the pooled estimate: 0 of 19 pairs below 0.01 (the smallest
-    0.095; the uniform-base estimate had 2 of 17 there, states the embedded run rarely saw).
-    At most a fifth may be."""
+    total-variation distance stays within 0.35 (measured: 0.008-0.21 on 4 pairs, the no-op
+    actions tied; 0.006-0.19 before). On every pair visited at least 5 times, a parametric
+    bootstrap of the fresh counts under the estimate gives a p-value; measured with the pooled,
+    tied estimate: 0 of 19 pairs below 0.01 (the smallest 0.088; untied 0.095; the
+    uniform-base estimate had 2 of 17 there, states the embedded run rarely saw). At most a
+    fifth may be."""
     mdp, _ = load_mdp(_data_path("highway/mdp.npz"))
     counts = transition_counts(episode_states(fresh.abstraction, fresh.episodes),
                                fresh.episodes)

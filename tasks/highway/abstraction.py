@@ -33,9 +33,10 @@ transitions are one estimate, from the pooled counts of all of them, and with ID
 the duplicates differed by sampling noise, and a reward could exploit that noise: the
 evasive drivers brake (SLOWER at the lowest speed: IDLE in effect) when held up, and on
 development seeds 1 and 2 EM split them into two clusters by how often they did (ARI over
-aggressive vs evasive 0.807 and 0.869; tied, seed 2 gave 1.000 and seed 1 kept the evasive
-drivers together but put 6 aggressive ones with the *neither* drivers, 0.783; seeds 0 and 3
-stayed at 1.000).
+aggressive vs evasive 0.807 and 0.869). With each duplicate given IDLE's estimate (a probe on
+the stored data sets, without re-pooling the counts), seed 2 gave 1.000 and seed 1 kept the
+evasive drivers together but put 6 aggressive ones with the *neither* drivers (0.783);
+seeds 0 and 3 stayed at 1.000.
 
 Pooling (`estimate_mdp(pooled=True)`, the default). Most `(s, a)` pairs are seen a few
 times or never, so a uniform base measure makes every untried action as likely to crash as
