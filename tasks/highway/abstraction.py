@@ -27,7 +27,8 @@ Stored sparse: K = 21 (5 headway bins x 4 side flags + the crash) plus any extra
 
 No-op actions (`estimate_mdp(tie_no_ops=True)`, the default). SLOWER at the lowest target
 speed, FASTER at the top one, LANE_LEFT in the left-most lane and LANE_RIGHT in the right-most
-change nothing in highway-env (the target index is clipped), so they are IDLE there: their
+change nothing in highway-env (`MDPVehicle.act` clips the speed index, the one nearest the
+current speed plus or minus one, and the target lane), so they are IDLE there: their
 transitions are one estimate, from the pooled counts of all of them, and with IDLE's features
 (`features`) they are exact duplicates, between which no reward can prefer. Estimated apart,
 the duplicates differed by sampling noise, and a reward could exploit that noise: the
@@ -275,8 +276,9 @@ class Abstraction(NamedTuple):
 
         Returns:
             (mdp, report): `report` holds `transitions` (M), `pooled`, `tied_no_op_pairs`
-            (the duplicates of IDLE), `pairs_observed` (how
-            many `(s, a)` were seen at least once), `outside_neighbourhood` (observed
+            (the duplicates of IDLE), `pairs_observed` (how many `(s, a)` were seen at least
+            once; tied, a no-op's transitions count as IDLE's, so the no-ops read as unseen),
+            `outside_neighbourhood` (observed
             transitions the neighbourhood did not predict; they are kept as extra successors).
 
         Raises:
