@@ -30,7 +30,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP
-from bcirl.models._arguments import check_lapse
+from bcirl.models._arguments import check_lapse, check_temperature
 
 from .base import as_typed_key
 from .prediction import draw_log_likelihoods, posterior_draws
@@ -125,9 +125,7 @@ def held_out_log_density(fit: IRLResult, mdp: TabularMDP, features: Features,
     lapse = check_lapse(recorded.get("lapse", 0.0))
     if temperature is None:
         temperature = recorded.get("temperature", 1.0)
-    if isinstance(temperature, bool) or not isinstance(temperature, int | float) or not (
-            0 < temperature < np.inf):
-        raise InputError(f"temperature must be a positive number, got {temperature!r:.40}")
+    check_temperature(temperature)
     ll = draw_log_likelihoods(mdp, features, demos, draws, temperature, lapse)  # (M, N, K)
     with np.errstate(divide="ignore"):
         joint = np.log(draws.mixing)[:, None, :] + ll

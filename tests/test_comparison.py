@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import logsumexp
 
-from bcirl.inference import fit_em, fit_maxent
+from bcirl.inference import IRLResult, fit_em, fit_maxent
 from bcirl.inference.comparison import compare, held_out_log_density, kfold, make_folds
 from bcirl.models import InputError, log_likelihood
 from bcirl.tasks import block_gridworld, colour_gridworld
@@ -116,3 +116,14 @@ def test_bad_input_is_named():
         make_folds(jax.random.key(0), 4, 2, stratify=["a", None, "b", "a"])
     with pytest.raises(InputError, match="at least two named"):
         compare({"one": None})
+
+
+@pytest.mark.parametrize("temperature", [0.0, -1.0, float("nan"), True, "1"])
+def test_a_bad_held_out_temperature_is_refused_by_name(temperature):
+    task = colour_gridworld(4, 4, horizon=6)
+    demos = task.demonstrations(jax.random.key(0), 4)
+    point = IRLResult.from_clusters("maxent", task.features.names, np.zeros((1, 2)),
+                                    np.ones(1), np.ones((4, 1)), np.zeros(4), history=[],
+                                    converged=True, runtime_s=0.0, extras={})
+    with pytest.raises(InputError, match="temperature must be a finite number > 0"):
+        held_out_log_density(point, task.mdp, task.features, demos, temperature=temperature)
