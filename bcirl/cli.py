@@ -152,6 +152,13 @@ def _read_posterior(path: str, num_clusters: int):
     return draws
 
 
+def _log_mean_exp(x: np.ndarray) -> np.ndarray:
+    """`(N,)` `log mean_m exp(x[m])` of `(M, N)`."""
+    from scipy.special import logsumexp
+
+    return logsumexp(x, axis=0) - np.log(len(x))
+
+
 def _cmd_predict(args) -> int:
     import jax
 
@@ -199,9 +206,14 @@ def _cmd_predict(args) -> int:
         if pred.interval is not None:
             prediction["new_behaviour_low"] = pred.new_behaviour_low
             prediction["new_behaviour_high"] = pred.new_behaviour_high
-        prediction["new_behaviour_log_evidence"] = pred.evidence.log_evidence
-        prediction["new_behaviour_evidence_ess"] = pred.evidence.ess
-        prediction["new_behaviour_evidence_relative_se"] = pred.evidence.relative_se
+        ev = pred.evidence
+        if ev.log_evidence.ndim == 2:  # one per draw (an inferred temperature): per demo,
+            # the evidence averaged over the draws, the smallest ESS, the largest error
+            ev = ev._replace(log_evidence=_log_mean_exp(ev.log_evidence), ess=ev.ess.min(0),
+                             relative_se=ev.relative_se.max(0))
+        prediction["new_behaviour_log_evidence"] = ev.log_evidence
+        prediction["new_behaviour_evidence_ess"] = ev.ess
+        prediction["new_behaviour_evidence_relative_se"] = ev.relative_se
     for name, value in prediction.items():
         if isinstance(value, np.ndarray) and not np.all(np.isfinite(value)):
             raise InputError(f"the prediction produced non-finite {name}: the fit's weights "

@@ -15,7 +15,9 @@ Two levels:
   where N is the number of training demonstrations, `mixing_k` approximates the CRP's
   `N_k / N`, and `p(demo | new)` is the base measure's evidence (`new_behaviour_evidence`:
   defensive importance sampling around the Laplace approximation, ESS and relative error
-  reported).
+  reported). A fit that inferred its temperature has one per draw: a new behaviour's weights
+  are a fresh draw from the base measure at that draw's temperature, so its evidence is
+  estimated at each draw's temperature (one set of likelihood evaluations serving all).
 
 Next-action, occupancy, return and posterior-predictive demonstrations are in
 `bcirl.inference.predictive`.
@@ -24,7 +26,6 @@ Next-action, occupancy, return and posterior-predictive demonstrations are in
 from __future__ import annotations
 
 import functools
-import warnings
 from typing import Any, NamedTuple
 
 import jax
@@ -141,11 +142,16 @@ class PosteriorDraws(NamedTuple):
         inference: `"mcmc"` (NUTS draws), `"variational"` (draws of an SVI guide: an
             approximation, its intervals typically too narrow) or `"point"` (one draw, a
             point estimate such as EM's: no interval).
+        temperatures: `(M,)` each draw's inferred temperature T_m, or None where the fit
+            fixed it. The weights are then the scaled `w T0 / T_m`, scored at the fit's T0
+            (`PredictionModel.temperature`), and T_m serves the new-behaviour evidence,
+            whose base measure is over the unscaled weights.
     """
 
     weights: np.ndarray
     mixing: np.ndarray
     inference: str
+    temperatures: np.ndarray | None = None
 
 
 class PredictionModel(NamedTuple):
@@ -184,7 +190,9 @@ class BehaviourPrediction(NamedTuple):
             a DP/CRP prior; the learned behaviour k then has probability
             `(1 - new) * responsibilities[:, k]`.
         new_behaviour_low, new_behaviour_high: `(N,)` its interval, or None.
-        evidence: the `NewBehaviourEvidence` (NumPy arrays) behind it, or None.
+        evidence: the `NewBehaviourEvidence` (NumPy arrays) behind it, or None; its
+            `log_evidence`, `ess` and `relative_se` are `(M, N)`, one row per draw, for
+            draws that carry their temperatures, else `(N,)`.
         interval: the `(low, high)` quantile levels, or None for a point estimate.
         inference: that of the draws (`"mcmc"`, `"variational"`, `"point"`).
     """
@@ -238,6 +246,8 @@ def posterior_draws(source, *, max_draws: int = 200) -> PosteriorDraws:
         name = "scaled_weights" if "scaled_weights" in post else "weights"
         weights = np.asarray(post[name].values, float)
         mixing = np.asarray(post["mixing"].values, float) if "mixing" in post else None
+        temperatures = (np.asarray(post["temperature"].values, float)
+                        if name == "scaled_weights" else None)
         kind = str(source.attrs.get("inference", post.attrs.get("inference", "mcmc")))
     except (KeyError, TypeError, AttributeError):
         raise InputError("the posterior must be a DataTree with a posterior group holding "
@@ -250,18 +260,27 @@ def posterior_draws(source, *, max_draws: int = 200) -> PosteriorDraws:
     if mixing.shape != weights.shape[:3]:
         raise InputError(f"posterior mixing must be (chain, draw, cluster) = "
                          f"{weights.shape[:3]}, got {mixing.shape}")
+    if temperatures is not None:
+        if temperatures.shape != weights.shape[:2]:
+            raise InputError(f"posterior temperature must be (chain, draw) = "
+                             f"{weights.shape[:2]}, got {temperatures.shape}")
+        if not np.all(np.isfinite(temperatures) & (temperatures > 0)):
+            raise InputError("posterior temperature must be finite and > 0")
+        temperatures = temperatures.reshape(-1)
     weights = weights.reshape((-1,) + weights.shape[2:])
     mixing = mixing.reshape((-1, mixing.shape[-1]))
     if len(weights) > max_draws:
         keep = np.linspace(0, len(weights) - 1, max_draws).round().astype(int)
         weights, mixing = weights[keep], mixing[keep]
+        temperatures = None if temperatures is None else temperatures[keep]
     bad = np.argwhere(~np.isfinite(weights))
     if bad.size:
         raise InputError(f"posterior weights must be finite, got {weights[tuple(bad[0])]} at "
                          f"draw {int(bad[0][0])}")
     if np.any(~np.isfinite(mixing)) or np.any(mixing < 0):
         raise InputError("posterior mixing must be finite and non-negative")
-    return PosteriorDraws(weights, mixing / mixing.sum(axis=-1, keepdims=True), kind)
+    return PosteriorDraws(weights, mixing / mixing.sum(axis=-1, keepdims=True), kind,
+                          temperatures)
 
 
 def _point(weights, mixing) -> PosteriorDraws:
@@ -278,9 +297,10 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
     """The `PredictionModel` of a fit: an `IRLResult` or a `summary.json` dict.
 
     The concentration is taken for the DP/CRP methods (`em` when non-parametric, `svi`,
-    `nuts` with `model="dp"`, unless it inferred its temperature: then, with a warning, there
-    is no new-behaviour option); the prior, temperature and lapse from the fit's settings where
-    it records them, else the defaults the fit used (0, 1, 1, 0).
+    `nuts` with `model="dp"`); the prior, temperature and lapse from the fit's settings where
+    it records them, else the defaults the fit used (0, 1, 1, 0). For a fit that inferred
+    its temperature, `temperature` is the fixed T0 at which its scaled draws are scored; the
+    draws carry their own temperatures (`PosteriorDraws.temperatures`).
 
     Args:
         fit: `IRLResult` or a summary dict (`load_summary`).
@@ -305,13 +325,6 @@ def prediction_model(fit: Any, num_demos: int | None = None) -> PredictionModel:
     alpha = extras.get("alpha")
     dp = (method in _DP_METHODS and extras.get("nonparametric", True)
           and extras.get("model", "dp") == "dp" and alpha is not None)
-    if dp and extras.get("temperature_scale") is not None:
-        # The new cluster's evidence would integrate the base measure over each draw's own
-        # temperature (a scale mixture of Gaussians over the identified weights): not built.
-        warnings.warn("the fit inferred its temperature: behaviour probabilities are given "
-                      "without the new-behaviour option (its evidence is not implemented for "
-                      "an inferred temperature)", stacklevel=2)
-        dp = False
     values = {}
     for name, default in (("prior_mean", 0.0), ("prior_scale", 1.0), ("temperature", 1.0)):
         value = extras.get(name, default)
@@ -412,14 +425,15 @@ def predict_behaviours(
     if not point:
         out["responsibilities_low"], out["responsibilities_high"] = _quantiles(resp, interval)
     if model.alpha is not None:
+        # Draws that carry their temperatures have a base measure of their own each.
+        temperature = model.temperature if draws.temperatures is None else draws.temperatures
         ev = new_behaviour_evidence(key, mdp, features, demos, prior_mean=model.prior_mean,
-                                    prior_scale=model.prior_scale,
-                                    temperature=model.temperature, lapse=model.lapse,
-                                    num_samples=num_importance)
+                                    prior_scale=model.prior_scale, temperature=temperature,
+                                    lapse=model.lapse, num_samples=num_importance)
         ev = NewBehaviourEvidence(*(np.asarray(x, float) for x in ev))
         # log odds of new vs learned, per draw: the CRP weights' common 1/(N + alpha) cancels
-        log_odds = (np.log(model.alpha) + ev.log_evidence)[None] \
-            - (np.log(model.num_demos) + marginal)
+        log_evidence = ev.log_evidence if ev.log_evidence.ndim == 2 else ev.log_evidence[None]
+        log_odds = np.log(model.alpha) + log_evidence - (np.log(model.num_demos) + marginal)
         new = 1.0 / (1.0 + np.exp(-np.clip(log_odds, -700, 700)))  # (M, N)
         out.update(new_behaviour_probability=new.mean(axis=0), evidence=ev)
         if not point:
@@ -441,6 +455,9 @@ def _check_draws(draws: PosteriorDraws, features: Features) -> None:
     if draws.weights.ndim != 3 or draws.weights.shape[-1] != features.num_features:
         raise InputError(f"draws' weights must be (M, K, D={features.num_features}), got "
                          f"shape {draws.weights.shape}")
+    if draws.temperatures is not None and np.shape(draws.temperatures) != draws.weights.shape[:1]:
+        raise InputError(f"draws' temperatures must be (M={len(draws.weights)},), got shape "
+                         f"{np.shape(draws.temperatures)}")
 
 
 def _check_interval(interval) -> tuple[float, float]:

@@ -34,7 +34,7 @@ from bcirl.models import (
     sample_demonstrations,
     soft_value_iteration,
 )
-from bcirl.models._arguments import check_lapse
+from bcirl.models._arguments import check_lapse, check_temperature
 from bcirl.models.soft_bellman import lapsed_log_policy
 
 from .prediction import (
@@ -176,8 +176,7 @@ def _next_actions(mdp, features, weights, resp, states, steps, temperature, laps
 
 def _check_common(draws, features, interval, temperature, lapse):
     _check_draws(draws, features)
-    if not (isinstance(temperature, int | float) and 0 < temperature < np.inf):
-        raise InputError(f"temperature must be a positive number, got {temperature!r}")
+    check_temperature(temperature)
     check_lapse(lapse)
     return _check_interval(interval)
 

@@ -278,3 +278,15 @@ def test_bad_input_is_named(world, fitted):
         posterior_draws({"nothing": 1})
     with pytest.raises(InputError, match="num_steps"):
         predict_occupancy(world.mdp, world.features, queries, draws, 0)
+
+
+@pytest.mark.parametrize("temperature", [0, -1.0, float("nan"), float("inf"), True, "1"])
+def test_a_bad_temperature_is_refused_by_name(world, fitted, temperature):
+    queries = fitted[3]
+    with pytest.raises(InputError, match="temperature must be a finite number > 0"):
+        predict_next_action(world.mdp, world.features, queries, fitted[1],
+                            query_states=np.zeros(4 * PER, int),
+                            query_steps=np.zeros(4 * PER, int), temperature=temperature)
+    with pytest.raises(InputError, match="temperature must be a finite number > 0"):
+        predict_occupancy(world.mdp, world.features, queries, fitted[1], 3,
+                          temperature=temperature)

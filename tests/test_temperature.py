@@ -22,6 +22,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpyro.handlers import seed, trace
 from scipy import stats
+from scipy.special import logsumexp
 from test_soft_bellman import mdp_and_log_policy, random_demos, random_problem
 
 from bcirl.cli import main
@@ -29,11 +30,14 @@ from bcirl.inference import fit_nuts
 from bcirl.inference.comparison import held_out_log_density
 from bcirl.inference.prediction import (
     PosteriorDraws,
+    draw_log_likelihoods,
+    new_behaviour_evidence,
     posterior_draws,
     predict_behaviours,
     prediction_model,
 )
 from bcirl.models import Demonstrations, InputError, bayesian_irl, log_likelihood, save_mdp
+from bcirl.outputs import write_json
 from bcirl.tasks import colour_gridworld
 from bcirl.tasks.gridworld import expert_demonstrations
 
@@ -150,34 +154,126 @@ def _round_trip(tree, path):
     return xarray.open_datatree(path).load()
 
 
+#: the mixtures' fits: T0 = 0.5 (the weights' prior sd 1 is then 2 in w / T), demonstrations
+#: of w / T = (3, -3) at T = 1, queries of it and of an unseen (-3, 3)
+MIXTURE_T0 = 0.5
+
+
 @pytest.mark.parametrize("model", ["mixture", "dp"])
-def test_mixtures_infer_the_temperature_and_a_dp_predicts_without_a_new_behaviour(model):
-    """Both mixtures sample the temperature; only the DP has a new-behaviour option, which
-    prediction leaves out (with a warning) when the temperature was inferred."""
+def test_mixtures_infer_the_temperature_and_a_dp_predicts_a_new_behaviour(model, tmp_path):
+    """Both mixtures sample the temperature; the DP's new-behaviour option integrates the base
+    measure at each draw's own temperature: the unseen behaviour's demonstrations get it,
+    the seen one's do not, and the command line writes it."""
     task = _world()
     phi = np.asarray(task.features.values)[:, 0, :]
-    demos = expert_demonstrations(jax.random.key(3), task.mdp,
-                                  (phi @ np.array([1.0, 1.0])).astype(np.float32), 10)
+
+    def demos_of(weights, key, n):
+        return expert_demonstrations(jax.random.key(key), task.mdp,
+                                     (phi @ np.array(weights)).astype(np.float32), n)
+
+    demos = demos_of([3.0, -3.0], 3, 10)
     fit = fit_nuts(jax.random.key(4), task.mdp, task.features, demos, model=model,
                    max_clusters=2, num_chains=1, num_warmup=50, num_samples=50,
-                   temperature=2.0, temperature_scale=0.3, progress_bar=False)
+                   temperature=MIXTURE_T0, temperature_scale=0.3, progress_bar=False)
     post = fit.posterior["posterior"]
     assert post["temperature"].shape == (1, 50)
     np.testing.assert_allclose(post["scaled_weights"].values,
-                               post["weights"].values * 2.0
+                               post["weights"].values * MIXTURE_T0
                                / post["temperature"].values[..., None, None], rtol=1e-6)
-    if model == "dp":
-        with pytest.warns(UserWarning, match="inferred its temperature"):
-            prediction = prediction_model(fit)
-    else:
-        prediction = prediction_model(fit)
-    assert prediction.alpha is None and prediction.temperature == 2.0
-    pred = predict_behaviours(jax.random.key(0), task.mdp, task.features, demos,
-                              posterior_draws(fit), prediction)
-    assert pred.new_behaviour_probability is None
+    prediction = prediction_model(fit)
+    assert prediction.temperature == MIXTURE_T0
+    draws = posterior_draws(fit)
+    np.testing.assert_array_equal(draws.temperatures, post["temperature"].values.ravel())
+    pred = predict_behaviours(jax.random.key(0), task.mdp, task.features, demos, draws,
+                              prediction)
+    # The DP's draws keep only its occupied slots (mixing renormalised), while the fit's
+    # pointwise density also counts the emptied slot's small share (measured: 0.05-0.09 nats
+    # here); the mixture keeps both slots.
     np.testing.assert_allclose(pred.log_likelihood, fit.per_demo_log_likelihood, rtol=1e-5,
-                               atol=1e-4)
+                               atol=1e-4 if model == "mixture" else 0.15)
     np.testing.assert_allclose(pred.responsibilities.sum(axis=1), 1.0, rtol=1e-6)
+    if model == "mixture":
+        assert prediction.alpha is None and pred.new_behaviour_probability is None
+        return
+    queries = Demonstrations.concatenate([demos_of([3.0, -3.0], 10, 5),
+                                          demos_of([-3.0, 3.0], 9, 5)])
+    pred = predict_behaviours(jax.random.key(0), task.mdp, task.features, queries, draws,
+                              prediction)
+    # each draw's evidence is the base measure's at that draw's temperature, row by row
+    evidence = new_behaviour_evidence(jax.random.key(0), task.mdp, task.features, queries,
+                                      prior_scale=PRIOR_SCALE, temperature=draws.temperatures)
+    np.testing.assert_array_equal(pred.evidence.log_evidence, evidence.log_evidence)
+    assert pred.evidence.log_evidence.shape == (50, 10)
+    # P(new) per draw by hand: alpha Z_m against N sum_k pi_mk p(demo | w_mk T0 / T_m at T0)
+    ll = draw_log_likelihoods(task.mdp, task.features, queries, draws, MIXTURE_T0)
+    learned = np.log(10) + logsumexp(np.log(draws.mixing)[:, None] + ll, axis=-1)
+    new = 1 / (1 + np.exp(learned - (np.log(prediction.alpha) + evidence.log_evidence)))
+    np.testing.assert_allclose(pred.new_behaviour_probability, new.mean(axis=0), rtol=1e-5)
+    # Measured: 0.01-0.024 for the seen behaviour, 0.997-1.0 for the unseen one.
+    assert pred.new_behaviour_probability[:5].max() < 0.1
+    assert pred.new_behaviour_probability[5:].min() > 0.9
+    # The command line: the fit folder as `bcirl fit` writes it, then `bcirl predict`.
+    folder = tmp_path / "fit"
+    folder.mkdir()
+    write_json(folder / "summary.json", fit.summary())
+    save_mdp(folder / "mdp.npz", task.mdp, task.features)
+    fit.to_arviz().to_netcdf(folder / "posterior.nc")
+    queries.save(tmp_path / "queries.npz")
+    assert main(["predict", "--fit", str(folder), "--demos", str(tmp_path / "queries.npz"),
+                 "--out", str(tmp_path / "pred")]) == 0
+    written = json.loads((tmp_path / "pred" / "prediction.json").read_text())
+    assert len(written["new_behaviour_probability"]) == 10
+    assert max(written["new_behaviour_probability"][:5]) < 0.1
+    assert min(written["new_behaviour_probability"][5:]) > 0.9
+    # per demonstration: the evidence averaged over the draws, the smallest ESS, largest error
+    np.testing.assert_allclose(written["new_behaviour_log_evidence"],
+                               logsumexp(evidence.log_evidence, axis=0) - np.log(50),
+                               rtol=1e-4)
+    assert len(written["new_behaviour_evidence_ess"]) == 10
+
+
+def test_the_new_behaviour_evidence_at_several_temperatures_is_the_integral_at_each():
+    """`new_behaviour_evidence` at an array of temperatures (one likelihood evaluation per
+    importance draw, at the median) against an independent reference at each: the integral
+    of `p(demo | w, T) N(w; 0.5, 1)` over w by a Riemann sum on a grid (spacing 0.05 over
+    +-5 prior sds), the likelihood evaluated at T itself."""
+    task = _world()
+    phi = np.asarray(task.features.values)[:, 0, :]
+    demos = Demonstrations.concatenate([
+        expert_demonstrations(jax.random.key(10), task.mdp,
+                              (phi @ np.array(w)).astype(np.float32), 2)
+        for w in ([3.0, -3.0], [-3.0, 3.0])])
+    temperatures = np.array([0.5, 1.0, 2.0])
+    mean, scale, spacing = 0.5, 1.0, 0.05
+    estimate = new_behaviour_evidence(jax.random.key(1), task.mdp, task.features, demos,
+                                      prior_mean=mean, prior_scale=scale,
+                                      temperature=temperatures)
+    assert estimate.log_evidence.shape == estimate.ess.shape == (3, 4)
+    axis = np.arange(mean - 5 * scale, mean + 5 * scale + 1e-9, spacing)
+    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(len(axis), -1, 2)
+    w = grid.reshape(-1, 2)
+    log_prior = -np.sum((w - mean) ** 2, 1) / (2 * scale**2) - np.log(2 * np.pi * scale**2)
+    for row, temperature in enumerate(temperatures):
+        ll = draw_log_likelihoods(task.mdp, task.features, demos,
+                                  PosteriorDraws(grid, np.ones(grid.shape[:2]), "point"),
+                                  temperature=float(temperature))
+        ll = ll.transpose(1, 0, 2).reshape(demos.num_demos, -1)
+        reference = logsumexp(ll + log_prior, axis=1) + 2 * np.log(spacing)
+        se = estimate.relative_se[row]
+        # Measured: at most 1.95 estimated standard errors off (ESS 51-160 of 256).
+        assert np.all(np.abs(estimate.log_evidence[row] - reference) < 4 * se + 0.02), (
+            temperature, estimate.log_evidence[row], reference, se)
+    # one temperature in an array is the scalar call, row for row
+    one = new_behaviour_evidence(jax.random.key(1), task.mdp, task.features, demos,
+                                 prior_mean=mean, prior_scale=scale, temperature=[1.0])
+    scalar = new_behaviour_evidence(jax.random.key(1), task.mdp, task.features, demos,
+                                    prior_mean=mean, prior_scale=scale, temperature=1.0)
+    assert one.log_evidence.shape == (1, 4) and scalar.log_evidence.shape == (4,)
+    np.testing.assert_array_equal(one.log_evidence[0], scalar.log_evidence)
+    for bad in ([], [[1.0]], [1.0, float("nan")], [1.0, -1.0], [1.0, 0.0], "warm"):
+        with pytest.raises(InputError, match="temperature must be"):
+            new_behaviour_evidence(jax.random.key(1), task.mdp, task.features, demos,
+                                   temperature=bad)
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "0.5", True])
