@@ -52,18 +52,24 @@ __all__ = ["NewBehaviourEvidence", "new_behaviour_evidence", "demo_log_likelihoo
 _DEFENSIVE = 0.1
 #: the Laplace covariance is inflated by this factor squared (heavier than the posterior)
 _INFLATE = 1.3
+#: the largest ratio of the temperatures one call serves
+_MAX_SPREAD = 1e3
 
 
 class NewBehaviourEvidence(NamedTuple):
     """The base measure's evidence of each demonstration.
 
     Attributes:
-        log_evidence: `(N,)` importance-sampling estimate of `log p(demo_n | new)`.
-        ess: `(N,)` effective sample size of the importance weights (out of `num_samples`).
-        relative_se: `(N,)` estimated relative standard error of the evidence,
-            `sqrt(1/ESS - 1/M)`; also the standard error of `log_evidence`.
-        laplace_log_evidence: `(N,)` the Laplace approximation at the mode (a cross-check).
-        mode: `(N, D)` the per-demonstration posterior mode under the base measure.
+        log_evidence: `(N,)` importance-sampling estimate of `log p(demo_n | new)`; `(M, N)`,
+            a row per temperature, when M temperatures were asked for.
+        ess: `(N,)` or `(M, N)`: effective sample size of the importance weights (out of
+            the J = `num_samples` draws).
+        relative_se: `(N,)` or `(M, N)`: estimated relative standard error of the evidence,
+            `sqrt(1/ESS - 1/J)`; also the standard error of `log_evidence`.
+        laplace_log_evidence: `(N,)` the Laplace approximation at the mode (a cross-check;
+            at the median temperature).
+        mode: `(N, D)` the per-demonstration posterior mode under the base measure (at the
+            median temperature).
     """
 
     log_evidence: jax.Array
@@ -257,11 +263,11 @@ def _check_temperatures(temperature) -> np.ndarray:
     if np.ndim(temperature) == 0:
         check_temperature(temperature)
         return np.array([float(temperature)])
-    try:
-        values = np.asarray(temperature, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"temperature must be a number or a 1-D array of them, got "
-                         f"{temperature!r:.40}") from None
+    values = np.asarray(temperature)
+    if values.size and values.dtype.kind not in "iuf":  # not bools, strings or objects
+        raise InputError(f"temperature must be a number or a 1-D array of numbers, got "
+                         f"{values.dtype} values")
+    values = values.astype(float)
     if values.ndim != 1 or values.size == 0:
         raise InputError(f"temperature must be a number or a non-empty 1-D array of them, "
                          f"got shape {values.shape}")
@@ -269,4 +275,10 @@ def _check_temperatures(temperature) -> np.ndarray:
     if bad.any():
         raise InputError(f"temperature must be finite numbers > 0 (smaller is more rational), "
                          f"got {values[bad][0]} at position {int(np.argmax(bad))}")
+    if values.max() > _MAX_SPREAD * values.min():
+        # one importance sampler serves them all; beyond this its weights degenerate (and
+        # the scaled priors leave float32)
+        raise InputError(f"temperature must span at most a factor {_MAX_SPREAD:g}, got "
+                         f"{values.min():.3g} to {values.max():.3g}; estimate far-apart "
+                         f"temperatures in separate calls")
     return values

@@ -246,6 +246,9 @@ def posterior_draws(source, *, max_draws: int = 200) -> PosteriorDraws:
         name = "scaled_weights" if "scaled_weights" in post else "weights"
         weights = np.asarray(post[name].values, float)
         mixing = np.asarray(post["mixing"].values, float) if "mixing" in post else None
+        if name == "scaled_weights" and "temperature" not in post:
+            raise InputError("the posterior has scaled_weights but no temperature (chain, "
+                             "draw): a fit that inferred its temperature stores both")
         temperatures = (np.asarray(post["temperature"].values, float)
                         if name == "scaled_weights" else None)
         kind = str(source.attrs.get("inference", post.attrs.get("inference", "mcmc")))

@@ -184,6 +184,10 @@ def test_mixtures_infer_the_temperature_and_a_dp_predicts_a_new_behaviour(model,
     assert prediction.temperature == MIXTURE_T0
     draws = posterior_draws(fit)
     np.testing.assert_array_equal(draws.temperatures, post["temperature"].values.ravel())
+    broken = fit.to_arviz().copy(deep=True)
+    broken["posterior"] = broken["posterior"].to_dataset().drop_vars("temperature")
+    with pytest.raises(InputError, match="scaled_weights but no temperature"):
+        posterior_draws(broken)
     pred = predict_behaviours(jax.random.key(0), task.mdp, task.features, demos, draws,
                               prediction)
     # The DP's draws keep only its occupied slots (mixing renormalised), while the fit's
@@ -203,13 +207,12 @@ def test_mixtures_infer_the_temperature_and_a_dp_predicts_a_new_behaviour(model,
     evidence = new_behaviour_evidence(jax.random.key(0), task.mdp, task.features, queries,
                                       prior_scale=PRIOR_SCALE, temperature=draws.temperatures)
     np.testing.assert_array_equal(pred.evidence.log_evidence, evidence.log_evidence)
-    assert pred.evidence.log_evidence.shape == (50, 10)
     # P(new) per draw by hand: alpha Z_m against N sum_k pi_mk p(demo | w_mk T0 / T_m at T0)
     ll = draw_log_likelihoods(task.mdp, task.features, queries, draws, MIXTURE_T0)
     learned = np.log(10) + logsumexp(np.log(draws.mixing)[:, None] + ll, axis=-1)
     new = 1 / (1 + np.exp(learned - (np.log(prediction.alpha) + evidence.log_evidence)))
     np.testing.assert_allclose(pred.new_behaviour_probability, new.mean(axis=0), rtol=1e-5)
-    # Measured: 0.01-0.024 for the seen behaviour, 0.997-1.0 for the unseen one.
+    # Measured: 0.010-0.025 for the seen behaviour, 0.997-1.0 for the unseen one.
     assert pred.new_behaviour_probability[:5].max() < 0.1
     assert pred.new_behaviour_probability[5:].min() > 0.9
     # The command line: the fit folder as `bcirl fit` writes it, then `bcirl predict`.
@@ -229,7 +232,10 @@ def test_mixtures_infer_the_temperature_and_a_dp_predicts_a_new_behaviour(model,
     np.testing.assert_allclose(written["new_behaviour_log_evidence"],
                                logsumexp(evidence.log_evidence, axis=0) - np.log(50),
                                rtol=1e-4)
-    assert len(written["new_behaviour_evidence_ess"]) == 10
+    np.testing.assert_allclose(written["new_behaviour_evidence_ess"], evidence.ess.min(axis=0),
+                               rtol=1e-5)
+    np.testing.assert_allclose(written["new_behaviour_evidence_relative_se"],
+                               evidence.relative_se.max(axis=0), rtol=1e-5)
 
 
 def test_the_new_behaviour_evidence_at_several_temperatures_is_the_integral_at_each():
@@ -270,8 +276,9 @@ def test_the_new_behaviour_evidence_at_several_temperatures_is_the_integral_at_e
                                     prior_mean=mean, prior_scale=scale, temperature=1.0)
     assert one.log_evidence.shape == (1, 4) and scalar.log_evidence.shape == (4,)
     np.testing.assert_array_equal(one.log_evidence[0], scalar.log_evidence)
-    for bad in ([], [[1.0]], [1.0, float("nan")], [1.0, -1.0], [1.0, 0.0], "warm"):
-        with pytest.raises(InputError, match="temperature must be"):
+    for bad in ([], [[1.0]], [1.0, float("nan")], [1.0, -1.0], [1.0, 0.0], "warm", [True],
+                ["1", "2"], [1e-4, 1.0]):
+        with pytest.raises(InputError, match="temperature must (be|span)"):
             new_behaviour_evidence(jax.random.key(1), task.mdp, task.features, demos,
                                    temperature=bad)
 
