@@ -185,6 +185,11 @@ def _cmd_predict(args) -> int:
     posterior_path = os.path.join(args.fit, "posterior.nc")
     if os.path.isfile(posterior_path):
         draws = _read_posterior(posterior_path, summary["weights"].shape[0])
+    elif summary.get("temperature_scale") is not None:
+        # its draws carry the temperatures; a point estimate would score all at T0
+        raise InputError(f"{args.fit} holds a fit that inferred its temperature "
+                         f"(--temperature-scale) but no posterior.nc, whose draws prediction "
+                         f"needs")
     else:
         draws = posterior_draws((summary["weights"], summary["mixing"]))
     model = prediction_model(summary)

@@ -326,6 +326,11 @@ def test_cli_bayes_with_an_inferred_temperature_round_trips_through_predict(tmp_
     np.testing.assert_allclose(pred["log_likelihood"], summary["per_demo_log_likelihood"],
                                rtol=1e-5, atol=1e-4)
     capsys.readouterr()
+    (tmp_path / "fit" / "posterior.nc").unlink()
+    assert main(["predict", "--fit", str(tmp_path / "fit"), "--demos",
+                 str(tmp_path / "demos.npz"), "--out", str(tmp_path / "pred2")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "inferred its temperature" in err, err
     for bad in (["--method", "bayes", "--temperature-scale", "0"],
                 ["--method", "em", "--temperature-scale", "0.5"]):
         assert main(args[:5] + bad + ["--out", str(tmp_path / "refused")]) == 2
