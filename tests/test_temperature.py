@@ -381,3 +381,24 @@ def test_a_too_narrow_temperature_prior_fails_the_same_check():
     # the fits believe log T has sd 0.15 while the simulations draw it with 0.5
     weights_p, temperature_p = _sbc_p_values(0.15)
     assert temperature_p < 1e-6 and weights_p < 0.01
+
+
+def test_thinned_draws_keep_each_draws_own_temperature():
+    """`posterior_draws(max_draws=...)` thins the temperatures with the weights' indices: a
+    synthetic posterior (2 chains x 150 draws) whose scaled weights encode their draw's
+    temperature, thinned to 200."""
+    from bcirl.inference.posterior_tree import posterior_tree
+
+    rng = np.random.default_rng(0)
+    temperature = rng.lognormal(0.0, 0.5, size=(2, 150))
+    scaled = np.broadcast_to(temperature[..., None, None], (2, 150, 1, 2)).copy()
+    demos = Demonstrations(np.zeros((3, 4), np.int32), np.zeros((3, 4), np.int32), [4, 4, 4])
+    tree = posterior_tree(weights=scaled * temperature[..., None, None],
+                          log_likelihood=np.zeros((2, 150, 3)), feature_names=("a", "b"),
+                          demos=demos, inference="mcmc",
+                          more_posterior={"temperature": temperature, "scaled_weights": scaled},
+                          attrs={"temperature": 1.0})
+    draws = posterior_draws(tree, max_draws=200)
+    assert draws.weights.shape == (200, 1, 2) and draws.temperatures.shape == (200,)
+    np.testing.assert_array_equal(draws.weights[:, 0, 0], draws.temperatures)
+    assert len(np.unique(draws.temperatures)) == 200  # evenly spaced over both chains
