@@ -44,6 +44,7 @@ import numpy as np
 from jax.scipy.special import logsumexp
 
 from bcirl.models import Demonstrations, Features, InputError, TabularMDP, log_likelihood
+from bcirl.models import _validation as v
 from bcirl.models._arguments import check_lapse, check_temperature
 
 __all__ = ["NewBehaviourEvidence", "new_behaviour_evidence", "demo_log_likelihood"]
@@ -260,13 +261,13 @@ def new_behaviour_evidence(
 
 def _check_temperatures(temperature) -> np.ndarray:
     """`(M,)` float temperatures, each finite and > 0 (a number gives M = 1)."""
-    if np.ndim(temperature) == 0:
+    values = v.as_array("temperature", temperature)  # ragged input: one named error
+    if values.ndim == 0:
         check_temperature(temperature)
         return np.array([float(temperature)])
-    values = np.asarray(temperature)
-    if values.size and values.dtype.kind not in "iuf":  # not bools, strings or objects
+    if values.size and v.kind(values) not in "iuf":  # not bools, strings or objects
         raise InputError(f"temperature must be a number or a 1-D array of numbers, got "
-                         f"{values.dtype} values")
+                         f"{v.describe_dtype(values)}")
     values = values.astype(float)
     if values.ndim != 1 or values.size == 0:
         raise InputError(f"temperature must be a number or a non-empty 1-D array of them, "

@@ -281,6 +281,9 @@ def test_the_new_behaviour_evidence_at_several_temperatures_is_the_integral_at_e
         with pytest.raises(InputError, match="temperature must (be|span)"):
             new_behaviour_evidence(jax.random.key(1), task.mdp, task.features, demos,
                                    temperature=bad)
+    with pytest.raises(InputError, match="temperature is not a rectangular array"):
+        new_behaviour_evidence(jax.random.key(1), task.mdp, task.features, demos,
+                               temperature=[[1.0], [1.0, 2.0]])
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "0.5", True])
