@@ -97,13 +97,21 @@ class MarginConfig:
     epsilon: float = 1e-3
 
 
+def _uniform_policy(mdp) -> jax.Array:
+    """`(S, A)` uniform over each state's available actions."""
+    if mdp.action_mask is None:
+        return jnp.full((mdp.num_states, mdp.num_actions), 1.0 / mdp.num_actions)
+    allowed = mdp.action_mask.astype(jnp.result_type(float))
+    return allowed / allowed.sum(axis=1, keepdims=True)
+
+
 def init(key: jax.Array, problem: IRLProblem) -> ProjectionState:
     """Start from the uniform random policy's feature expectations (`key` is unused)."""
     del key
     mdp, features = problem.mdp, problem.features
     mu_e = empirical_feature_expectations(mdp, features, problem.demos, problem.demo_mask)
     initial = _start_distribution(mdp, problem)
-    uniform = jnp.full((mdp.num_states, mdp.num_actions), 1.0 / mdp.num_actions)
+    uniform = _uniform_policy(mdp)
     mu0 = feature_expectations(mdp, features.values, uniform, initial)
     w = mu_e - mu0
     dist = jnp.linalg.norm(w)

@@ -35,7 +35,7 @@ from bcirl.models import (
     soft_value_iteration,
 )
 from bcirl.models._arguments import check_lapse, check_temperature
-from bcirl.models.soft_bellman import lapsed_log_policy
+from bcirl.models.soft_bellman import lapsed_policy_table
 
 from .prediction import (
     PosteriorDraws,
@@ -157,7 +157,7 @@ def _policies(mdp, features, weights, temperature, lapse):
     """The demonstrator's log-policies `(T, S, A)`, lapses included (a stationary `(S, A)`
     policy becomes `(1, S, A)`)."""
     lp = soft_value_iteration(mdp, features.reward(weights), temperature=temperature).log_policy
-    lp = lapsed_log_policy(lp, lapse, mdp.num_actions)
+    lp = lapsed_policy_table(mdp, lp, lapse)
     return lp if lp.ndim == 3 else lp[None]
 
 
@@ -371,7 +371,7 @@ def posterior_predictive_demonstrations(
         for c in np.unique(clusters[r]):
             lp = soft_value_iteration(mdp, features.reward(jnp.asarray(
                 draws.weights[draw, c], dtype)), temperature=temperature).log_policy
-            lp = lapsed_log_policy(lp, lapse, mdp.num_actions)
+            lp = lapsed_policy_table(mdp, lp, lapse)
             sampled = sample_demonstrations(jax.random.fold_in(key_roll, r * k + int(c)),
                                             mdp, lp, num_demos, length)
             rows = (clusters[r] == c)[:, None]

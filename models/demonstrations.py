@@ -129,13 +129,14 @@ class Demonstrations:
     def check_mdp(self, mdp: TabularMDP, *, allow_impossible: bool = False) -> None:
         """Raise `InputError` unless the demonstrations fit `mdp`.
 
-        Checked: every counted step's state and action index exist in `mdp`; no demonstration
-        is longer than a finite horizon; and, unless `allow_impossible`, every counted step is
-        one the MDP can produce: the next state has non-zero probability under the
-        demonstrated action, and no demonstration goes on after acting in a terminal state
-        (the episode ends there). The likelihood leaves the dynamics out, so it would fit such
-        demonstrations silently. Pass `allow_impossible=True` for data whose dynamics the MDP
-        only approximates.
+        Checked: every counted step's state and action index exist in `mdp`, and the action is
+        available there (`TabularMDP.action_mask`: its likelihood would be 0, whatever the reward);
+        no demonstration is longer than a finite horizon; and, unless `allow_impossible`, every
+        counted step is one the MDP can produce: the next state has non-zero probability under the
+        demonstrated action, and no demonstration goes on after acting in a terminal state (the
+        episode ends there). The likelihood leaves the dynamics out, so it would fit such
+        demonstrations silently. Pass `allow_impossible=True` for data whose dynamics the MDP only
+        approximates.
 
         Vectorised NumPy on concrete arrays (traced ones are skipped): it runs before every fit
         and must compile nothing.
@@ -166,6 +167,8 @@ class Demonstrations:
                     f"demonstration {n} has {int(lengths[n])} steps, more than the MDP's "
                     f"horizon {mdp.horizon}"
                 )
+        if mdp.action_mask is not None and v.is_concrete(mdp.action_mask):
+            _check_available(states, actions, mask, np.asarray(mdp.action_mask))
         if not allow_impossible and v.is_concrete(mdp.next_states, mdp.next_probs,
                                                   mdp.terminal):
             _check_possible(states, actions, mask, mdp)
@@ -216,6 +219,17 @@ class Demonstrations:
             v.index_array("labels", labels, upper=len(names), what="label")
             arrays["label_names"] = np.asarray(names, dtype=str)
         np.savez(path, **arrays)
+
+
+def _check_available(states: np.ndarray, actions: np.ndarray, mask: np.ndarray,
+                     available: np.ndarray) -> None:
+    """Refuse a counted step whose action the MDP's `action_mask` rules out."""
+    ruled_out = mask & ~available[np.where(mask, states, 0), np.where(mask, actions, 0)]
+    if ruled_out.any():
+        n, t = v.first_index(ruled_out)
+        raise InputError(f"demonstration {n} takes action {int(actions[n, t])} in state "
+                         f"{int(states[n, t])} at step {t}, an action the MDP's action_mask "
+                         "makes unavailable there")
 
 
 def _check_possible(states: np.ndarray, actions: np.ndarray, mask: np.ndarray,

@@ -173,6 +173,8 @@ def save_mdp(path: str | os.PathLike, mdp: TabularMDP, features: Features) -> No
         features=np.asarray(features.values),
         feature_names=np.asarray(features.names, dtype=str),
     )
+    if mdp.action_mask is not None:
+        arrays["action_mask"] = np.asarray(mdp.action_mask)
     if mdp.horizon is not None:
         arrays["horizon"] = np.asarray(mdp.horizon)
     else:
@@ -182,8 +184,8 @@ def save_mdp(path: str | os.PathLike, mdp: TabularMDP, features: Features) -> No
 
 def load_mdp(path: str | os.PathLike) -> tuple[TabularMDP, Features]:
     """Read `mdp.npz`: `transitions (S, A, S)` or `next_states` + `next_probs (S, A, K)`,
-    `features (S, A, D)` or `(S, D)`, optional `initial`, `terminal`, `feature_names`, and a
-    scalar `horizon` or `discount`. Other members are ignored.
+    `features (S, A, D)` or `(S, D)`, optional `initial`, `terminal`, `action_mask (S, A)`,
+    `feature_names`, and a scalar `horizon` or `discount`. Other members are ignored.
 
     Raises:
         InputError: a missing, unreadable or corrupt file or member, both or neither of the
@@ -203,9 +205,11 @@ def load_mdp(path: str | os.PathLike) -> tuple[TabularMDP, Features]:
         discount = _scalar(archive, "discount") if "discount" in files else None
         initial = _array(archive, "initial") if "initial" in files else None
         terminal = _array(archive, "terminal") if "terminal" in files else None
+        action_mask = _array(archive, "action_mask") if "action_mask" in files else None
         if dense:
             mdp = TabularMDP.from_dense(_array(archive, "transitions"), initial, terminal,
-                                        horizon=horizon, discount=discount)
+                                        horizon=horizon, discount=discount,
+                                        action_mask=action_mask)
         else:
             _require(archive, ("next_states", "next_probs"))
             next_states = _array(archive, "next_states")
@@ -215,7 +219,7 @@ def load_mdp(path: str | os.PathLike) -> tuple[TabularMDP, Features]:
             if terminal is None:
                 terminal = np.zeros(num_states, bool)
             mdp = TabularMDP(next_states, _array(archive, "next_probs"), initial, terminal,
-                             horizon, discount)
+                             horizon, discount, action_mask)
         names = _names(archive) if "feature_names" in files else ()
         values = _array(archive, "features")
         if values.ndim == 2:

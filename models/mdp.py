@@ -22,7 +22,8 @@ from .errors import InputError
 __all__ = ["TabularMDP", "Features", "Demonstrations"]
 
 
-@pytree(["next_states", "next_probs", "initial", "terminal"], ["horizon", "discount"])
+@pytree(["next_states", "next_probs", "initial", "terminal", "action_mask"],
+        ["horizon", "discount"])
 @dataclasses.dataclass(frozen=True, eq=False)
 class TabularMDP:
     """A finite MDP with sparse successor lists.
@@ -36,6 +37,13 @@ class TabularMDP:
         horizon: finite horizon T (static), or None.
         discount: discount factor in (0, 1) for the infinite-horizon problem (static), or None.
             Exactly one of `horizon` and `discount` is set.
+        action_mask: `(S, A)` bool, the actions available in each state (every state keeps
+            at least one), or None: all of them. An unavailable action has policy
+            probability 0 (the soft and hard backups maximise over the available ones only),
+            a demonstration may not take it, and its successors are never used. Use it for
+            actions that do not exist in a state, or that duplicate another one there: a
+            duplicate counted as a separate action gives the state an entropy bonus of
+            `log(copies)` that no reward asked for.
     """
 
     next_states: jax.Array
@@ -44,6 +52,7 @@ class TabularMDP:
     terminal: jax.Array
     horizon: int | None = None
     discount: float | None = None
+    action_mask: jax.Array | None = None
 
     def __post_init__(self):
         ns, npr, init, term = self.next_states, self.next_probs, self.initial, self.terminal
@@ -76,6 +85,10 @@ class TabularMDP:
         set_field(self, "next_probs", jnp.asarray(npr, dtype=jnp.result_type(float)))
         set_field(self, "initial", jnp.asarray(init, dtype=jnp.result_type(float)))
         set_field(self, "terminal", jnp.asarray(term, dtype=bool))
+        allowed = self.action_mask
+        if allowed is not None and v.is_concrete(allowed):
+            set_field(self, "action_mask",
+                      jnp.asarray(_action_mask(v.as_array("action_mask", allowed), ns.shape[:2])))
 
     @property
     def num_states(self) -> int:
@@ -89,6 +102,13 @@ class TabularMDP:
     def num_successors(self) -> int:
         return self.next_states.shape[2]
 
+    @property
+    def num_available_actions(self) -> jax.Array | int:
+        """`(S,)` int32 count of each state's available actions, or A when all are."""
+        if self.action_mask is None:
+            return self.num_actions
+        return jnp.sum(self.action_mask, axis=1, dtype=jnp.int32)
+
     @classmethod
     def from_dense(
         cls,
@@ -98,6 +118,7 @@ class TabularMDP:
         *,
         horizon: int | None = None,
         discount: float | None = None,
+        action_mask=None,
     ) -> TabularMDP:
         """Build from a dense `(S, A, S)` transition tensor, keeping only reachable successors.
 
@@ -106,6 +127,7 @@ class TabularMDP:
             initial: `(S,)` initial distribution; uniform if None.
             terminal: `(S,)` bool mask; none terminal if None.
             horizon, discount: exactly one of them.
+            action_mask: `(S, A)` available actions, or None (all).
 
         Raises:
             InputError: if the tensor is not `(S, A, S)` with S, A >= 1, holds anything but real
@@ -128,7 +150,8 @@ class TabularMDP:
             initial = np.full(num_states, 1.0 / num_states)
         if terminal is None:
             terminal = np.zeros(num_states, dtype=bool)
-        return cls(order.astype(np.int32), probs, initial, terminal, horizon, discount)
+        return cls(order.astype(np.int32), probs, initial, terminal, horizon, discount,
+                   action_mask)
 
     def to_dense(self) -> jax.Array:
         """The `(S, A, S)` transition tensor (for small MDPs and tests)."""
@@ -146,15 +169,33 @@ def _terminal_flags(term: np.ndarray, num_states: int) -> np.ndarray:
     """`terminal (S,)` as booleans; 0/1 numbers are accepted, nothing else."""
     if term.shape != (num_states,):
         raise InputError(f"terminal must have shape ({num_states},), got {term.shape}")
-    if v.kind(term) == "b":
-        return term
-    if v.kind(term) not in "iuf":
-        raise InputError(f"terminal must hold booleans (or 0/1), got {v.describe_dtype(term)}")
-    not_flag = ~np.isin(term, (0, 1))
+    return _flags("terminal", term)
+
+
+def _flags(name: str, flags: np.ndarray) -> np.ndarray:
+    """`flags` as booleans; 0/1 numbers are accepted, nothing else."""
+    if v.kind(flags) == "b":
+        return flags
+    if v.kind(flags) not in "iuf":
+        raise InputError(f"{name} must hold booleans (or 0/1), got {v.describe_dtype(flags)}")
+    not_flag = ~np.isin(flags, (0, 1))
     if not_flag.any():
         i = v.first_index(not_flag)
-        raise InputError(f"terminal must hold booleans (or 0/1), got {term[i]} at index {i}")
-    return term.astype(bool)
+        raise InputError(f"{name} must hold booleans (or 0/1), got {flags[i]} at index {i}")
+    return flags.astype(bool)
+
+
+def _action_mask(allowed: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """`action_mask (S, A)` as booleans with at least one available action per state."""
+    if allowed.shape != shape:
+        raise InputError(f"action_mask must have shape {shape} (S, A), got {allowed.shape}")
+    allowed = _flags("action_mask", allowed)
+    stuck = ~allowed.any(axis=1)
+    if stuck.any():
+        s = int(np.argmax(stuck))
+        raise InputError(f"action_mask leaves state {s} without an available action; every "
+                         "state needs at least one (make a dead end terminal instead)")
+    return allowed
 
 
 def _horizon_or_discount(horizon, discount) -> tuple[int | None, float | None]:

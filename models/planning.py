@@ -13,6 +13,7 @@ from . import _validation as checks
 from .mdp import TabularMDP
 from .soft_bellman import (
     _continuation,
+    _only_available,
     as_state_action_reward,
     default_max_iterations,
     expected_next_value,
@@ -26,7 +27,7 @@ class OptimalSolution(NamedTuple):
     """Optimal values and a greedy deterministic policy.
 
     Attributes:
-        q: `(T, S, A)` or `(S, A)`.
+        q: `(T, S, A)` or `(S, A)`; -inf for unavailable actions (`TabularMDP.action_mask`).
         v: `(T, S)` or `(S,)`.
         policy: one-hot action probabilities, shape of `q` (ties go to the lowest action).
     """
@@ -43,6 +44,7 @@ def greedy_policy(q: jax.Array) -> jax.Array:
 
 def _backup(mdp: TabularMDP, reward: jax.Array, values: jax.Array):
     q = reward + _continuation(mdp)[:, None] * expected_next_value(mdp, values)
+    q = _only_available(q, mdp.action_mask)  # an unavailable action is never greedy
     return q, q.max(axis=-1)
 
 

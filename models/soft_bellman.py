@@ -22,7 +22,8 @@ reward hypotheses is `jax.vmap(log_likelihood, in_axes=(None, 0, None), out_axes
 
 A *lapse* `epsilon` (default 0) makes the demonstrator epsilon-Boltzmann: at each step it acts
 uniformly at random with probability `epsilon` and by `pi` otherwise, so the likelihood of a
-step is `(1 - epsilon) pi(a|s) + epsilon / A` (`lapsed_log_policy`). The planner itself is
+step is `(1 - epsilon) pi(a|s) + epsilon / A(s)` (`lapsed_log_policy`; A(s) the actions
+available in s). The planner itself is
 unchanged (it does not plan for its own lapses: a "trembling hand", as the scripted drivers'
 random actions are). One action no reward explains then costs at most `log(A / epsilon)` nats
 instead of an unbounded amount, so a few odd steps weigh less in which cluster a
@@ -30,6 +31,11 @@ demonstration joins (on the highway-env drivers it did not stop EM splitting the
 README, "Highway driving on highway-env"); the gradient is no longer empirical minus expected
 feature counts (each step's term is weighted by the posterior probability that it was not a
 lapse).
+
+Available actions (`TabularMDP.action_mask`): the logsumexp over actions runs over the
+available ones only (an unavailable action's Q is -inf), so its policy probability is exactly 0
+and the gradient is empirical minus expected feature counts as before; the lapse's uniform
+action is uniform over the available actions.
 
 Internally the scans and fixed-point iterations work on a transposed layout: successors
 `(K, A, S)` and rewards `(A, S)`, so the sums over successors and the logsumexp over actions
@@ -63,6 +69,7 @@ __all__ = [
     "log_policy",
     "log_likelihood",
     "lapsed_log_policy",
+    "lapsed_policy_table",
     "default_max_iterations",
     "solve_fixed_point",
 ]
@@ -72,7 +79,8 @@ class SoftSolution(NamedTuple):
     """Soft values and policy.
 
     Attributes:
-        q: `(T, S, A)` (finite horizon) or `(S, A)` (discounted) soft Q-values.
+        q: `(T, S, A)` (finite horizon) or `(S, A)` (discounted) soft Q-values; -inf for
+            unavailable actions (`TabularMDP.action_mask`).
         v: `(T, S)` or `(S,)` soft state values.
         log_policy: same shape as `q`, `log pi(a|s)`; rows normalised over actions.
     """
@@ -130,9 +138,14 @@ def soft_backup(
     """
     future = (expected_next_value(mdp, values) if causal
               else optimistic_next_value(mdp, values, temperature))
-    q = reward + _continuation(mdp)[:, None] * future
+    q = _only_available(reward + _continuation(mdp)[:, None] * future, mdp.action_mask)
     v = temperature * logsumexp(q / temperature, axis=-1)
     return q, v
+
+
+def _only_available(q: jax.Array, available: jax.Array | None) -> jax.Array:
+    """`q` with the unavailable actions at -inf (`available` None: all are available)."""
+    return q if available is None else jnp.where(available, q, -jnp.inf)
 
 
 class _Transposed(NamedTuple):
@@ -142,6 +155,7 @@ class _Transposed(NamedTuple):
     next_probs: jax.Array  # (K, A, S)
     log_probs: jax.Array | None  # (K, A, S), -inf for impossible successors (non-causal only)
     continuation: jax.Array  # (S,)
+    available: jax.Array | None  # (A, S) action mask, or None
 
 
 def _transposed(mdp: TabularMDP, causal: bool = True) -> _Transposed:
@@ -149,8 +163,9 @@ def _transposed(mdp: TabularMDP, causal: bool = True) -> _Transposed:
     log_probs = None
     if not causal:
         log_probs = jnp.where(probs > 0, jnp.log(jnp.maximum(probs, 1e-38)), -jnp.inf)
+    available = None if mdp.action_mask is None else mdp.action_mask.T
     return _Transposed(jnp.transpose(mdp.next_states, (2, 1, 0)), probs, log_probs,
-                       _continuation(mdp))
+                       _continuation(mdp), available)
 
 
 def _soft_max(x: jax.Array, temperature) -> jax.Array:
@@ -168,7 +183,7 @@ def _backup_transposed(succ: _Transposed, reward_t: jax.Array, values: jax.Array
         future = jnp.sum(succ.next_probs * successor_values, axis=0)
     else:
         future = _soft_max(successor_values + temperature * succ.log_probs, temperature)
-    q = reward_t + succ.continuation * future
+    q = _only_available(reward_t + succ.continuation * future, succ.available)
     return q, _soft_max(q, temperature)
 
 
@@ -263,15 +278,28 @@ def log_policy(mdp: TabularMDP, reward: jax.Array, **kwargs) -> jax.Array:
     return soft_value_iteration(mdp, reward, **kwargs).log_policy
 
 
-def lapsed_log_policy(log_pi: jax.Array, lapse: float, num_actions: int) -> jax.Array:
+def lapsed_log_policy(log_pi: jax.Array, lapse: float, num_actions) -> jax.Array:
     """`log((1 - lapse) * pi + lapse / num_actions)`, element-wise: the epsilon-Boltzmann
     demonstrator's log-probability of an action whose soft-optimal log-probability is `log_pi`
-    (any shape; `lapse` a Python float in [0, 1), 0 returns `log_pi` itself)."""
+    (any shape; `lapse` a Python float in [0, 1), 0 returns `log_pi` itself; `num_actions` an
+    int or an array of the available actions' counts that broadcasts against `log_pi`)."""
     lapse = args.check_lapse(lapse)
     if lapse == 0.0:
         return log_pi
     # log(lapse) - log(A), not log(lapse / A): a subnormal lapse divided by A rounds to 0
-    return jnp.logaddexp(math.log1p(-lapse) + log_pi, math.log(lapse) - math.log(num_actions))
+    log_count = (math.log(num_actions) if isinstance(num_actions, int)
+                 else jnp.log(jnp.asarray(num_actions, log_pi.dtype)))
+    return jnp.logaddexp(math.log1p(-lapse) + log_pi, math.log(lapse) - log_count)
+
+
+def lapsed_policy_table(mdp: TabularMDP, log_pi: jax.Array, lapse: float) -> jax.Array:
+    """`lapsed_log_policy` of a whole `(S, A)` or `(T, S, A)` table: the lapse's uniform action
+    is uniform over each state's available actions, and unavailable ones stay at -inf."""
+    lapse = args.check_lapse(lapse)
+    if lapse == 0.0 or mdp.action_mask is None:
+        return lapsed_log_policy(log_pi, lapse, mdp.num_actions)
+    counts = mdp.num_available_actions[:, None]
+    return jnp.where(mdp.action_mask, lapsed_log_policy(log_pi, lapse, counts), -jnp.inf)
 
 
 def log_likelihood(
@@ -335,7 +363,8 @@ def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, cau
     if mdp.horizon is None:
         sol = soft_value_iteration(mdp, reward, temperature=temperature, tol=tol,
                            max_iterations=max_iterations)
-        logp = lapsed_log_policy(sol.log_policy[states, actions], lapse, mdp.num_actions)
+        logp = lapsed_log_policy(sol.log_policy[states, actions], lapse,
+                                 _available_counts(mdp, states))
         return jnp.sum(jnp.where(mask, logp, 0.0), axis=1)
 
     horizon = mdp.horizon
@@ -360,7 +389,8 @@ def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, cau
             s_next, m_next = xs[3:]
             optimistic = q[a_t, s_t] - reward_t[a_t, s_t]
             logp = logp + jnp.where(m_next, (v_next[s_next] - optimistic) / temperature, 0.0)
-        return v, jnp.where(m_t, lapsed_log_policy(logp, lapse, mdp.num_actions), 0.0)
+        return v, jnp.where(m_t, lapsed_log_policy(logp, lapse, _available_counts(mdp, s_t)),
+                            0.0)
 
     v_end = jnp.zeros(mdp.num_states, reward.dtype)
     xs = (states_t, actions_t, mask_t)
@@ -368,3 +398,8 @@ def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, cau
         xs = (*xs, next_states_t, next_mask_t)
     _, logps = jax.lax.scan(step, v_end, xs, reverse=True)
     return jnp.sum(logps, axis=0)
+
+
+def _available_counts(mdp: TabularMDP, states: jax.Array):
+    """The number of actions available in each of `states` (an int when all are)."""
+    return mdp.num_actions if mdp.action_mask is None else mdp.num_available_actions[states]
