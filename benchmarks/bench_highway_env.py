@@ -2,30 +2,31 @@
 
 1. Generation throughput: the same episodes with 1 and with 2 simulator processes
    (`run_episodes(..., workers=w)`), steps per second.
-2. Per evaluation seed (`SEEDS`, 501-510: fixed on 2026-12-25 before any was run, after the
-   tied no-op transitions (`Abstraction.estimate_mdp(tie_no_ops=True)`) were developed on
-   seeds 0-3; the set before it, 401-410, was fixed the same way for the lapse likelihood and
-   run once without the tying; 301-310 (2026-12-24) for the pooled transition estimate, the
-   speed^2 feature and the keep-right drivers; 101-103 were run on earlier versions): record
-   fresh data, `generate_highway(seed, (20, 20, 10), exploration=100)` (its own MDP
-   estimate), fit single-reward MaxEnt and the DP mixture by EM (`bcirl.demo.HIGHWAY_EM`,
-   the demo's budget and lapse; MaxEnt and the predictions use the same lapse) on it, then
-   score both on held-out demonstrations of the same seed's simulator
-   (`generate_highway(seed + 10000, (10, 10, 5), exploration=0)`, scored under the training
-   MDP). Reported: clusters, ARI over all and over
-   aggressive vs evasive (training fit and held-out prediction), where the *neither*
-   drivers went, the aggressive and evasive clusters' speed and headway weights,
-   log-likelihoods (training and held-out), and first- and second-call EM wall time (the
-   second seed's fit reuses the compiled programs).
+2. Per evaluation seed (`SEEDS`, 601-610: fixed on 2026-12-25 before any was run, for the
+   masked no-op actions (`Abstraction.estimate_mdp(no_ops="mask")`, `TabularMDP.action_mask`);
+   501-510 were fixed the same way, earlier that day, for the tied no-op transitions
+   (`no_ops="tie"`), developed on seeds 0-3; the set before it, 401-410, was fixed the same
+   way for the lapse likelihood and run once without the tying; 301-310 (2026-12-24) for the
+   pooled transition estimate, the speed^2 feature and the keep-right drivers; 101-103 were
+   run on earlier versions): record fresh data, `generate_highway(seed, (20, 20, 10),
+   exploration=100)` (its own MDP estimate), fit single-reward MaxEnt and the DP mixture by
+   EM (`bcirl.demo.HIGHWAY_EM`, the demo's budget and lapse; MaxEnt and the predictions use
+   the same lapse) on it, then score both on held-out demonstrations of the same seed's
+   simulator (`generate_highway(seed + 10000, (10, 10, 5), exploration=0)`, scored under the
+   training MDP). Reported: clusters, ARI over all and over aggressive vs evasive (training
+   fit and held-out prediction), where the *neither* drivers went, the aggressive and evasive
+   clusters' speed and headway weights, log-likelihoods (training and held-out), and first-
+   and second-call EM wall time (the second seed's fit reuses the compiled programs).
 3. SVI on the first seed's data (`fit_svi` from the EM fit, with the EM budget's truncation
    and prior sd and SVI's own DP concentration, 1), wall time and ARI.
 
 `--lapses 0 0.02` fits every seed's one data set under each lapse (MaxEnt, EM, predictions
-alike): a paired comparison of the likelihoods on the same drivers. `--untied` estimates the
-no-op actions apart (the estimate before 2026-12-25): the same seeds give the same episodes,
-so a run with and one without it are paired.
+alike): a paired comparison of the likelihoods on the same drivers. `--no-ops tie` keeps the
+no-op actions as duplicates of IDLE (the estimate of 501-510), `--no-ops separate` estimates
+them apart (the estimate before 2026-12-25): the same seeds give the same episodes, so runs
+with different `--no-ops` are paired.
 
-    python benchmarks/bench_highway_env.py            # seeds 501-510 (about 35 min here)
+    python benchmarks/bench_highway_env.py            # seeds 601-610 (about 35 min here)
     python benchmarks/bench_highway_env.py --seeds 301 302 303 304 305 306 307 308 309 310
     python benchmarks/bench_highway_env.py --seeds 301 302 --no-svi
     python benchmarks/bench_highway_env.py --quick    # a tiny run, no SVI (smoke test)
@@ -36,6 +37,7 @@ Writes `benchmarks/results/highway_env.json` (or `--out`) and prints a table.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -48,9 +50,11 @@ import numpy as np
 from bcirl.demo import HIGHWAY_EM
 from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, fit_svi
 from bcirl.inference.prediction import predict_clusters
+from bcirl.models import Demonstrations
 from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig, generate_highway, run_episodes
+from bcirl.tasks.highway.abstraction import NO_OPS
 
-SEEDS = tuple(range(501, 511))   # chosen before the first run (see the docstring)
+SEEDS = tuple(range(601, 611))   # chosen before the first run (see the docstring)
 HELD_OUT = 10_000         # held-out data of seed s: seed s + HELD_OUT
 
 
@@ -70,12 +74,17 @@ def _cluster_of(labels, assignments, behaviour: int) -> int:
 
 
 def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, exploration,
-             em_kw, workers: int = 2, lapses=None, tie_no_ops: bool = True) -> list[dict]:
+             em_kw, workers: int = 2, lapses=None, no_ops: str = "mask") -> list[dict]:
     """One row per lapse (default: `em_kw`'s), all on the seed's one data set."""
     data = generate_highway(seed, per_behaviour, exploration, config, workers=workers,
-                            tie_no_ops=tie_no_ops)
+                            no_ops=no_ops)
     test = generate_highway(seed + HELD_OUT, held_out, 0, config, workers=workers,
-                            tie_no_ops=tie_no_ops)
+                            no_ops=no_ops)
+    if no_ops == "mask":  # held-out demonstrations' no-ops are no-ops of the training MDP too
+        test = dataclasses.replace(test, demos=Demonstrations(
+            test.demos.states, data.abstraction.to_available(test.demos.states,
+                                                             test.demos.actions),
+            test.demos.lengths))
     lapses = [em_kw.get("lapse", 0.0)] if lapses is None else lapses
     return [fit_seed(seed, data, test, dict(em_kw, lapse=lapse)) for lapse in lapses]
 
@@ -133,9 +142,10 @@ def main(argv=None) -> dict:
                         help="fit each seed's data under each of these likelihood lapses "
                              "(default the demo's, HIGHWAY_EM['lapse'])")
     parser.add_argument("--no-svi", action="store_true", help="skip the SVI row")
-    parser.add_argument("--untied", action="store_true",
-                        help="estimate the no-op actions apart (tie_no_ops=False), the "
-                             "estimate before 2026-12-25")
+    parser.add_argument("--no-ops", choices=NO_OPS, default="mask",
+                        help="the no-op actions: unavailable (mask, default), duplicates of "
+                             "IDLE (tie, the estimate of seeds 501-510) or estimated apart "
+                             "(separate, before 2026-12-25)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" /
                                              "highway_env.json"))
     args = parser.parse_args(argv)
@@ -161,7 +171,7 @@ def main(argv=None) -> dict:
     speed = throughput(config, episodes, (1, 2) if workers == 2 else (1,))
     rows = [row for s in seeds
             for row in run_seed(s, config, per, held, explore, em_kw, workers, args.lapses,
-                                not args.untied)]
+                                args.no_ops)]
     first = rows[0]
     svi_row = None
     if svi_kw is not None:
@@ -176,7 +186,7 @@ def main(argv=None) -> dict:
     for row in rows:
         row.pop("_data"), row.pop("_em")
     result = {"benchmark": "highway_env", "quick": args.quick, "duration": config.duration,
-              "tie_no_ops": not args.untied,
+              "no_ops": args.no_ops,
               "em_settings": em_kw, "throughput": speed, "rows": rows, "svi": svi_row,
               "machine": f"{platform.machine()}, {jax.device_count()} {jax.default_backend()} "
                          f"device(s), Python {sys.version.split()[0]}"}

@@ -16,7 +16,8 @@ def test_quick_benchmark_writes_results(tmp_path, load_benchmark):
     row = saved["rows"][0]
     assert row == result["rows"][0] and row["seed"] == bench.SEEDS[0] and row["demos"] == 5
     assert sum(row["cluster_sizes"]) == 5 and -1 <= row["ari"] <= 1
-    assert [sum(m) for m in row["members"]] == row["cluster_sizes"] and saved["tie_no_ops"]
+    assert [sum(m) for m in row["members"]] == row["cluster_sizes"]
+    assert saved["no_ops"] == "mask"
     assert np.isfinite(row["held_out_log_likelihood"]["em"])
     assert set(row["aggressive_weights"]) == {"speed", "speed_squared", "headway",
                                               "lane_change", "right_lane", "collision"}

@@ -148,8 +148,10 @@ def dense_reference(counts: TransitionCounts, smoothing: float, pooled: bool,
     return out
 
 
-@pytest.mark.parametrize("pooled, tied", [(False, True), (True, True), (True, False)])
-def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(pooled, tied):
+@pytest.mark.parametrize("pooled, no_ops", [(False, "tie"), (True, "tie"), (True, "separate"),
+                                            (True, "mask")])
+def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(pooled, no_ops):
+    tied = no_ops != "separate"
     rng = np.random.default_rng(0)
     succ, base = AB.neighbourhood()
     s = rng.integers(0, 300, 400)
@@ -160,7 +162,7 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(po
     pick = np.append(pick, [299, 298, 5])  # two transitions no neighbourhood predicts
     counts = TransitionCounts(s, a, np.asarray(pick), np.array([3, 3, 10]))
     mdp, report = AB.estimate_mdp(counts, horizon=20, smoothing=0.5, pooled=pooled,
-                                  tie_no_ops=tied)
+                                  no_ops=no_ops)
     dense = np.asarray(mdp.to_dense())
     np.testing.assert_allclose(dense, dense_reference(counts, 0.5, pooled, tied), atol=1e-6)
     # each variant differs from the others: the test can tell them apart
@@ -173,8 +175,15 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(po
     assert not AB.no_ops()[-1].any() and no_op.sum() == 320  # per lane/speed edge x traffic
     pairs = len({(int(i), IDLE if tied and is_no_op(i, j) else int(j))
                  for i, j in zip(s[:-1], a[:-1], strict=True)})
-    assert report == {"transitions": 402, "pooled": pooled, "pairs_observed": pairs,
-                      "tied_no_op_pairs": 320 if tied else 0, "outside_neighbourhood": 2}
+    assert report == {"transitions": 402, "pooled": pooled, "no_ops": no_ops,
+                      "pairs_observed": pairs, "tied_no_op_pairs": 320 if tied else 0,
+                      "outside_neighbourhood": 2}
+    if no_ops == "mask":  # the no-ops unavailable; in the crashed state only IDLE is left
+        mask = np.asarray(mdp.action_mask)
+        np.testing.assert_array_equal(mask[:-1], ~no_op)
+        np.testing.assert_array_equal(mask[AB.crashed], np.arange(5) == IDLE)
+    else:
+        assert mdp.action_mask is None
     assert mdp.horizon == 20 and bool(mdp.terminal[AB.crashed]) and mdp.terminal.sum() == 1
     assert float(mdp.initial[3]) > float(mdp.initial[4]) > 0 and float(mdp.initial[-1]) == 0
 
@@ -186,7 +195,8 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(po
     (dict(smoothing="3"), "smoothing must be a finite number > 0, got the string '3'"),
     (dict(pooled="False"), "pooled must be True or False, got 'False'"),
     (dict(pooled=None), "pooled must be True or False, got None"),
-    (dict(tie_no_ops="yes"), "tie_no_ops must be True or False, got 'yes'"),
+    (dict(no_ops="yes"), "no_ops must be one of 'mask', 'tie', 'separate', got 'yes'"),
+    (dict(no_ops=True), "no_ops must be one of 'mask', 'tie', 'separate', got True"),
 ])
 def test_estimate_refuses_bad_options(options, message):
     counts = TransitionCounts(np.array([0]), np.array([0]), np.array([0]), np.array([0]))
@@ -289,7 +299,7 @@ def test_tied_no_ops_are_duplicates_no_reward_can_tell_from_idle(tied):
     a = rng.integers(0, 5, 3000)
     pick = [rng.choice(succ[i, j], p=base[i, j]) for i, j in zip(s, a, strict=True)]
     counts = TransitionCounts(s, a, np.asarray(pick), np.array([3]))
-    mdp, _ = AB.estimate_mdp(counts, horizon=20, tie_no_ops=tied)
+    mdp, _ = AB.estimate_mdp(counts, horizon=20, no_ops="tie" if tied else "separate")
     features = AB.features()
     no_op = AB.no_ops()
     states, actions = np.nonzero(no_op[:-1])
@@ -306,3 +316,37 @@ def test_tied_no_ops_are_duplicates_no_reward_can_tell_from_idle(tied):
         assert max(gaps) < 1e-5, gaps
     else:
         assert min(gaps) > 1e-3, gaps
+
+
+def test_masked_no_ops_leave_each_state_a_policy_over_its_distinct_moves():
+    """Masked, a no-op is unavailable and `to_available` records it as IDLE; at the last step
+    with a zero reward the policy is uniform over a state's distinct moves (1 / A(s)), where
+    tied it gives IDLE's move `copies / 5`: the duplicates' weight the mask removes."""
+    import jax.numpy as jnp
+
+    from bcirl.models import soft_value_iteration
+
+    rng = np.random.default_rng(2)
+    succ, base = AB.neighbourhood()
+    s = rng.integers(0, 300, 2000)
+    a = rng.integers(0, 5, 2000)
+    pick = [rng.choice(succ[i, j], p=base[i, j]) for i, j in zip(s, a, strict=True)]
+    counts = TransitionCounts(s, a, np.asarray(pick), np.array([3]))
+    masked, _ = AB.estimate_mdp(counts, horizon=1, no_ops="mask")
+    tied, _ = AB.estimate_mdp(counts, horizon=1, no_ops="tie")
+    np.testing.assert_allclose(np.asarray(masked.to_dense()), np.asarray(tied.to_dense()))
+    no_op = AB.no_ops()
+    remapped = AB.to_available(s, a)
+    np.testing.assert_array_equal(remapped, np.where(no_op[s, a], IDLE, a))
+    assert remapped.dtype == a.dtype and (remapped != a).any()
+    zero = jnp.zeros((AB.num_states, 5))
+    pi_masked = np.exp(np.asarray(soft_value_iteration(masked, zero).log_policy[0]))
+    pi_tied = np.exp(np.asarray(soft_value_iteration(tied, zero).log_policy[0]))
+    available = np.asarray(masked.num_available_actions)
+    copies = 1 + no_op.sum(1)  # IDLE and its duplicates
+    live = np.arange(AB.num_states) != AB.crashed
+    np.testing.assert_allclose(pi_masked[live, IDLE], 1 / available[live], rtol=1e-5)
+    np.testing.assert_allclose(pi_masked[no_op], 0.0)
+    move_tied = pi_tied[live, IDLE] + (pi_tied * no_op)[live].sum(1)  # IDLE's move, all copies
+    np.testing.assert_allclose(move_tied, copies[live] / 5, rtol=1e-5)
+    assert set(available[live]) == {3, 4, 5} and available[AB.crashed] == 1

@@ -9,7 +9,7 @@ scripted demonstrators), `rollouts` (running them, vector envs), `abstraction` (
 features, the Dirichlet transition estimate), `dataset` (all of it together).
 """
 
-from .abstraction import FEATURE_NAMES, HEADWAY_EDGES, Abstraction, TransitionCounts
+from .abstraction import FEATURE_NAMES, HEADWAY_EDGES, NO_OPS, Abstraction, TransitionCounts
 from .dataset import (
     HighwayData,
     demonstrations_of,
@@ -22,7 +22,7 @@ from .rollouts import EXPLORER, Episodes, run_episodes
 from .simulator import META_ACTIONS, VIEW_FIELDS, SimulatorConfig, driver_view, make_env
 
 __all__ = [
-    "FEATURE_NAMES", "HEADWAY_EDGES", "Abstraction", "TransitionCounts",
+    "FEATURE_NAMES", "HEADWAY_EDGES", "NO_OPS", "Abstraction", "TransitionCounts",
     "HighwayData", "demonstrations_of", "episode_states", "generate_highway",
     "transition_counts",
     "BEHAVIOURS", "DriverStyle", "draw_style", "drive", "safe_distance", "side_is_safe",

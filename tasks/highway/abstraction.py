@@ -25,7 +25,7 @@ measure is pooled (below) or uniform over it (`pooled=False`), the total pseudo-
 the neighbourhood is kept as an extra successor and counted in the estimate's report.
 Stored sparse: K = 21 (5 headway bins x 4 side flags + the crash) plus any extras.
 
-No-op actions (`estimate_mdp(tie_no_ops=True)`, the default). SLOWER at the lowest target
+No-op actions (`estimate_mdp(no_ops=...)`). SLOWER at the lowest target
 speed, FASTER at the top one, LANE_LEFT in the left-most lane and LANE_RIGHT in the right-most
 change nothing in highway-env (`MDPVehicle.act` clips the speed index, the one nearest the
 current speed plus or minus one, and the target lane), so they are IDLE there: their
@@ -38,6 +38,14 @@ aggressive vs evasive 0.807 and 0.869). With each duplicate given IDLE's estimat
 the stored data sets, without re-pooling the counts), seed 2 gave 1.000 and seed 1 kept the
 evasive drivers together but put 6 aggressive ones with the *neither* drivers (0.783);
 seeds 0 and 3 stayed at 1.000.
+
+Tied (`no_ops="tie"`), the duplicates are still separate actions, so the soft value of a
+state counts IDLE once per copy: an entropy bonus of log 2 at an edge and log 3 at a corner
+that no reward asked for, and that the rewards' lane and speed weights then absorb.
+Masked (`no_ops="mask"`, the default), the MDP's `action_mask` makes them unavailable
+(`available_actions`; in the crashed state only IDLE is left), the recorded demonstrations
+take IDLE instead (`to_available`: the same move), and every state's policy is over its
+distinct moves. `"separate"` estimates every action from its own counts.
 
 Pooling (`estimate_mdp(pooled=True)`, the default). Most `(s, a)` pairs are seen a few
 times or never, so a uniform base measure makes every untried action as likely to crash as
@@ -63,7 +71,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bcirl.models import Features, InputError, TabularMDP
-from bcirl.models._validation import real_scalar
+from bcirl.models._validation import one_of, real_scalar
 
 from .drivers import side_is_safe
 from .simulator import FASTER, FIELD, IDLE, LANE_LEFT, LANE_RIGHT, SLOWER, SimulatorConfig
@@ -80,12 +88,16 @@ HEADWAY_EDGES = (0.75, 1.5, 2.5, 4.0)
 FEATURE_NAMES = ("speed", "speed_squared", "headway", "lane_change", "right_lane", "collision")
 
 
-def check_estimate_options(smoothing, pooled) -> None:
-    """Refuse a smoothing that is not a finite number > 0 and a `pooled` that is not a bool
-    (a string such as "False" would read as true)."""
+NO_OPS = ("mask", "tie", "separate")
+
+
+def check_estimate_options(smoothing, pooled, no_ops="mask") -> None:
+    """Refuse a smoothing that is not a finite number > 0, a `pooled` that is not a bool
+    (a string such as "False" would read as true) and a `no_ops` not in `NO_OPS`."""
     real_scalar("smoothing", smoothing, low=0.0, expected="be a finite number > 0")
     if not isinstance(pooled, (bool, np.bool_)):
         raise InputError(f"pooled must be True or False, got {pooled!r}")
+    one_of("no_ops", no_ops, NO_OPS)
 
 
 class TransitionCounts(NamedTuple):
@@ -249,8 +261,22 @@ class Abstraction(NamedTuple):
         out[:-1] = (lane == idle_lane) & (speed == idle_speed) & (a != IDLE)
         return out
 
+    def available_actions(self, num_actions: int = 5) -> np.ndarray:
+        """`(S, A)` bool: the actions that are not no-ops (`no_ops`); in the crashed state,
+        where every action is the same (absorbing), IDLE alone."""
+        out = ~self.no_ops(num_actions)
+        out[self.crashed] = np.arange(num_actions) == IDLE
+        return out
+
+    def to_available(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """`actions` with each no-op replaced by IDLE (the same move; `states` and `actions`
+        of one shape, states in range)."""
+        available = self.available_actions()
+        states, actions = np.asarray(states), np.asarray(actions)
+        return np.where(available[states, actions], actions, IDLE).astype(actions.dtype)
+
     def estimate_mdp(self, counts: TransitionCounts, horizon: int, *, smoothing: float = 3.0,
-                     pooled: bool = True, tie_no_ops: bool = True,
+                     pooled: bool = True, no_ops: str = "mask",
                      num_actions: int = 5) -> tuple[TabularMDP, dict]:
         """The MDP whose transitions are the Dirichlet posterior means given `counts`:
         `p(s' | s, a) = (n(s, a, s') + smoothing * base(s')) / (n(s, a) + smoothing)` over the
@@ -270,29 +296,30 @@ class Abstraction(NamedTuple):
             smoothing: total Dirichlet pseudo-count per `(s, a)`, and per class (finite,
                 > 0; the default 3 is `generate_highway`'s, see there).
             pooled: the class base measure (default) or the uniform one.
-            tie_no_ops: estimate each state's no-op actions (`no_ops`) and IDLE as one action
-                from their pooled counts (default), so that they are exact duplicates; False
-                estimates each from its own counts (module docstring).
+            no_ops: "mask" (default): estimate each state's no-op actions (`no_ops`) and IDLE
+                as one action from their pooled counts and make the no-ops unavailable
+                (`available_actions`, the MDP's `action_mask`); "tie": the same estimate, the
+                no-ops kept as exact duplicates of IDLE; "separate": each from its own counts
+                (module docstring).
 
         Returns:
-            (mdp, report): `report` holds `transitions` (M), `pooled`, `tied_no_op_pairs`
-            (the duplicates of IDLE), `pairs_observed` (how many `(s, a)` were seen at least
-            once; tied, a no-op's transitions count as IDLE's, so the no-ops read as unseen),
-            `outside_neighbourhood` (observed
+            (mdp, report): `report` holds `transitions` (M), `pooled`, `no_ops`,
+            `tied_no_op_pairs` (the no-ops estimated as IDLE), `pairs_observed` (how many
+            `(s, a)` were seen at least once; tied or masked, a no-op's transitions count as
+            IDLE's, so the no-ops read as unseen), `outside_neighbourhood` (observed
             transitions the neighbourhood did not predict; they are kept as extra successors).
 
         Raises:
-            InputError: a smoothing that is not a finite number > 0, `pooled` not a bool.
+            InputError: a smoothing that is not a finite number > 0, `pooled` not a bool,
+                `no_ops` not one of the three.
         """
-        check_estimate_options(smoothing, pooled)
-        if not isinstance(tie_no_ops, (bool, np.bool_)):
-            raise InputError(f"tie_no_ops must be True or False, got {tie_no_ops!r}")
+        check_estimate_options(smoothing, pooled, no_ops)
         S, A = self.num_states, num_actions
         keep = counts.states != self.crashed
         table = np.zeros((S, A, S))
         np.add.at(table, (counts.states[keep], counts.actions[keep], counts.next_states[keep]),
                   1.0)
-        no_op = self.no_ops(A) if tie_no_ops else np.zeros((S, A), bool)
+        no_op = self.no_ops(A) if no_ops != "separate" else np.zeros((S, A), bool)
         # A no-op's transitions count as IDLE's (once, so that the pooling classes count each
         # transition once); the duplicates copy IDLE's estimate below.
         table[:, IDLE] += (table * no_op[..., None]).sum(1)
@@ -327,8 +354,9 @@ class Abstraction(NamedTuple):
         initial /= initial.sum()
         terminal = np.zeros(S, bool)
         terminal[self.crashed] = True
-        mdp = TabularMDP(succ, probs, initial, terminal, horizon=horizon)
-        report = {"transitions": int(keep.sum()), "pooled": bool(pooled),
+        mdp = TabularMDP(succ, probs, initial, terminal, horizon=horizon,
+                         action_mask=self.available_actions(A) if no_ops == "mask" else None)
+        report = {"transitions": int(keep.sum()), "pooled": bool(pooled), "no_ops": no_ops,
                   "tied_no_op_pairs": int(no_op.sum()),
                   "pairs_observed": int((total[:-1] > 0).sum()),
                   "outside_neighbourhood": int(extra.sum())}

@@ -95,7 +95,7 @@ class HighwayData:
 
 def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 100,
                      config: SimulatorConfig | None = None, *, workers: int = 1,
-                     smoothing: float = 3.0, pooled: bool = True, tie_no_ops: bool = True,
+                     smoothing: float = 3.0, pooled: bool = True, no_ops: str = "mask",
                      progress: bool = False) -> HighwayData:
     """Record labelled demonstrations of the scripted drivers and estimate the abstraction's
     MDP from them and from `exploration` exploring episodes.
@@ -116,12 +116,14 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
             transition) and held-out transitions at -1.242 nats (10: -1.209, its crashes
             -0.049); the uniform base's best, at 1, gave -1.380 (measured before the no-ops
             were tied).
-        tie_no_ops: estimate the actions that are IDLE in effect as IDLE (default; see
-            `Abstraction.estimate_mdp`).
+        no_ops: the actions that are IDLE in effect: "mask" (default: unavailable in the MDP,
+            and the demonstrations record IDLE for them, `Abstraction.to_available`), "tie"
+            (duplicates of IDLE) or "separate" (see `Abstraction.estimate_mdp`).
         progress: progress bars.
 
     Raises:
-        InputError: a bad seed, count, smoothing or `pooled` (before any simulation).
+        InputError: a bad seed, count, smoothing, `pooled` or `no_ops` (before any
+            simulation).
     """
     config = SimulatorConfig() if config is None else config
     seed = check_seed(seed)
@@ -136,9 +138,7 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
     if sum(per_behaviour) == 0:
         raise InputError("per_behaviour asks for no demonstrations")
     integer_in("exploration", exploration, 0)
-    check_estimate_options(smoothing, pooled)  # before the rollouts
-    if not isinstance(tie_no_ops, (bool, np.bool_)):
-        raise InputError(f"tie_no_ops must be True or False, got {tie_no_ops!r}")
+    check_estimate_options(smoothing, pooled, no_ops)  # before the rollouts
     order = np.random.default_rng(np.random.SeedSequence([seed, 2**31])).permutation(
         sum(per_behaviour))
     labels = np.repeat(np.arange(len(BEHAVIOURS)), per_behaviour)[order]
@@ -148,11 +148,14 @@ def generate_highway(seed: int, per_behaviour=(20, 20, 10), exploration: int = 1
     states = episode_states(abstraction, episodes)
     mdp, estimate = abstraction.estimate_mdp(transition_counts(states, episodes),
                                              config.duration, smoothing=smoothing,
-                                             pooled=pooled, tie_no_ops=tie_no_ops)
+                                             pooled=pooled, no_ops=no_ops)
     N = len(labels)
     demo_episodes = Episodes(episodes.views[:N], episodes.actions[:N], episodes.steps[:N],
                              episodes.drivers[:N], episodes.seconds)
     demos = demonstrations_of(states[:N], demo_episodes, abstraction)
+    if no_ops == "mask":
+        demos = Demonstrations(demos.states, jax.device_put(abstraction.to_available(
+            demos.states, demos.actions)), demos.lengths)
     crashed = episodes.crashed
     report = dict(estimate, seed=int(seed), demonstrations=N, exploration=int(exploration),
                   steps=int(episodes.steps.sum()), seconds=round(episodes.seconds, 2),
