@@ -71,6 +71,18 @@ def test_product_is_a_valid_mdp(world):
     init = np.asarray(prod.initial)
     assert init.sum() == pytest.approx(1.0)
     assert init[product_state(dfa.initial, 0, s)] == 1.0  # cell 0 has no label
+    assert prod.action_mask is None
+
+
+def test_product_keeps_the_base_action_mask_in_every_automaton_state(world):
+    dfa, labels, mdp = world
+    rng = np.random.default_rng(0)
+    mask = rng.random((mdp.num_states, mdp.num_actions)) < 0.6
+    mask[np.arange(mdp.num_states), rng.integers(0, mdp.num_actions, mdp.num_states)] = True
+    prod = product_mdp(mdp.replace(action_mask=mask), labels, dfa)
+    q_of, s_of = np.divmod(np.arange(prod.num_states), mdp.num_states)
+    np.testing.assert_array_equal(np.asarray(prod.action_mask), mask[s_of])
+    assert set(q_of) == set(range(dfa.num_states))
 
 
 def test_initial_distribution_reads_the_start_label():

@@ -83,7 +83,7 @@ def table_product_mdp(mdp: TabularMDP, ids, table, accepting, initial: int,
 
     Returns:
         A `TabularMDP` over `Q * S` states (index `q * S + s`); the MDP's own terminal states
-        stay terminal.
+        stay terminal and its `action_mask` holds in every automaton state.
 
     Raises:
         InputError: ids outside the table's columns or tables of mismatched shapes.
@@ -107,8 +107,11 @@ def table_product_mdp(mdp: TabularMDP, ids, table, accepting, initial: int,
     start[start_q * num_states + np.arange(num_states)] = np.asarray(mdp.initial)
     stop = accepting if stop is None else np.asarray(stop, bool)
     terminal = stop[:, None] | np.asarray(mdp.terminal)[None, :]
+    # the product keeps the base MDP's available actions in every automaton state
+    mask = None if mdp.action_mask is None else np.tile(np.asarray(mdp.action_mask),
+                                                        (q_count, 1))
     return TabularMDP(product_next, np.ascontiguousarray(probs), start, terminal.reshape(-1),
-                      mdp.horizon, mdp.discount)
+                      mdp.horizon, mdp.discount, action_mask=mask)
 
 
 def product_mdp(mdp: TabularMDP, labels, dfa: DFA, *, terminal_on_accept: bool = True
