@@ -81,7 +81,9 @@ def test_generated_data_fits_its_mdp():
     data = generate_highway(3, per_behaviour=(2, 1, 1), exploration=2, config=SHORT)
     assert data.demos.num_demos == 4 and sorted(data.labels.tolist()) == [0, 0, 1, 2]
     assert data.label_names == BEHAVIOURS
-    data.demos.check_mdp(data.mdp)  # every recorded step is possible under the estimate
+    # every recorded step is possible under the estimate and available (a no-op is IDLE)
+    assert data.report["no_ops"] == "mask" and data.mdp.action_mask is not None
+    data.demos.check_mdp(data.mdp)
     embedded, _ = load_mdp(_data_path("highway/mdp.npz"))
     data.demos.check_mdp(embedded)  # and under the embedded data's independent estimate
     assert data.features.names == ("speed", "speed_squared", "headway", "lane_change",
