@@ -74,8 +74,10 @@ def test_the_learned_weights_make_sense(demo):
     # Every behaviour avoids crashing: its soft-optimal driver crashes within the horizon less
     # than half as often as a uniformly random one, the evasive one least. (A crash ends the
     # episode, so the forfeited per-step rewards deter it too, not only the collision weight:
-    # the evasive cluster's is small.) Measured: 0.22, 0.03, 0.09 (aggressive, evasive,
-    # neither) against 0.54 (the no-op actions tied; 0.23, 0.04, 0.11 and 0.58 before).
+    # the evasive cluster's is small.) The random driver picks uniformly among each state's
+    # available actions. Measured with the no-op actions masked: 0.23, 0.03, 0.10
+    # (aggressive, evasive, neither) against 0.60 (tied: 0.22, 0.03, 0.09 against 0.54,
+    # the uniform policy over all 5 actions; estimated apart: 0.23, 0.04, 0.11 and 0.58).
     mdp, features = load_mdp(_data_path("highway/mdp.npz"))
     crash = np.asarray(mdp.to_dense())[:, :, -1].copy()
     crash[-1] = 0.0  # the crashed state's self-loop is not a new crash
@@ -83,7 +85,8 @@ def test_the_learned_weights_make_sense(demo):
     def crash_probability(policy):  # expected crash transitions = P(crash within T)
         return float((np.asarray(state_action_visitation(mdp, policy)) * crash).sum())
 
-    random = crash_probability(jnp.full((mdp.num_states, mdp.num_actions), 0.2))
+    available = np.asarray(mdp.action_mask, float)  # the embedded MDP masks the no-ops
+    random = crash_probability(jnp.asarray(available / available.sum(1, keepdims=True)))
     learned = {}
     for cluster in report["clusters"]:
         weights = jnp.asarray([cluster["weights"][n] for n in features.names])
@@ -105,7 +108,8 @@ def test_fresh_drivers_are_recognised_and_better_explained_by_the_mixture(demo, 
     labels = fresh.labels
     two = np.isin(labels, [BEHAVIOURS.index("aggressive"), BEHAVIOURS.index("evasive")])
     # Measured on seed 2027 (fixed before it was first run): 1.000 (25 of 25 drivers in their
-    # behaviour's cluster; the previous release's data and fit gave 0.711). This is the
+    # behaviour's cluster, the no-op actions masked, as when they were tied; the previous
+    # release's data and fit gave 0.711); held out, the mixture -352.9, MaxEnt -498.6. This is the
     # embedded fit predicting fresh drivers; refitting from scratch on fresh data
     # (benchmarks/bench_highway_env.py, seeds 301-310) reaches 0.9 on 2 of 10 seeds only.
     assert adjusted_rand_index(labels[two], mixture["assignments"][two]) >= 0.9
@@ -123,9 +127,10 @@ def test_estimated_transitions_match_an_independent_rollout_set(fresh):
     """The embedded MDP's transition estimate (from seed 0's rollouts) against the transitions
     of the fresh rollouts (seed 2027). Where the fresh set visits (s, a) at least 15 times the
     total-variation distance stays within 0.35 (measured: 0.008-0.21 on 4 pairs, the no-op
-    actions tied; 0.006-0.19 before). On every pair visited at least 5 times, a parametric
-    bootstrap of the fresh counts under the estimate gives a p-value; measured with the pooled,
-    tied estimate: 0 of 19 pairs below 0.01 (the smallest 0.088; untied 0.095; the
+    actions masked or tied, whose rows are the same; 0.006-0.19 estimated apart). On every pair
+    visited at least 5 times, a parametric bootstrap of the fresh counts under the estimate
+    gives a p-value; measured with the pooled, masked estimate: 0 of 19 pairs below 0.01 (the
+    smallest 0.088, as tied; estimated apart 0.095; the
     uniform-base estimate had 2 of 17 there, states the embedded run rarely saw). At most a
     fifth may be."""
     mdp, _ = load_mdp(_data_path("highway/mdp.npz"))
