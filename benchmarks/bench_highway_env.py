@@ -26,7 +26,7 @@ no-op actions as duplicates of IDLE (the estimate of 501-510), `--no-ops separat
 them apart (the estimate before 2026-12-25): the same seeds give the same episodes, so runs
 with different `--no-ops` are paired.
 
-    python benchmarks/bench_highway_env.py            # seeds 601-610 (about 35 min here)
+    python benchmarks/bench_highway_env.py            # seeds 601-610 (about 25 min here)
     python benchmarks/bench_highway_env.py --seeds 301 302 303 304 305 306 307 308 309 310
     python benchmarks/bench_highway_env.py --seeds 301 302 --no-svi
     python benchmarks/bench_highway_env.py --quick    # a tiny run, no SVI (smoke test)
