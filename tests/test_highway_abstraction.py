@@ -152,14 +152,10 @@ def dense_reference(counts: TransitionCounts, smoothing: float, pooled: bool,
                                             (True, "mask")])
 def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(pooled, no_ops):
     tied = no_ops != "separate"
-    rng = np.random.default_rng(0)
-    succ, base = AB.neighbourhood()
-    s = rng.integers(0, 300, 400)
-    a = rng.integers(0, 5, 400)
-    pick = [rng.choice(succ[i, j], p=base[i, j]) for i, j in zip(s, a, strict=True)]
-    s = np.append(s, [7, 7, AB.crashed])
-    a = np.append(a, [1, 1, 0])
-    pick = np.append(pick, [299, 298, 5])  # two transitions no neighbourhood predicts
+    drawn = _random_counts(np.random.default_rng(0), 400)
+    s = np.append(drawn.states, [7, 7, AB.crashed])
+    a = np.append(drawn.actions, [1, 1, 0])
+    pick = np.append(drawn.next_states, [299, 298, 5])  # two no neighbourhood predicts
     counts = TransitionCounts(s, a, np.asarray(pick), np.array([3, 3, 10]))
     mdp, report = AB.estimate_mdp(counts, horizon=20, smoothing=0.5, pooled=pooled,
                                   no_ops=no_ops)
@@ -285,6 +281,16 @@ def test_a_held_up_keep_right_driver_moves_right_where_it_can_and_brakes_where_n
     assert no_right[LANE_RIGHT] == 0 and no_right[SLOWER] > 0.85
 
 
+def _random_counts(rng, n: int) -> TransitionCounts:
+    """`n` transitions from uniformly random live (s, a), successors drawn from the nominal
+    neighbourhood's base measure, one episode start (state 3)."""
+    succ, base = AB.neighbourhood()
+    s = rng.integers(0, 300, n)
+    a = rng.integers(0, 5, n)
+    pick = [rng.choice(succ[i, j], p=base[i, j]) for i, j in zip(s, a, strict=True)]
+    return TransitionCounts(s, a, np.asarray(pick), np.array([3]))
+
+
 @pytest.mark.parametrize("tied", [True, False])
 def test_tied_no_ops_are_duplicates_no_reward_can_tell_from_idle(tied):
     """Tied, a demonstration scores the same under every reward when its no-op steps are
@@ -294,11 +300,7 @@ def test_tied_no_ops_are_duplicates_no_reward_can_tell_from_idle(tied):
     from bcirl.models import Demonstrations, log_likelihood
 
     rng = np.random.default_rng(1)
-    succ, base = AB.neighbourhood()
-    s = rng.integers(0, 300, 3000)
-    a = rng.integers(0, 5, 3000)
-    pick = [rng.choice(succ[i, j], p=base[i, j]) for i, j in zip(s, a, strict=True)]
-    counts = TransitionCounts(s, a, np.asarray(pick), np.array([3]))
+    counts = _random_counts(rng, 3000)
     mdp, _ = AB.estimate_mdp(counts, horizon=20, no_ops="tie" if tied else "separate")
     features = AB.features()
     no_op = AB.no_ops()
@@ -326,12 +328,8 @@ def test_masked_no_ops_leave_each_state_a_policy_over_its_distinct_moves():
 
     from bcirl.models import soft_value_iteration
 
-    rng = np.random.default_rng(2)
-    succ, base = AB.neighbourhood()
-    s = rng.integers(0, 300, 2000)
-    a = rng.integers(0, 5, 2000)
-    pick = [rng.choice(succ[i, j], p=base[i, j]) for i, j in zip(s, a, strict=True)]
-    counts = TransitionCounts(s, a, np.asarray(pick), np.array([3]))
+    counts = _random_counts(np.random.default_rng(2), 2000)
+    s, a = counts.states, counts.actions
     masked, _ = AB.estimate_mdp(counts, horizon=1, no_ops="mask")
     tied, _ = AB.estimate_mdp(counts, horizon=1, no_ops="tie")
     np.testing.assert_allclose(np.asarray(masked.to_dense()), np.asarray(tied.to_dense()))
