@@ -31,3 +31,24 @@ def test_negative_seeds_are_refused_with_one_line_before_any_simulation(capsys, 
     err = capsys.readouterr().err
     assert exit_info.value.code == 2 and "--seeds must be whole numbers >= 0" in err
     assert "Traceback" not in err
+
+
+def test_split_description_counts_the_recorded_steps(load_benchmark):
+    """`highway_splits.describe` against a direct count over one quick data set's drivers."""
+    from bcirl.tasks.highway import SimulatorConfig, generate_highway
+
+    splits = load_benchmark("highway_splits")
+    data = generate_highway(3, (2, 2, 1), 0, SimulatorConfig(duration=4), workers=1)
+    rows = np.array([0, 2, 4])
+    got = splits.describe(data, rows)
+    states = np.asarray(data.demos.states)[rows]
+    actions = np.asarray(data.demos.actions)[rows]
+    live = [(i, t) for i, n in zip(range(3), np.asarray(data.demos.lengths)[rows], strict=True)
+            for t in range(n) if states[i, t] != data.abstraction.crashed]
+    assert got["drivers"] == 3 and got["steps"] == len(live)
+    for name, a in splits.ACTIONS.items():
+        assert got["action_share"][name] == pytest.approx(
+            np.mean([actions[i, t] == a for i, t in live]))
+    lanes = [data.abstraction.decode(states[i, t])[0] for i, t in live]
+    assert got["mean_lane"] == pytest.approx(np.mean(lanes))
+    assert sum(got["action_share"].values()) == pytest.approx(1.0)

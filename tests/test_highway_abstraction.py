@@ -172,7 +172,7 @@ def test_estimate_matches_a_dense_reference_and_keeps_unpredicted_transitions(po
     pairs = len({(int(i), IDLE if tied and is_no_op(i, j) else int(j))
                  for i, j in zip(s[:-1], a[:-1], strict=True)})
     assert report == {"transitions": 402, "pooled": pooled, "no_ops": no_ops,
-                      "pairs_observed": pairs, "tied_no_op_pairs": 320 if tied else 0,
+                      "pairs_observed": pairs, "no_op_pairs_as_idle": 320 if tied else 0,
                       "outside_neighbourhood": 2}
     if no_ops == "mask":  # the no-ops unavailable; in the crashed state only IDLE is left
         mask = np.asarray(mdp.action_mask)

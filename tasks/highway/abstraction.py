@@ -304,7 +304,8 @@ class Abstraction(NamedTuple):
 
         Returns:
             (mdp, report): `report` holds `transitions` (M), `pooled`, `no_ops`,
-            `tied_no_op_pairs` (the no-ops estimated as IDLE), `pairs_observed` (how many
+            `no_op_pairs_as_idle` (the no-ops given IDLE's estimate, masked or tied;
+            0 when estimated apart), `pairs_observed` (how many
             `(s, a)` were seen at least once; tied or masked, a no-op's transitions count as
             IDLE's, so the no-ops read as unseen), `outside_neighbourhood` (observed
             transitions the neighbourhood did not predict; they are kept as extra successors).
@@ -357,7 +358,7 @@ class Abstraction(NamedTuple):
         mdp = TabularMDP(succ, probs, initial, terminal, horizon=horizon,
                          action_mask=self.available_actions(A) if no_ops == "mask" else None)
         report = {"transitions": int(keep.sum()), "pooled": bool(pooled), "no_ops": no_ops,
-                  "tied_no_op_pairs": int(no_op.sum()),
+                  "no_op_pairs_as_idle": int(no_op.sum()),
                   "pairs_observed": int((total[:-1] > 0).sum()),
                   "outside_neighbourhood": int(extra.sum())}
         return mdp, report
