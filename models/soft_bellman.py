@@ -139,8 +139,7 @@ def soft_backup(
     future = (expected_next_value(mdp, values) if causal
               else optimistic_next_value(mdp, values, temperature))
     q = _only_available(reward + _continuation(mdp)[:, None] * future, mdp.action_mask)
-    v = temperature * logsumexp(q / temperature, axis=-1)
-    return q, v
+    return q, _soft_max(jnp.moveaxis(q, -1, 0), temperature)
 
 
 def _only_available(q: jax.Array, available: jax.Array | None) -> jax.Array:
@@ -168,11 +167,20 @@ def _transposed(mdp: TabularMDP, causal: bool = True) -> _Transposed:
                        _continuation(mdp), available)
 
 
+def _over_temperature(x: jax.Array, shift: jax.Array, temperature) -> jax.Array:
+    """`(x - shift) / temperature`, and -inf where `x` is -inf (an unavailable action, an
+    impossible successor). Written so that no derivative multiplies 0 by inf: dividing a
+    constant -inf by the temperature would make the temperature's gradient NaN."""
+    finite = jnp.isfinite(x)
+    return jnp.where(finite, (jnp.where(finite, x, shift) - shift) / temperature, -jnp.inf)
+
+
 def _soft_max(x: jax.Array, temperature) -> jax.Array:
     """`temperature * logsumexp(x / temperature, axis=0)`, element-wise over the other axes."""
     m = jax.lax.stop_gradient(jnp.max(x, axis=0))
     m = jnp.where(jnp.isfinite(m), m, 0.0)
-    return m + temperature * jnp.log(jnp.sum(jnp.exp((x - m) / temperature), axis=0))
+    return m + temperature * jnp.log(jnp.sum(jnp.exp(_over_temperature(x, m, temperature)),
+                                             axis=0))
 
 
 def _backup_transposed(succ: _Transposed, reward_t: jax.Array, values: jax.Array,
@@ -182,7 +190,10 @@ def _backup_transposed(succ: _Transposed, reward_t: jax.Array, values: jax.Array
     if causal:
         future = jnp.sum(succ.next_probs * successor_values, axis=0)
     else:
-        future = _soft_max(successor_values + temperature * succ.log_probs, temperature)
+        possible = jnp.isfinite(succ.log_probs)  # -inf times the temperature: see above
+        future = _soft_max(jnp.where(possible, successor_values + temperature
+                                     * jnp.where(possible, succ.log_probs, 0.0), -jnp.inf),
+                           temperature)
     q = _only_available(reward_t + succ.continuation * future, succ.available)
     return q, _soft_max(q, temperature)
 
@@ -261,10 +272,10 @@ def soft_value_iteration(
 def _soft_bellman(mdp, reward, temperature, *, tol, max_iterations, causal) -> SoftSolution:
     if mdp.horizon is not None:
         q, v = _finite_values(mdp, reward, temperature, causal)
-        return SoftSolution(q, v, (q - v[..., None]) / temperature)
+        return SoftSolution(q, v, _over_temperature(q, v[..., None], temperature))
     v_next = _discounted_values(mdp, reward, temperature, tol, max_iterations)
     q, v = soft_backup(mdp, reward, v_next, temperature)
-    return SoftSolution(q, v, (q - v[:, None]) / temperature)
+    return SoftSolution(q, v, _over_temperature(q, v[:, None], temperature))
 
 
 def _check_causal(mdp: TabularMDP, causal: bool) -> None:
@@ -383,12 +394,14 @@ def _log_likelihood(mdp, reward, demos, temperature, *, tol, max_iterations, cau
     def step(v_next, xs):
         s_t, a_t, m_t = xs[:3]
         q, v = _backup_transposed(succ, reward_t, v_next, temperature, causal)
-        logp = (q[a_t, s_t] - v[s_t]) / temperature
+        logp = _over_temperature(q[a_t, s_t], v[s_t], temperature)  # padding may be -inf
         if not causal:
             # tilted dynamics: log P~(s'|s,a) - log P(s'|s,a) = (V(s') - log E exp V) / temp
             s_next, m_next = xs[3:]
             optimistic = q[a_t, s_t] - reward_t[a_t, s_t]
-            logp = logp + jnp.where(m_next, (v_next[s_next] - optimistic) / temperature, 0.0)
+            counted = m_next & jnp.isfinite(optimistic)  # a padded step's may be -inf
+            logp = logp + jnp.where(counted, (v_next[s_next] - jnp.where(
+                counted, optimistic, 0.0)) / temperature, 0.0)
         return v, jnp.where(m_t, lapsed_log_policy(logp, lapse, _available_counts(mdp, s_t)),
                             0.0)
 

@@ -173,6 +173,38 @@ def test_gradient_is_empirical_minus_expected_feature_counts_under_a_mask(discou
     np.testing.assert_allclose(grad, ref, rtol=1e-7, atol=1e-8)
 
 
+@pytest.mark.usefixtures("x64")
+@pytest.mark.parametrize("timing", ["finite", "trajectory", "discounted"])
+def test_temperature_gradient_under_a_mask_is_finite_and_a_derivative(timing):
+    """d log-likelihood / d temperature with unavailable actions (their Q is -inf) equals a
+    central finite difference: no 0 * inf. Action 0 is unavailable in state 0, which is also
+    where padded steps point, so the padding's -inf is exercised too."""
+    rng, P, terminal, initial = random_problem(5, 6, 3)
+    available = random_mask(rng, 6, 3)
+    available[0] = [False, True, True]
+    R = jnp.asarray(rng.normal(size=(6, 3)))
+    kw = dict(discount=0.85) if timing == "discounted" else dict(horizon=5)
+    mdp = sparse_mdp(P, initial, terminal, 0, action_mask=available, **kw)
+    states, actions, lengths = demos_on(rng, available, 6, 5)
+    lengths[0] = 2  # steps 2-4 of demonstration 0 are padding, at an unavailable action
+    states[0, 2:], actions[0, 2:] = 0, 0
+    demos = Demonstrations(states, actions, lengths)
+    causal = timing != "trajectory"
+
+    def total(temperature):
+        return log_likelihood(mdp, R, demos, temperature=temperature, tol=1e-13,
+                              causal=causal).sum()
+
+    grad = float(jax.grad(total)(0.8))
+    eps = 1e-5
+    numeric = (float(total(0.8 + eps)) - float(total(0.8 - eps))) / (2 * eps)
+    assert np.isfinite(grad)
+    np.testing.assert_allclose(grad, numeric, rtol=1e-6, atol=1e-8)
+    policy_grad = jax.grad(lambda t: soft_value_iteration(
+        mdp, R, temperature=t, tol=1e-13, causal=causal).log_policy[..., 1:].sum())(0.8)
+    assert np.isfinite(float(policy_grad))
+
+
 def test_hard_value_iteration_never_picks_an_unavailable_action():
     rng, P, terminal, initial = random_problem(5, 5, 3)
     available = np.ones((5, 3), bool)

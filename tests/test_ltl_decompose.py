@@ -185,3 +185,22 @@ def test_prior_over_thirty_atoms_equals_the_prior_over_the_atoms_used():
     assert len(tasks) == 3 and (tasks[0].letters == shown).all() and len(shown) == 7
     with pytest.raises(InputError, match="pass the MDP's labels"):
         reach_avoid_tasks(wide)
+
+
+def test_a_masked_mdp_gets_the_values_of_its_available_actions():
+    """With an action mask the heuristic plans over the available actions only: still exact
+    on the visitable states of a goal sequence (against the masked product's optimal values)
+    and different from the unmasked heuristic."""
+    dfa = to_dfa(SPEC, atoms=ATOMS)
+    labels = labels_from_regions(SHAPE, REGIONS, dfa)
+    base = grid_mdp(*SHAPE, slip=0.1, discount=0.9)
+    rng = np.random.default_rng(4)
+    mask = rng.random((base.num_states, base.num_actions)) < 0.5
+    mask[np.arange(base.num_states), rng.integers(0, base.num_actions, base.num_states)] = True
+    mdp = base.replace(action_mask=mask)
+    v0 = heuristic_values(mdp, labels, dfa)
+    exact = product_values(mdp, labels, dfa, 0.9)
+    visitable = np.zeros_like(v0, bool)
+    visitable[dfa.delta[:, labels], np.arange(36)[None, :]] = True
+    assert np.allclose(v0[visitable], exact[visitable], atol=1e-3)
+    assert not np.allclose(v0, heuristic_values(base, labels, dfa), atol=1e-2)

@@ -205,6 +205,7 @@ def heuristic_values(
     cells = np.arange(num_states)
     mdp_terminal = np.asarray(mdp.terminal)
     next_states, next_probs = np.asarray(mdp.next_states), np.asarray(mdp.next_probs)
+    available = None if mdp.action_mask is None else np.asarray(mdp.action_mask)
     # (Q, S): can the product be in (q, s)? Only if some transition reads labels[s] into q.
     letters, ids = alphabet(labels)
     visitable = np.zeros_like(values, bool)
@@ -215,9 +216,12 @@ def heuristic_values(
         ends = task.progress[col] | task.avoid[col]
         boundary = np.where(ends, values[succ, cells], 0.0)
         sub = TabularMDP(next_states, next_probs, np.full(num_states, 1.0 / num_states),
-                         mdp_terminal | ends, discount=gamma)
+                         mdp_terminal | ends, discount=gamma, action_mask=mdp.action_mask)
         entered = np.asarray(_solve(sub, boundary), dtype=float)  # value of entering a cell
-        after = gamma * (next_probs * entered[next_states]).sum(-1).max(-1)
+        moves = (next_probs * entered[next_states]).sum(-1)  # (S, A)
+        if available is not None:  # only the actions the MDP offers
+            moves = np.where(available, moves, -np.inf)
+        after = gamma * moves.max(-1)
         after = np.where(mdp_terminal, 0.0, after)  # value of standing in a cell, q read
         values[task.state] = np.where(visitable[task.state], after, entered)
     return values.astype(np.float32)
