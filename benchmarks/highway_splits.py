@@ -7,7 +7,10 @@ every cluster holding drivers of a split behaviour, describes those drivers from
 recorded abstract states and actions: mean speed index, headway bin and lane (0 = left),
 the share of steps in the right lane and at the lowest speed, the share of each action, and
 how much better each part's drivers are explained by their own cluster's reward than by the
-other parts' (mean per-driver log-likelihood gap).
+other parts' (mean per-driver log-likelihood gap; in-sample, so some gap is guaranteed).
+Whether a split is EM's objective's own choice or a search that stopped short: the Laplace
+evidence EM maximises (`partition_evidence`, the fit's hyperparameters) of EM's partition,
+of the same partition with the split behaviour's parts merged, and of the true behaviours.
 
     python benchmarks/highway_splits.py --seeds 606 608 610
 
@@ -24,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from bcirl.demo import HIGHWAY_EM
+from bcirl.inference import partition_evidence
 from bcirl.inference.prediction import predict_clusters
 from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig
 from bcirl.tasks.highway.abstraction import NO_OPS
@@ -51,6 +55,27 @@ def describe(data, rows: np.ndarray) -> dict:
             "right_lane_share": float(np.mean(lane == ab.lanes - 1)),
             "action_share": {n: float(np.mean(taken == a)) for n, a in ACTIONS.items()},
             "lowest_speed_share": float(np.mean(speed == 0))}
+
+
+def evidence(row: dict, em_kw: dict) -> dict | None:
+    """`partition_evidence` of EM's partition, of it with every split behaviour's parts
+    merged into the part holding most of them, and of the true labels; None if no split."""
+    data, em = row["_data"], row["_em"]
+    labels, assign = data.labels, np.asarray(em.assignments)
+    merged = assign.copy()
+    for b in range(len(BEHAVIOURS)):
+        parts = assign[labels == b]
+        if len(np.unique(parts)) > 1:
+            merged[labels == b] = np.bincount(parts).argmax()
+    if (merged == assign).all():
+        return None
+    keys = ("alpha", "prior_scale", "lapse", "max_clusters")
+    scored = partition_evidence(data.mdp, data.features, data.demos,
+                                np.stack([assign, merged, labels]),
+                                **{k: em_kw[k] for k in keys}, allow_impossible=True)
+    return {"seed": row["seed"], "em_score": float(em.extras["score"]),
+            **{f"{name}_evidence": float(v) for name, v in
+               zip(("em_partition", "merged", "true"), scored.score, strict=True)}}
 
 
 def split_report(row: dict) -> list[dict]:
@@ -94,12 +119,19 @@ def main(argv=None) -> list[dict]:
     else:
         sizes, em_kw, workers = (SimulatorConfig(), (20, 20, 10), (10, 10, 5), 100), \
             HIGHWAY_EM, 2
-    report = []
+    report, scores = [], []
     for seed in args.seeds:
         for row in run_seed(seed, *sizes, em_kw, workers, no_ops=args.no_ops):
             report += split_report(row)
+            scores.append(evidence(row, em_kw))
+    scores = [x for x in scores if x is not None]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"no_ops": args.no_ops, "clusters": report}, indent=1))
+    Path(args.out).write_text(json.dumps({"no_ops": args.no_ops, "clusters": report,
+                                          "evidence": scores}, indent=1))
+    for x in scores:
+        print(f"seed {x['seed']}: Laplace evidence of EM's partition "
+              f"{x['em_partition_evidence']:.1f} (EM's own score {x['em_score']:.1f}), "
+              f"merged {x['merged_evidence']:.1f}, true {x['true_evidence']:.1f}")
     for r in report:
         a = r["action_share"]
         print(f"seed {r['seed']} {r['behaviour']} cluster {r['cluster']}: {r['drivers']} drivers,"
