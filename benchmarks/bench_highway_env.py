@@ -37,7 +37,6 @@ Writes `benchmarks/results/highway_env.json` (or `--out`) and prints a table.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
@@ -50,7 +49,6 @@ import numpy as np
 from bcirl.demo import HIGHWAY_EM
 from bcirl.inference import adjusted_rand_index, fit_em, fit_maxent, fit_svi
 from bcirl.inference.prediction import predict_clusters
-from bcirl.models import Demonstrations
 from bcirl.tasks.highway import BEHAVIOURS, SimulatorConfig, generate_highway, run_episodes
 from bcirl.tasks.highway.abstraction import NO_OPS
 
@@ -80,11 +78,6 @@ def run_seed(seed: int, config: SimulatorConfig, per_behaviour, held_out, explor
                             no_ops=no_ops)
     test = generate_highway(seed + HELD_OUT, held_out, 0, config, workers=workers,
                             no_ops=no_ops)
-    if no_ops == "mask":  # held-out demonstrations' no-ops are no-ops of the training MDP too
-        test = dataclasses.replace(test, demos=Demonstrations(
-            test.demos.states, data.abstraction.to_available(test.demos.states,
-                                                             test.demos.actions),
-            test.demos.lengths))
     lapses = [em_kw.get("lapse", 0.0)] if lapses is None else lapses
     return [fit_seed(seed, data, test, dict(em_kw, lapse=lapse)) for lapse in lapses]
 

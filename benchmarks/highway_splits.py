@@ -81,15 +81,15 @@ def evidence(row: dict, em_kw: dict) -> dict | None:
 def split_report(row: dict) -> list[dict]:
     data, em = row["_data"], row["_em"]
     labels, assign = data.labels, np.asarray(em.assignments)
+    per_cluster = np.asarray(predict_clusters(
+        data.mdp, data.features, data.demos, em.weights, em.mixing,
+        lapse=row["lapse"])["cluster_log_likelihood"])  # (N, K)
     out = []
     for b, name in enumerate(BEHAVIOURS):
         clusters = np.unique(assign[labels == b])
         if len(clusters) < 2:
             continue
         drivers = np.flatnonzero(labels == b)
-        per_cluster = np.asarray(predict_clusters(
-            data.mdp, data.features, data.demos, em.weights, em.mixing,
-            lapse=row["lapse"])["cluster_log_likelihood"])  # (N, K)
         for k in clusters:
             members = drivers[assign[drivers] == k]
             others = [int(j) for j in clusters if j != k]
